@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# One-time (idempotent) set-up of a fresh machine for building, running and testing VLM-TDP.
+#
+#   ./launch_scripts/setup.sh          # then: source launch_scripts/env.sh
+#
+# Installs:
+#   - Debian packages the build and tests use (only when missing; needs root or sudo),
+#   - a Python venv ($TDP_VENV, default <repo>/.venv) holding
+#       torch==2.13.0         libtorch for the `tch` crate (tch 0.26 wants exactly 2.13.0)
+#       rosbags, mcap, mcap-ros2-support   independent rosbag2/MCAP/CDR readers for tests
+#       cyclonedds            a foreign DDS (what rmw_cyclonedds_cpp uses) for interop tests
+# Re-running it checks what is there and installs only what is missing.
+set -euo pipefail
+
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+venv="${TDP_VENV:-$repo/.venv}"
+python="${TDP_PYTHON:-python3}"
+
+log() { printf '[setup] %s\n' "$*" >&2; }
+
+# --- Debian packages -------------------------------------------------------------------
+apt_packages=(iproute2 util-linux time pkg-config)
+missing=()
+for p in "${apt_packages[@]}"; do
+  dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  log "installing Debian packages: ${missing[*]}"
+  sudo_cmd=""
+  [[ $(id -u) -ne 0 ]] && sudo_cmd="sudo"
+  $sudo_cmd apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq "${missing[@]}"
+fi
+
+# --- Rust components -------------------------------------------------------------------
+if command -v rustup >/dev/null 2>&1; then
+  for c in rustfmt clippy; do
+    rustup component list --installed 2>/dev/null | grep -q "^$c" || rustup component add "$c" || true
+  done
+fi
+
+# --- Python venv -----------------------------------------------------------------------
+python_requirements=(
+  "torch==2.13.0"
+  "numpy"
+  "rosbags==0.11.*"
+  "mcap>=1.2,<2"
+  "mcap-ros2-support>=0.5,<1"
+  "cyclonedds>=0.10,<12"
+)
+if [[ ! -x "$venv/bin/python" ]]; then
+  log "creating venv $venv"
+  "$python" -m venv "$venv"
+fi
+stamp="$venv/.tdp-requirements"
+wanted="$(printf '%s\n' "${python_requirements[@]}")"
+if [[ ! -f "$stamp" ]] || [[ "$(cat "$stamp")" != "$wanted" ]]; then
+  log "installing Python packages into $venv (torch is ~4.7 GB, a few minutes)"
+  "$venv/bin/python" -m pip install --quiet --upgrade pip
+  "$venv/bin/python" -m pip install --quiet "${python_requirements[@]}"
+  printf '%s' "$wanted" >"$stamp"
+else
+  log "Python packages already installed in $venv"
+fi
+
+log "done; now: source $repo/launch_scripts/env.sh"
