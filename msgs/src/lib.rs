@@ -1,0 +1,51 @@
+//! ROS 2 messages of VLM-TDP as Rust types, with CDR byte-identical to rclcpp/rclpy.
+//!
+//! The types are generated at build time from `msg/*.msg` (the `tdp_msgs` ROS package) and
+//! `interfaces/<pkg>/` (the standard messages we use), one module per ROS package:
+//! `tdp_msgs::sensor_msgs::msg::Image`, `tdp_msgs::tdp_msgs::msg::VoxelTrajectory`,
+//! `tdp_msgs::franka_msgs::action::GraspGoal`.
+//!
+//! ```
+//! use tdp_msgs::{cdr, std_msgs::msg::String as RosString, RosMessage};
+//! let payload = cdr::encode(&RosString { data: "hi".into() }).unwrap();
+//! assert_eq!(payload, [0, 1, 0, 0, 3, 0, 0, 0, b'h', b'i', 0]);
+//! assert_eq!(cdr::decode::<RosString>(&payload).unwrap().data, "hi");
+//! assert_eq!(RosString::DDS_NAME, "std_msgs::msg::dds_::String_");
+//! ```
+
+#![allow(clippy::derivable_impls, clippy::doc_lazy_continuation, clippy::too_long_first_doc_paragraph)]
+
+pub mod cdr;
+
+include!(concat!(env!("OUT_DIR"), "/messages.rs"));
+
+use std::sync::OnceLock;
+
+use ros2msg::{Registry, TypeName};
+
+/// A ROS 2 message type: its names and its full `ros2msg` definition.
+pub trait RosMessage: serde::Serialize + serde::de::DeserializeOwned + Clone + std::fmt::Debug + Default + 'static {
+    /// `sensor_msgs/msg/Image`: the name in bags and on the ROS graph.
+    const ROS_NAME: &'static str;
+    /// `sensor_msgs::msg::dds_::Image_`: the DDS type name ROS 2 registers.
+    const DDS_NAME: &'static str;
+    /// The type's definition followed by every dependency, as rosbag2 stores it.
+    const DEFINITION: &'static str;
+
+    fn type_name() -> TypeName {
+        TypeName::parse(Self::ROS_NAME).expect("generated names are valid")
+    }
+}
+
+/// All definitions this crate knows, for decoding payloads dynamically.
+pub fn registry() -> &'static Registry {
+    static REGISTRY: OnceLock<Registry> = OnceLock::new();
+    REGISTRY.get_or_init(|| {
+        let mut registry = Registry::new();
+        for (name, text) in DEFINITIONS {
+            let name = TypeName::parse(name).expect("generated names are valid");
+            registry.insert_text(&name, text).expect("build.rs parsed these already");
+        }
+        registry
+    })
+}
