@@ -224,7 +224,7 @@ fn generate_struct(code: &mut String, registry: &Registry, spec: &MsgSpec) {
         defaults.push((rust, default));
     }
     if spec.fields.is_empty() {
-        code.push_str("    /// Empty ROS messages carry one placeholder octet on the wire.\n");
+        code.push_str("    /// Empty ROS messages carry one placeholder octet on the wire.\n    #[serde(default)]\n");
         code.push_str("    pub structure_needs_at_least_one_member: u8,\n");
         defaults.push(("structure_needs_at_least_one_member".into(), "0".into()));
     }

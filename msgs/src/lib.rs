@@ -24,7 +24,9 @@ use std::sync::OnceLock;
 use ros2msg::{Registry, TypeName};
 
 /// A ROS 2 message type: its names and its full `ros2msg` definition.
-pub trait RosMessage: serde::Serialize + serde::de::DeserializeOwned + Clone + std::fmt::Debug + Default + 'static {
+pub trait RosMessage:
+    serde::Serialize + serde::de::DeserializeOwned + Clone + PartialEq + std::fmt::Debug + Default + Send + Sync + 'static
+{
     /// `sensor_msgs/msg/Image`: the name in bags and on the ROS graph.
     const ROS_NAME: &'static str;
     /// `sensor_msgs::msg::dds_::Image_`: the DDS type name ROS 2 registers.

@@ -63,6 +63,9 @@ fn decode_body<BO: byteorder::ByteOrder>(body: &[u8], seed: MessageSeed<'_>) -> 
 
 const MAX_DEPTH: usize = 64;
 
+/// The one field rosidl gives a message without fields.
+pub const EMPTY_PLACEHOLDER: &str = "structure_needs_at_least_one_member";
+
 fn lookup<'a, E: de::Error>(registry: &'a Registry, name: &TypeName, depth: usize) -> Result<&'a MsgSpec, E> {
     if depth > MAX_DEPTH {
         return Err(E::custom(format!("nesting deeper than {MAX_DEPTH} at {name}")));
@@ -84,9 +87,10 @@ impl<'de> DeserializeSeed<'de> for MessageSeed<'_> {
 
     fn deserialize<D: de::Deserializer<'de>>(self, d: D) -> Result<Value, D::Error> {
         if self.spec.fields.is_empty() {
-            // An empty message carries one placeholder octet on the wire.
-            let _ = d.deserialize_u8(PrimitiveVisitor(Primitive::UInt8))?;
-            return Ok(Value::Struct(Vec::new()));
+            // An empty message carries one placeholder octet on the wire; rclpy shows it
+            // as a field, so do we.
+            let placeholder = d.deserialize_u8(PrimitiveVisitor(Primitive::UInt8))?;
+            return Ok(Value::Struct(vec![(EMPTY_PLACEHOLDER.to_string(), placeholder)]));
         }
         d.deserialize_tuple(self.spec.fields.len(), self)
     }
@@ -294,13 +298,18 @@ impl Serialize for EncodeMessage<'_> {
             Some(Value::Struct(fields)) => fields.as_slice(),
             Some(other) => return Err(ser::Error::custom(format!("{}: expected a struct, got {other:?}", self.spec.name))),
         };
+        if self.spec.fields.is_empty() {
+            let placeholder = match fields {
+                [] => 0,
+                [(name, v)] if name == EMPTY_PLACEHOLDER => as_u64(v).and_then(|u| u8::try_from(u).ok()).unwrap_or(0),
+                _ => return Err(ser::Error::custom(format!("{} has no fields", self.spec.name))),
+            };
+            return s.serialize_u8(placeholder);
+        }
         for (name, _) in fields {
             if !self.spec.fields.iter().any(|f| &f.name == name) {
                 return Err(ser::Error::custom(format!("{} has no field '{name}'", self.spec.name)));
             }
-        }
-        if self.spec.fields.is_empty() {
-            return s.serialize_u8(0);
         }
         let mut tuple = s.serialize_tuple(self.spec.fields.len())?;
         for field in &self.spec.fields {
@@ -536,7 +545,9 @@ mod tests {
         let t = TypeName::msg("p", "Empty");
         let bytes = encode(&r, &t, &Value::Struct(vec![])).unwrap();
         assert_eq!(bytes, [0, 1, 0, 0, 0]);
-        assert_eq!(decode(&r, &t, &bytes).unwrap().value, Value::Struct(vec![]));
+        let value = decode(&r, &t, &bytes).unwrap().value;
+        assert_eq!(value, Value::Struct(vec![(EMPTY_PLACEHOLDER.into(), Value::UInt(0))]));
+        assert_eq!(encode(&r, &t, &value).unwrap(), bytes);
     }
 
     #[test]
