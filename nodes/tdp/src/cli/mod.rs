@@ -1,0 +1,36 @@
+//! The subcommand tree. Doc comments are the `--help` text.
+
+mod bag;
+mod bench;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// VLM-TDP: VLM-guided trajectory-conditioned diffusion policy for the Franka FR3.
+///
+/// Work with rosbag2 MCAP recordings (`tdp bag`) and measure things (`tdp bench`).
+/// Run `tdp <command> --help` for details.
+#[derive(Debug, Parser)]
+#[command(name = "tdp", version, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Inspect, print and cut rosbag2 MCAP recordings (bare .mcap or bag directory).
+    #[command(subcommand)]
+    Bag(bag::BagCommand),
+    /// Benchmarks that compare us with a reference implementation on this machine.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Bag(c) => bag::run(c),
+        Command::Bench(c) => bench::run(c),
+    }
+}
