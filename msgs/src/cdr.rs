@@ -13,7 +13,10 @@ pub enum CdrError {
     #[error(transparent)]
     Encapsulation(#[from] EncapsulationError),
     #[error("{type_name}: {source}")]
-    Body { type_name: &'static str, source: cdr_encoding::Error },
+    Body {
+        type_name: &'static str,
+        source: cdr_encoding::Error,
+    },
 }
 
 /// Encodes `message` as a little-endian CDR payload, header included.
@@ -28,8 +31,12 @@ pub fn encode_into<T: Serialize>(message: &T, payload: &mut Vec<u8>) -> Result<(
     payload.clear();
     payload.extend_from_slice(&CDR_LE_HEADER);
     // Alignment counts from the serializer's own start, i.e. from after the header.
-    cdr_encoding::to_writer::<T, LittleEndian, _>(&mut *payload, message)
-        .map_err(|source| CdrError::Body { type_name: std::any::type_name::<T>(), source })
+    cdr_encoding::to_writer::<T, LittleEndian, _>(&mut *payload, message).map_err(|source| {
+        CdrError::Body {
+            type_name: std::any::type_name::<T>(),
+            source,
+        }
+    })
 }
 
 /// Decodes a payload (header included) into `T`.
@@ -41,5 +48,8 @@ pub fn decode<T: DeserializeOwned>(payload: &[u8]) -> Result<T, CdrError> {
     };
     result
         .map(|(message, _consumed)| message)
-        .map_err(|source| CdrError::Body { type_name: std::any::type_name::<T>(), source })
+        .map_err(|source| CdrError::Body {
+            type_name: std::any::type_name::<T>(),
+            source,
+        })
 }

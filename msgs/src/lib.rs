@@ -13,7 +13,11 @@
 //! assert_eq!(RosString::DDS_NAME, "std_msgs::msg::dds_::String_");
 //! ```
 
-#![allow(clippy::derivable_impls, clippy::doc_lazy_continuation, clippy::too_long_first_doc_paragraph)]
+#![allow(
+    clippy::derivable_impls,
+    clippy::doc_lazy_continuation,
+    clippy::too_long_first_doc_paragraph
+)]
 
 pub mod cdr;
 
@@ -25,7 +29,15 @@ use ros2msg::{Registry, TypeName};
 
 /// A ROS 2 message type: its names and its full `ros2msg` definition.
 pub trait RosMessage:
-    serde::Serialize + serde::de::DeserializeOwned + Clone + PartialEq + std::fmt::Debug + Default + Send + Sync + 'static
+    serde::Serialize
+    + serde::de::DeserializeOwned
+    + Clone
+    + PartialEq
+    + std::fmt::Debug
+    + Default
+    + Send
+    + Sync
+    + 'static
 {
     /// `sensor_msgs/msg/Image`: the name in bags and on the ROS graph.
     const ROS_NAME: &'static str;
@@ -46,7 +58,9 @@ pub fn registry() -> &'static Registry {
         let mut registry = Registry::new();
         for (name, text) in DEFINITIONS {
             let name = TypeName::parse(name).expect("generated names are valid");
-            registry.insert_text(&name, text).expect("build.rs parsed these already");
+            registry
+                .insert_text(&name, text)
+                .expect("build.rs parsed these already");
         }
         registry
     })

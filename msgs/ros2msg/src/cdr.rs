@@ -42,9 +42,15 @@ mod tests {
 
     #[test]
     fn headers() {
-        assert_eq!(split_header(&[0, 1, 0, 0, 7]).unwrap(), (ByteOrder::Little, &[7u8][..]));
+        assert_eq!(
+            split_header(&[0, 1, 0, 0, 7]).unwrap(),
+            (ByteOrder::Little, &[7u8][..])
+        );
         assert_eq!(split_header(&[0, 0, 0, 0]).unwrap().0, ByteOrder::Big);
         assert_eq!(split_header(&[0, 1]), Err(EncapsulationError::TooShort(2)));
-        assert!(split_header(&[0, 7, 0, 0]).unwrap_err().to_string().contains("XCDR2"));
+        assert!(split_header(&[0, 7, 0, 0])
+            .unwrap_err()
+            .to_string()
+            .contains("XCDR2"));
     }
 }

@@ -32,30 +32,64 @@ pub struct Decoded {
 }
 
 /// Decodes a full payload (encapsulation header included) of type `root`.
-pub fn decode(registry: &Registry, root: &TypeName, payload: &[u8]) -> Result<Decoded, DynamicError> {
-    let spec = registry.get(root).ok_or_else(|| DynamicError::UnknownType(root.ros_name()))?;
+pub fn decode(
+    registry: &Registry,
+    root: &TypeName,
+    payload: &[u8],
+) -> Result<Decoded, DynamicError> {
+    let spec = registry
+        .get(root)
+        .ok_or_else(|| DynamicError::UnknownType(root.ros_name()))?;
     let (order, body) = split_header(payload)?;
-    let seed = MessageSeed { registry, spec, depth: 0 };
+    let seed = MessageSeed {
+        registry,
+        spec,
+        depth: 0,
+    };
     let result = match order {
         ByteOrder::Little => decode_body::<LittleEndian>(body, seed),
         ByteOrder::Big => decode_body::<BigEndian>(body, seed),
     };
-    let (value, consumed) = result.map_err(|e| DynamicError::Cdr { type_name: root.ros_name(), message: e.to_string() })?;
-    Ok(Decoded { value, body_len: body.len(), consumed })
+    let (value, consumed) = result.map_err(|e| DynamicError::Cdr {
+        type_name: root.ros_name(),
+        message: e.to_string(),
+    })?;
+    Ok(Decoded {
+        value,
+        body_len: body.len(),
+        consumed,
+    })
 }
 
 /// Encodes `value` as a little-endian payload of type `root`, header included. Struct
 /// fields missing from `value` take their zero value; unknown fields are an error.
-pub fn encode(registry: &Registry, root: &TypeName, value: &Value) -> Result<Vec<u8>, DynamicError> {
-    let spec = registry.get(root).ok_or_else(|| DynamicError::UnknownType(root.ros_name()))?;
+pub fn encode(
+    registry: &Registry,
+    root: &TypeName,
+    value: &Value,
+) -> Result<Vec<u8>, DynamicError> {
+    let spec = registry
+        .get(root)
+        .ok_or_else(|| DynamicError::UnknownType(root.ros_name()))?;
     let mut out = CDR_LE_HEADER.to_vec();
-    let body = cdr_encoding::to_vec::<_, LittleEndian>(&EncodeMessage { registry, spec, value: Some(value), depth: 0 })
-        .map_err(|e| DynamicError::Cdr { type_name: root.ros_name(), message: e.to_string() })?;
+    let body = cdr_encoding::to_vec::<_, LittleEndian>(&EncodeMessage {
+        registry,
+        spec,
+        value: Some(value),
+        depth: 0,
+    })
+    .map_err(|e| DynamicError::Cdr {
+        type_name: root.ros_name(),
+        message: e.to_string(),
+    })?;
     out.extend_from_slice(&body);
     Ok(out)
 }
 
-fn decode_body<BO: byteorder::ByteOrder>(body: &[u8], seed: MessageSeed<'_>) -> cdr_encoding::Result<(Value, usize)> {
+fn decode_body<BO: byteorder::ByteOrder>(
+    body: &[u8],
+    seed: MessageSeed<'_>,
+) -> cdr_encoding::Result<(Value, usize)> {
     let mut deserializer = CdrDeserializer::<BO>::new(body);
     let value = seed.deserialize(&mut deserializer)?;
     Ok((value, deserializer.bytes_consumed()))
@@ -66,11 +100,19 @@ const MAX_DEPTH: usize = 64;
 /// The one field rosidl gives a message without fields.
 pub const EMPTY_PLACEHOLDER: &str = "structure_needs_at_least_one_member";
 
-fn lookup<'a, E: de::Error>(registry: &'a Registry, name: &TypeName, depth: usize) -> Result<&'a MsgSpec, E> {
+fn lookup<'a, E: de::Error>(
+    registry: &'a Registry,
+    name: &TypeName,
+    depth: usize,
+) -> Result<&'a MsgSpec, E> {
     if depth > MAX_DEPTH {
-        return Err(E::custom(format!("nesting deeper than {MAX_DEPTH} at {name}")));
+        return Err(E::custom(format!(
+            "nesting deeper than {MAX_DEPTH} at {name}"
+        )));
     }
-    registry.get(name).ok_or_else(|| E::custom(format!("type {name} is not in the schema")))
+    registry
+        .get(name)
+        .ok_or_else(|| E::custom(format!("type {name} is not in the schema")))
 }
 
 // ---------------------------------------------------------------------------------------
@@ -90,7 +132,10 @@ impl<'de> DeserializeSeed<'de> for MessageSeed<'_> {
             // An empty message carries one placeholder octet on the wire; rclpy shows it
             // as a field, so do we.
             let placeholder = d.deserialize_u8(PrimitiveVisitor(Primitive::UInt8))?;
-            return Ok(Value::Struct(vec![(EMPTY_PLACEHOLDER.to_string(), placeholder)]));
+            return Ok(Value::Struct(vec![(
+                EMPTY_PLACEHOLDER.to_string(),
+                placeholder,
+            )]));
         }
         d.deserialize_tuple(self.spec.fields.len(), self)
     }
@@ -106,7 +151,11 @@ impl<'de> Visitor<'de> for MessageSeed<'_> {
     fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Value, A::Error> {
         let mut fields = Vec::with_capacity(self.spec.fields.len());
         for field in &self.spec.fields {
-            let seed = FieldSeed { registry: self.registry, ty: &field.ty, depth: self.depth };
+            let seed = FieldSeed {
+                registry: self.registry,
+                ty: &field.ty,
+                depth: self.depth,
+            };
             let value = seq
                 .next_element_seed(seed)
                 .map_err(|e| de::Error::custom(format!("field {}: {e}", field.name)))?
@@ -127,14 +176,28 @@ impl<'de> DeserializeSeed<'de> for FieldSeed<'_> {
     type Value = Value;
 
     fn deserialize<D: de::Deserializer<'de>>(self, d: D) -> Result<Value, D::Error> {
-        let element = ElementSeed { registry: self.registry, base: &self.ty.base, depth: self.depth };
+        let element = ElementSeed {
+            registry: self.registry,
+            base: &self.ty.base,
+            depth: self.depth,
+        };
         let octets = matches!(self.ty.base, BaseType::Primitive(p) if p.is_octet());
         match self.ty.array {
             ArrayKind::Scalar => element.deserialize(d),
             ArrayKind::Fixed(n) if octets => d.deserialize_tuple(n, OctetArrayVisitor(n)),
-            ArrayKind::Fixed(n) => d.deserialize_tuple(n, ArrayVisitor { element, len: Some(n) }),
-            ArrayKind::Bounded(_) | ArrayKind::Unbounded if octets => d.deserialize_bytes(OctetArrayVisitor(0)),
-            ArrayKind::Bounded(_) | ArrayKind::Unbounded => d.deserialize_seq(ArrayVisitor { element, len: None }),
+            ArrayKind::Fixed(n) => d.deserialize_tuple(
+                n,
+                ArrayVisitor {
+                    element,
+                    len: Some(n),
+                },
+            ),
+            ArrayKind::Bounded(_) | ArrayKind::Unbounded if octets => {
+                d.deserialize_bytes(OctetArrayVisitor(0))
+            }
+            ArrayKind::Bounded(_) | ArrayKind::Unbounded => {
+                d.deserialize_seq(ArrayVisitor { element, len: None })
+            }
         }
     }
 }
@@ -171,7 +234,12 @@ impl<'de> DeserializeSeed<'de> for ElementSeed<'_> {
             BaseType::WString { .. } => Err(de::Error::custom("wstring fields are not supported")),
             BaseType::Message(name) => {
                 let spec = lookup(self.registry, name, self.depth + 1)?;
-                MessageSeed { registry: self.registry, spec, depth: self.depth + 1 }.deserialize(d)
+                MessageSeed {
+                    registry: self.registry,
+                    spec,
+                    depth: self.depth + 1,
+                }
+                .deserialize(d)
             }
         }
     }
@@ -296,25 +364,49 @@ impl Serialize for EncodeMessage<'_> {
         let fields = match self.value {
             None => &[][..],
             Some(Value::Struct(fields)) => fields.as_slice(),
-            Some(other) => return Err(ser::Error::custom(format!("{}: expected a struct, got {other:?}", self.spec.name))),
+            Some(other) => {
+                return Err(ser::Error::custom(format!(
+                    "{}: expected a struct, got {other:?}",
+                    self.spec.name
+                )))
+            }
         };
         if self.spec.fields.is_empty() {
             let placeholder = match fields {
                 [] => 0,
-                [(name, v)] if name == EMPTY_PLACEHOLDER => as_u64(v).and_then(|u| u8::try_from(u).ok()).unwrap_or(0),
-                _ => return Err(ser::Error::custom(format!("{} has no fields", self.spec.name))),
+                [(name, v)] if name == EMPTY_PLACEHOLDER => {
+                    as_u64(v).and_then(|u| u8::try_from(u).ok()).unwrap_or(0)
+                }
+                _ => {
+                    return Err(ser::Error::custom(format!(
+                        "{} has no fields",
+                        self.spec.name
+                    )))
+                }
             };
             return s.serialize_u8(placeholder);
         }
         for (name, _) in fields {
             if !self.spec.fields.iter().any(|f| &f.name == name) {
-                return Err(ser::Error::custom(format!("{} has no field '{name}'", self.spec.name)));
+                return Err(ser::Error::custom(format!(
+                    "{} has no field '{name}'",
+                    self.spec.name
+                )));
             }
         }
         let mut tuple = s.serialize_tuple(self.spec.fields.len())?;
         for field in &self.spec.fields {
-            let value = fields.iter().find(|(n, _)| n == &field.name).map(|(_, v)| v);
-            tuple.serialize_element(&EncodeField { registry: self.registry, ty: &field.ty, value, depth: self.depth, name: &field.name })?;
+            let value = fields
+                .iter()
+                .find(|(n, _)| n == &field.name)
+                .map(|(_, v)| v);
+            tuple.serialize_element(&EncodeField {
+                registry: self.registry,
+                ty: &field.ty,
+                value,
+                depth: self.depth,
+                name: &field.name,
+            })?;
         }
         tuple.end()
     }
@@ -331,10 +423,17 @@ struct EncodeField<'a> {
 impl<'a> Serialize for EncodeField<'a> {
     fn serialize<S: ser::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         let err = |m: String| ser::Error::custom(format!("field {}: {m}", self.name));
-        let element = |value: Option<&'a Value>| EncodeElement { registry: self.registry, base: &self.ty.base, value, depth: self.depth };
+        let element = |value: Option<&'a Value>| EncodeElement {
+            registry: self.registry,
+            base: &self.ty.base,
+            value,
+            depth: self.depth,
+        };
         let octets = matches!(self.ty.base, BaseType::Primitive(p) if p.is_octet());
         if self.ty.array == ArrayKind::Scalar {
-            return element(self.value).serialize(s).map_err(|e| err(e.to_string()));
+            return element(self.value)
+                .serialize(s)
+                .map_err(|e| err(e.to_string()));
         }
         let items: Vec<Option<&Value>> = match self.value {
             None => Vec::new(),
@@ -344,7 +443,9 @@ impl<'a> Serialize for EncodeField<'a> {
         };
         let bytes: Option<Vec<u8>> = match self.value {
             Some(Value::Bytes(b)) if octets => Some(b.clone()),
-            Some(Value::Bytes(_)) => return Err(err("a byte string fits only uint8/byte/char arrays".into())),
+            Some(Value::Bytes(_)) => {
+                return Err(err("a byte string fits only uint8/byte/char arrays".into()))
+            }
             _ => None,
         };
         let len = bytes.as_ref().map_or(items.len(), Vec::len);
@@ -358,7 +459,9 @@ impl<'a> Serialize for EncodeField<'a> {
                 for i in 0..n {
                     match &bytes {
                         Some(b) => tuple.serialize_element(&b[i])?,
-                        None => tuple.serialize_element(&element(items.get(i).copied().flatten()))?,
+                        None => {
+                            tuple.serialize_element(&element(items.get(i).copied().flatten()))?
+                        }
                     }
                 }
                 tuple.end()
@@ -366,7 +469,9 @@ impl<'a> Serialize for EncodeField<'a> {
             ArrayKind::Bounded(_) | ArrayKind::Unbounded => {
                 if let ArrayKind::Bounded(bound) = self.ty.array {
                     if len > bound {
-                        return Err(err(format!("sequence bounded to {bound} elements given {len}")));
+                        return Err(err(format!(
+                            "sequence bounded to {bound} elements given {len}"
+                        )));
                     }
                 }
                 if octets {
@@ -376,7 +481,9 @@ impl<'a> Serialize for EncodeField<'a> {
                             .iter()
                             .map(|v| match v.map(as_u64) {
                                 Some(Some(u)) if u <= 255 => Ok(u as u8),
-                                _ => Err(err(format!("byte values are integers 0..=255, got {v:?}"))),
+                                _ => {
+                                    Err(err(format!("byte values are integers 0..=255, got {v:?}")))
+                                }
                             })
                             .collect::<Result<Vec<u8>, S::Error>>()?,
                     };
@@ -442,7 +549,9 @@ impl Serialize for EncodeElement<'_> {
             ($t:ty, $method:ident, $conv:ident) => {{
                 let v = match self.value {
                     None => 0,
-                    Some(v) => $conv(v).and_then(|x| <$t>::try_from(x).ok()).ok_or_else(|| bad(stringify!($t)))?,
+                    Some(v) => $conv(v)
+                        .and_then(|x| <$t>::try_from(x).ok())
+                        .ok_or_else(|| bad(stringify!($t)))?,
                 };
                 s.$method(v)
             }};
@@ -458,7 +567,9 @@ impl Serialize for EncodeElement<'_> {
                         _ => return Err(bad("a bool")),
                     },
                 }),
-                Primitive::Byte | Primitive::Char | Primitive::UInt8 => int!(u8, serialize_u8, as_u64),
+                Primitive::Byte | Primitive::Char | Primitive::UInt8 => {
+                    int!(u8, serialize_u8, as_u64)
+                }
                 Primitive::UInt16 => int!(u16, serialize_u16, as_u64),
                 Primitive::UInt32 => int!(u32, serialize_u32, as_u64),
                 Primitive::UInt64 => int!(u64, serialize_u64, as_u64),
@@ -484,7 +595,10 @@ impl Serialize for EncodeElement<'_> {
                 };
                 if let Some(bound) = bound {
                     if text.len() > *bound {
-                        return Err(ser::Error::custom(format!("string bounded to {bound} bytes given {}", text.len())));
+                        return Err(ser::Error::custom(format!(
+                            "string bounded to {bound} bytes given {}",
+                            text.len()
+                        )));
                     }
                 }
                 s.serialize_str(text)
@@ -495,8 +609,16 @@ impl Serialize for EncodeElement<'_> {
                     .registry
                     .get(name)
                     .filter(|_| self.depth < MAX_DEPTH)
-                    .ok_or_else(|| ser::Error::custom(format!("type {name} is not in the schema")))?;
-                EncodeMessage { registry: self.registry, spec, value: self.value, depth: self.depth + 1 }.serialize(s)
+                    .ok_or_else(|| {
+                        ser::Error::custom(format!("type {name} is not in the schema"))
+                    })?;
+                EncodeMessage {
+                    registry: self.registry,
+                    spec,
+                    value: self.value,
+                    depth: self.depth + 1,
+                }
+                .serialize(s)
             }
         }
     }
@@ -508,8 +630,16 @@ mod tests {
 
     fn registry() -> Registry {
         let mut r = Registry::new();
-        r.insert_text(&TypeName::msg("builtin_interfaces", "Time"), "int32 sec\nuint32 nanosec\n").unwrap();
-        r.insert_text(&TypeName::msg("std_msgs", "Header"), "builtin_interfaces/Time stamp\nstring frame_id\n").unwrap();
+        r.insert_text(
+            &TypeName::msg("builtin_interfaces", "Time"),
+            "int32 sec\nuint32 nanosec\n",
+        )
+        .unwrap();
+        r.insert_text(
+            &TypeName::msg("std_msgs", "Header"),
+            "builtin_interfaces/Time stamp\nstring frame_id\n",
+        )
+        .unwrap();
         r.insert_text(
             &TypeName::msg("p", "Mixed"),
             "std_msgs/Header header\nuint8 a\nfloat64 b\nbool[2] flags\nuint8[] data\nint16[<=3] small\nstring[] names\nuint8[4] quad\n",
@@ -536,7 +666,10 @@ mod tests {
         let decoded = decode(&r, &t, &bytes).unwrap();
         assert_eq!(decoded.consumed, decoded.body_len);
         assert_eq!(decoded.value.to_json(None), json);
-        assert_eq!(decoded.value.field("data"), Some(&Value::Bytes(vec![1, 2, 3])));
+        assert_eq!(
+            decoded.value.field("data"),
+            Some(&Value::Bytes(vec![1, 2, 3]))
+        );
     }
 
     #[test]
@@ -546,7 +679,10 @@ mod tests {
         let bytes = encode(&r, &t, &Value::Struct(vec![])).unwrap();
         assert_eq!(bytes, [0, 1, 0, 0, 0]);
         let value = decode(&r, &t, &bytes).unwrap().value;
-        assert_eq!(value, Value::Struct(vec![(EMPTY_PLACEHOLDER.into(), Value::UInt(0))]));
+        assert_eq!(
+            value,
+            Value::Struct(vec![(EMPTY_PLACEHOLDER.into(), Value::UInt(0))])
+        );
         assert_eq!(encode(&r, &t, &value).unwrap(), bytes);
     }
 
@@ -559,7 +695,12 @@ mod tests {
             let err = decode(&r, &t, &bytes[..cut]).unwrap_err().to_string();
             assert!(err.contains("field"), "cut at {cut}: {err}");
         }
-        let err = encode(&r, &t, &Value::from_json(&serde_json::json!({"small": [1, 2, 3, 4]}))).unwrap_err();
+        let err = encode(
+            &r,
+            &t,
+            &Value::from_json(&serde_json::json!({"small": [1, 2, 3, 4]})),
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("bounded to 3"), "{err}");
         let err = encode(&r, &t, &Value::from_json(&serde_json::json!({"a": 256}))).unwrap_err();
         assert!(err.to_string().contains("field a"), "{err}");

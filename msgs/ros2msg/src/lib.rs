@@ -13,7 +13,9 @@ mod parse;
 mod registry;
 mod value;
 
-pub use parse::{parse_action, parse_msg, ArrayKind, BaseType, Constant, Field, FieldType, MsgSpec, Primitive};
+pub use parse::{
+    parse_action, parse_msg, ArrayKind, BaseType, Constant, Field, FieldType, MsgSpec, Primitive,
+};
 pub use registry::{Registry, SchemaError};
 pub use value::Value;
 
@@ -31,19 +33,29 @@ pub struct TypeName {
 
 impl TypeName {
     pub fn msg(package: &str, name: &str) -> Self {
-        Self { package: package.into(), kind: "msg".into(), name: name.into() }
+        Self {
+            package: package.into(),
+            kind: "msg".into(),
+            name: name.into(),
+        }
     }
 
     /// Parses `pkg/msg/Type`, `pkg/action/Type` or the short `pkg/Type` (taken as `msg`).
     pub fn parse(text: &str) -> Result<Self, ParseError> {
         let parts: Vec<&str> = text.trim().split('/').collect();
-        let ok = |s: &&str| !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+        let ok =
+            |s: &&str| !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
         match parts.as_slice() {
             [p, n] if ok(p) && ok(n) => Ok(Self::msg(p, n)),
-            [p, k, n] if ok(p) && ok(n) && matches!(*k, "msg" | "action" | "srv") => {
-                Ok(Self { package: (*p).into(), kind: (*k).into(), name: (*n).into() })
-            }
-            _ => Err(ParseError::new(0, format!("'{text}' is not a type name like pkg/msg/Type"))),
+            [p, k, n] if ok(p) && ok(n) && matches!(*k, "msg" | "action" | "srv") => Ok(Self {
+                package: (*p).into(),
+                kind: (*k).into(),
+                name: (*n).into(),
+            }),
+            _ => Err(ParseError::new(
+                0,
+                format!("'{text}' is not a type name like pkg/msg/Type"),
+            )),
         }
     }
 
@@ -85,6 +97,9 @@ pub struct ParseError {
 
 impl ParseError {
     pub(crate) fn new(line: usize, message: impl Into<String>) -> Self {
-        Self { line, message: message.into() }
+        Self {
+            line,
+            message: message.into(),
+        }
     }
 }

@@ -77,9 +77,13 @@ impl Primitive {
 pub enum BaseType {
     Primitive(Primitive),
     /// `string` or `string<=N`.
-    String { bound: Option<usize> },
+    String {
+        bound: Option<usize>,
+    },
     /// `wstring` or `wstring<=N` (UTF-16 code units on the wire).
-    WString { bound: Option<usize> },
+    WString {
+        bound: Option<usize>,
+    },
     Message(TypeName),
 }
 
@@ -139,33 +143,55 @@ pub fn parse_msg(name: &TypeName, text: &str) -> Result<MsgSpec, ParseError> {
         let ty = parse_field_type(type_text, &name.package).map_err(err)?;
         let rest = rest.trim_start();
         // `NAME=value` (spaces around `=` allowed) is a constant; `name [default]` a field.
-        let ident_end = rest.find(|c: char| !(c.is_ascii_alphanumeric() || c == '_')).unwrap_or(rest.len());
+        let ident_end = rest
+            .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+            .unwrap_or(rest.len());
         let ident = &rest[..ident_end];
         if ident.is_empty() || !ident.starts_with(|c: char| c.is_ascii_alphabetic()) {
-            return Err(err(format!("expected a field name after '{type_text}', found '{rest}'")));
+            return Err(err(format!(
+                "expected a field name after '{type_text}', found '{rest}'"
+            )));
         }
         let after = rest[ident_end..].trim_start();
         let is_string = matches!(ty.base, BaseType::String { .. } | BaseType::WString { .. });
         if let Some(value) = after.strip_prefix('=') {
             if ty.array != ArrayKind::Scalar || matches!(ty.base, BaseType::Message(_)) {
-                return Err(err(format!("constant {ident} must be a primitive or string scalar")));
+                return Err(err(format!(
+                    "constant {ident} must be a primitive or string scalar"
+                )));
             }
             let value = literal(value, is_string);
-            constants.push(Constant { name: ident.to_string(), ty, value });
+            constants.push(Constant {
+                name: ident.to_string(),
+                ty,
+                value,
+            });
         } else {
             let default = literal(after, is_string);
             if !default.is_empty() && matches!(ty.base, BaseType::Message(_)) {
-                return Err(err(format!("field {ident} of message type cannot have a default")));
+                return Err(err(format!(
+                    "field {ident} of message type cannot have a default"
+                )));
             }
-            let default = (!default.is_empty() || after.starts_with(['"', '\''])).then_some(default);
-            fields.push(Field { name: ident.to_string(), ty, default });
+            let default =
+                (!default.is_empty() || after.starts_with(['"', '\''])).then_some(default);
+            fields.push(Field {
+                name: ident.to_string(),
+                ty,
+                default,
+            });
         }
     }
     let mut text = text.to_string();
     if !text.ends_with('\n') {
         text.push('\n');
     }
-    Ok(MsgSpec { name: name.clone(), fields, constants, text })
+    Ok(MsgSpec {
+        name: name.clone(),
+        fields,
+        constants,
+        text,
+    })
 }
 
 /// Parses an `.action` text into its Goal, Result and Feedback messages
@@ -181,14 +207,28 @@ pub fn parse_action(package: &str, name: &str, text: &str) -> Result<[MsgSpec; 3
             part.push('\n');
         }
     }
-    let [goal, result, feedback]: [String; 3] = parts
-        .try_into()
-        .map_err(|p: Vec<String>| ParseError::new(0, format!("an action has 3 parts separated by '---', found {}", p.len())))?;
+    let [goal, result, feedback]: [String; 3] = parts.try_into().map_err(|p: Vec<String>| {
+        ParseError::new(
+            0,
+            format!(
+                "an action has 3 parts separated by '---', found {}",
+                p.len()
+            ),
+        )
+    })?;
     let part = |suffix: &str, text: &str| {
-        let type_name = TypeName { package: package.into(), kind: "action".into(), name: format!("{name}_{suffix}") };
+        let type_name = TypeName {
+            package: package.into(),
+            kind: "action".into(),
+            name: format!("{name}_{suffix}"),
+        };
         parse_msg(&type_name, text)
     };
-    Ok([part("Goal", &goal)?, part("Result", &result)?, part("Feedback", &feedback)?])
+    Ok([
+        part("Goal", &goal)?,
+        part("Result", &result)?,
+        part("Feedback", &feedback)?,
+    ])
 }
 
 fn split_first_token(line: &str) -> (&str, &str) {
@@ -209,15 +249,26 @@ fn literal(text: &str, is_string: bool) -> String {
             }
         }
         if text.starts_with('[') {
-            return text.split('#').next().unwrap_or_default().trim().to_string();
+            return text
+                .split('#')
+                .next()
+                .unwrap_or_default()
+                .trim()
+                .to_string();
         }
         return text.to_string();
     }
-    text.split('#').next().unwrap_or_default().trim().to_string()
+    text.split('#')
+        .next()
+        .unwrap_or_default()
+        .trim()
+        .to_string()
 }
 
 fn parse_bound(text: &str) -> Result<usize, String> {
-    text.trim().parse::<usize>().map_err(|_| format!("'{text}' is not a valid size"))
+    text.trim()
+        .parse::<usize>()
+        .map_err(|_| format!("'{text}' is not a valid size"))
 }
 
 pub(crate) fn parse_field_type(text: &str, package: &str) -> Result<FieldType, String> {
@@ -242,9 +293,15 @@ pub(crate) fn parse_field_type(text: &str, package: &str) -> Result<FieldType, S
         None => (base_text, None),
     };
     let base = match base_name {
-        "string" => BaseType::String { bound: string_bound },
-        "wstring" => BaseType::WString { bound: string_bound },
-        _ if string_bound.is_some() => return Err(format!("'{text}': only strings take a '<=' bound")),
+        "string" => BaseType::String {
+            bound: string_bound,
+        },
+        "wstring" => BaseType::WString {
+            bound: string_bound,
+        },
+        _ if string_bound.is_some() => {
+            return Err(format!("'{text}': only strings take a '<=' bound"))
+        }
         // ROS 1 spellings that still show up in hand-written schemas.
         "time" => BaseType::Message(TypeName::msg("builtin_interfaces", "Time")),
         "duration" => BaseType::Message(TypeName::msg("builtin_interfaces", "Duration")),
@@ -256,9 +313,15 @@ pub(crate) fn parse_field_type(text: &str, package: &str) -> Result<FieldType, S
                     [t] => TypeName::msg(package, t),
                     [p, t] => TypeName::msg(p, t),
                     [p, "msg", t] => TypeName::msg(p, t),
-                    _ => return Err(format!("'{name}' is not a type (expected a primitive or pkg/Type)")),
+                    _ => {
+                        return Err(format!(
+                            "'{name}' is not a type (expected a primitive or pkg/Type)"
+                        ))
+                    }
                 };
-                let valid = |s: &str| !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+                let valid = |s: &str| {
+                    !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+                };
                 if !valid(&type_name.package) || !valid(&type_name.name) {
                     return Err(format!("'{name}' is not a valid type name"));
                 }
@@ -285,11 +348,23 @@ mod tests {
         );
         let names: Vec<_> = spec.fields.iter().map(|f| f.name.as_str()).collect();
         assert_eq!(names, ["header", "k", "names", "count", "p", "data"]);
-        assert_eq!(spec.fields[0].ty.base, BaseType::Message(TypeName::msg("std_msgs", "Header")));
+        assert_eq!(
+            spec.fields[0].ty.base,
+            BaseType::Message(TypeName::msg("std_msgs", "Header"))
+        );
         assert_eq!(spec.fields[1].ty.array, ArrayKind::Fixed(9));
-        assert_eq!(spec.fields[2].ty, FieldType { base: BaseType::String { bound: Some(8) }, array: ArrayKind::Bounded(3) });
+        assert_eq!(
+            spec.fields[2].ty,
+            FieldType {
+                base: BaseType::String { bound: Some(8) },
+                array: ArrayKind::Bounded(3)
+            }
+        );
         assert_eq!(spec.fields[3].default.as_deref(), Some("5"));
-        assert_eq!(spec.fields[4].ty.base, BaseType::Message(TypeName::msg("pkg", "Point")));
+        assert_eq!(
+            spec.fields[4].ty.base,
+            BaseType::Message(TypeName::msg("pkg", "Point"))
+        );
         assert_eq!(spec.constants.len(), 2);
         assert_eq!(spec.constants[0].value, "0");
         assert_eq!(spec.constants[1].value, "hi # there");
@@ -304,16 +379,34 @@ mod tests {
 
     #[test]
     fn rejects_what_ros_rejects() {
-        for bad in ["int32[3 x", "float64<=3 x", "a/b/c/d x", "int32", "int32 3x", "std_msgs/Header h 5"] {
-            assert!(parse_msg(&TypeName::msg("pkg", "T"), bad).is_err(), "{bad} should fail");
+        for bad in [
+            "int32[3 x",
+            "float64<=3 x",
+            "a/b/c/d x",
+            "int32",
+            "int32 3x",
+            "std_msgs/Header h 5",
+        ] {
+            assert!(
+                parse_msg(&TypeName::msg("pkg", "T"), bad).is_err(),
+                "{bad} should fail"
+            );
         }
     }
 
     #[test]
     fn actions_split_in_three() {
-        let [g, r, f] = parse_action("franka_msgs", "Grasp", "float64 width\nGraspEpsilon epsilon\n---\nbool success\n---\nfloat64 current_width\n").unwrap();
+        let [g, r, f] = parse_action(
+            "franka_msgs",
+            "Grasp",
+            "float64 width\nGraspEpsilon epsilon\n---\nbool success\n---\nfloat64 current_width\n",
+        )
+        .unwrap();
         assert_eq!(g.name.ros_name(), "franka_msgs/action/Grasp_Goal");
-        assert_eq!(g.fields[1].ty.base, BaseType::Message(TypeName::msg("franka_msgs", "GraspEpsilon")));
+        assert_eq!(
+            g.fields[1].ty.base,
+            BaseType::Message(TypeName::msg("franka_msgs", "GraspEpsilon"))
+        );
         assert_eq!(r.fields[0].name, "success");
         assert_eq!(f.name.name, "Grasp_Feedback");
         assert!(parse_action("p", "A", "int32 a\n---\nint32 b\n").is_err());

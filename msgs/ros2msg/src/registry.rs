@@ -5,7 +5,8 @@ use std::collections::{BTreeMap, BTreeSet};
 use crate::{parse_msg, BaseType, MsgSpec, ParseError, TypeName};
 
 /// The 80 `=` line that separates definitions in a composed schema.
-const SEPARATOR: &str = "================================================================================";
+const SEPARATOR: &str =
+    "================================================================================";
 
 /// Nesting deeper than this is a malformed (cyclic) schema, not a real message.
 const MAX_DEPTH: usize = 64;
@@ -13,7 +14,10 @@ const MAX_DEPTH: usize = 64;
 #[derive(Debug, thiserror::Error)]
 pub enum SchemaError {
     #[error("definition of {type_name}: {source}")]
-    Parse { type_name: String, source: ParseError },
+    Parse {
+        type_name: String,
+        source: ParseError,
+    },
     #[error("{type_name} uses {missing}, which the schema does not define")]
     MissingType { type_name: String, missing: String },
     #[error("schema section {index} does not start with 'MSG: pkg/Type'")]
@@ -51,7 +55,10 @@ impl Registry {
 
     /// Parses and adds the `.msg` text of `name`.
     pub fn insert_text(&mut self, name: &TypeName, text: &str) -> Result<(), SchemaError> {
-        let spec = parse_msg(name, text).map_err(|source| SchemaError::Parse { type_name: name.ros_name(), source })?;
+        let spec = parse_msg(name, text).map_err(|source| SchemaError::Parse {
+            type_name: name.ros_name(),
+            source,
+        })?;
         self.insert(spec);
         Ok(())
     }
@@ -59,7 +66,9 @@ impl Registry {
     /// Adds everything another registry knows that this one does not.
     pub fn extend(&mut self, other: &Registry) {
         for (name, spec) in &other.specs {
-            self.specs.entry(name.clone()).or_insert_with(|| spec.clone());
+            self.specs
+                .entry(name.clone())
+                .or_insert_with(|| spec.clone());
         }
     }
 
@@ -103,12 +112,17 @@ impl Registry {
         out: &mut Vec<&'a MsgSpec>,
     ) -> Result<(), SchemaError> {
         if depth > MAX_DEPTH {
-            return Err(SchemaError::TooDeep { type_name: root.ros_name() });
+            return Err(SchemaError::TooDeep {
+                type_name: root.ros_name(),
+            });
         }
-        let spec = self.specs.get(name).ok_or_else(|| SchemaError::MissingType {
-            type_name: root.ros_name(),
-            missing: name.ros_name(),
-        })?;
+        let spec = self
+            .specs
+            .get(name)
+            .ok_or_else(|| SchemaError::MissingType {
+                type_name: root.ros_name(),
+                missing: name.ros_name(),
+            })?;
         seen.insert(name.clone());
         out.push(spec);
         let children: BTreeSet<&TypeName> = spec
@@ -176,11 +190,31 @@ mod tests {
 
     fn registry() -> Registry {
         let mut r = Registry::new();
-        r.insert_text(&TypeName::msg("builtin_interfaces", "Time"), "int32 sec\nuint32 nanosec\n").unwrap();
-        r.insert_text(&TypeName::msg("std_msgs", "Header"), "builtin_interfaces/Time stamp\nstring frame_id\n").unwrap();
-        r.insert_text(&TypeName::msg("geometry_msgs", "Vector3"), "float64 x\nfloat64 y\nfloat64 z\n").unwrap();
-        r.insert_text(&TypeName::msg("geometry_msgs", "Quaternion"), "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n").unwrap();
-        r.insert_text(&TypeName::msg("geometry_msgs", "Transform"), "Vector3 translation\nQuaternion rotation\n").unwrap();
+        r.insert_text(
+            &TypeName::msg("builtin_interfaces", "Time"),
+            "int32 sec\nuint32 nanosec\n",
+        )
+        .unwrap();
+        r.insert_text(
+            &TypeName::msg("std_msgs", "Header"),
+            "builtin_interfaces/Time stamp\nstring frame_id\n",
+        )
+        .unwrap();
+        r.insert_text(
+            &TypeName::msg("geometry_msgs", "Vector3"),
+            "float64 x\nfloat64 y\nfloat64 z\n",
+        )
+        .unwrap();
+        r.insert_text(
+            &TypeName::msg("geometry_msgs", "Quaternion"),
+            "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
+        )
+        .unwrap();
+        r.insert_text(
+            &TypeName::msg("geometry_msgs", "Transform"),
+            "Vector3 translation\nQuaternion rotation\n",
+        )
+        .unwrap();
         r.insert_text(
             &TypeName::msg("sensor_msgs", "Odd"),
             "std_msgs/Header header\ngeometry_msgs/Transform[] t\nbuiltin_interfaces/Time t2\n",
@@ -200,7 +234,14 @@ mod tests {
             .collect();
         assert_eq!(
             order,
-            ["sensor_msgs/Odd", "builtin_interfaces/Time", "geometry_msgs/Transform", "geometry_msgs/Quaternion", "geometry_msgs/Vector3", "std_msgs/Header"]
+            [
+                "sensor_msgs/Odd",
+                "builtin_interfaces/Time",
+                "geometry_msgs/Transform",
+                "geometry_msgs/Quaternion",
+                "geometry_msgs/Vector3",
+                "std_msgs/Header"
+            ]
         );
     }
 
@@ -220,6 +261,9 @@ mod tests {
         let err = Registry::from_schema(&root, "p/B b\n").unwrap_err();
         assert!(err.to_string().contains("p/msg/B"), "{err}");
         let text = format!("int32 a\n{SEPARATOR}\nint32 b\n");
-        assert!(matches!(Registry::from_schema(&root, &text), Err(SchemaError::BadSection { index: 1 })));
+        assert!(matches!(
+            Registry::from_schema(&root, &text),
+            Err(SchemaError::BadSection { index: 1 })
+        ));
     }
 }

@@ -12,9 +12,15 @@ use serde_json::Value;
 /// (topic → [(log_time, value)]) from a reference reader, sorted by time within a topic.
 fn reference(reader: &str, bag: &Path) -> BTreeMap<String, Vec<(u64, Value)>> {
     let mut by_topic: BTreeMap<String, Vec<(u64, Value)>> = BTreeMap::new();
-    for line in json_lines(&peer("bag_dump.py", &["--reader", reader, bag.to_str().unwrap()])) {
+    for line in json_lines(&peer(
+        "bag_dump.py",
+        &["--reader", reader, bag.to_str().unwrap()],
+    )) {
         let topic = line["topic"].as_str().unwrap().to_string();
-        by_topic.entry(topic).or_default().push((line["log_time_ns"].as_u64().unwrap(), line["value"].clone()));
+        by_topic
+            .entry(topic)
+            .or_default()
+            .push((line["log_time_ns"].as_u64().unwrap(), line["value"].clone()));
     }
     for v in by_topic.values_mut() {
         v.sort_by_key(|(t, _)| *t);
@@ -26,7 +32,15 @@ fn reference(reader: &str, bag: &Path) -> BTreeMap<String, Vec<(u64, Value)>> {
 fn ours(bag: &Path, topics: &[String]) -> BTreeMap<String, Vec<(u64, Value)>> {
     let mut by_topic = BTreeMap::new();
     for topic in topics {
-        let out = tdp_ok(&["bag", "echo", bag.to_str().unwrap(), "--topic", topic, "--json", "--full"]);
+        let out = tdp_ok(&[
+            "bag",
+            "echo",
+            bag.to_str().unwrap(),
+            "--topic",
+            topic,
+            "--json",
+            "--full",
+        ]);
         let mut messages: Vec<(u64, Value)> = json_lines(&out)
             .into_iter()
             .map(|mut v| {
@@ -55,15 +69,38 @@ fn topics_with_messages(info: &Value) -> Vec<String> {
         .collect()
 }
 
-fn assert_same(bag: &Path, reader: &str, ours: &BTreeMap<String, Vec<(u64, Value)>>, theirs: &BTreeMap<String, Vec<(u64, Value)>>) {
-    assert_eq!(ours.keys().collect::<Vec<_>>(), theirs.keys().collect::<Vec<_>>(), "{}: topics vs {reader}", bag.display());
+fn assert_same(
+    bag: &Path,
+    reader: &str,
+    ours: &BTreeMap<String, Vec<(u64, Value)>>,
+    theirs: &BTreeMap<String, Vec<(u64, Value)>>,
+) {
+    assert_eq!(
+        ours.keys().collect::<Vec<_>>(),
+        theirs.keys().collect::<Vec<_>>(),
+        "{}: topics vs {reader}",
+        bag.display()
+    );
     for (topic, mine) in ours {
         let other = &theirs[topic];
-        assert_eq!(mine.len(), other.len(), "{} {topic}: count vs {reader}", bag.display());
+        assert_eq!(
+            mine.len(),
+            other.len(),
+            "{} {topic}: count vs {reader}",
+            bag.display()
+        );
         for (i, (a, b)) in mine.iter().zip(other).enumerate() {
-            assert_eq!(a.0, b.0, "{} {topic} #{i}: log time vs {reader}", bag.display());
+            assert_eq!(
+                a.0,
+                b.0,
+                "{} {topic} #{i}: log time vs {reader}",
+                bag.display()
+            );
             if let Some(d) = first_difference(&a.1, &b.1, "") {
-                panic!("{} {topic} #{i}: values differ from {reader} at {d}", bag.display());
+                panic!(
+                    "{} {topic} #{i}: values differ from {reader} at {d}",
+                    bag.display()
+                );
             }
         }
     }
@@ -79,9 +116,11 @@ fn first_difference(a: &Value, b: &Value, path: &str) -> Option<String> {
                 (p, q) => Some(format!("{path}.{k}: {p:?} vs {q:?}")),
             })
         }
-        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
-            x.iter().zip(y).enumerate().find_map(|(i, (p, q))| first_difference(p, q, &format!("{path}[{i}]")))
-        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
+            .iter()
+            .zip(y)
+            .enumerate()
+            .find_map(|(i, (p, q))| first_difference(p, q, &format!("{path}[{i}]"))),
         _ if a == b => None,
         _ => Some(format!("{path}: {a} vs {b}")),
     }
@@ -94,14 +133,28 @@ fn external_bags_read_like_rosbags_and_mcap_ros2() {
         let topics = topics_with_messages(&info);
         let mine = ours(&bag, &topics);
         for reader in ["rosbags", "mcap"] {
-            let summary: Value = serde_json::from_str(&peer("bag_dump.py", &["--reader", reader, "--info", bag.to_str().unwrap()])).unwrap();
+            let summary: Value = serde_json::from_str(&peer(
+                "bag_dump.py",
+                &["--reader", reader, "--info", bag.to_str().unwrap()],
+            ))
+            .unwrap();
             for t in info["topics"].as_array().unwrap() {
                 let name = t["name"].as_str().unwrap();
                 let count = t["count"].as_u64().unwrap();
                 let theirs = summary["topics"].get(name);
-                assert_eq!(theirs.map_or(0, |x| x["count"].as_u64().unwrap()), count, "{} {name}: count vs {reader}", bag.display());
+                assert_eq!(
+                    theirs.map_or(0, |x| x["count"].as_u64().unwrap()),
+                    count,
+                    "{} {name}: count vs {reader}",
+                    bag.display()
+                );
                 if let Some(x) = theirs {
-                    assert_eq!(x["type"], t["type"], "{} {name}: type vs {reader}", bag.display());
+                    assert_eq!(
+                        x["type"],
+                        t["type"],
+                        "{} {name}: type vs {reader}",
+                        bag.display()
+                    );
                 }
             }
             assert_same(&bag, reader, &mine, &reference(reader, &bag));
@@ -121,16 +174,37 @@ fn filtered_bags_open_in_rosbags_and_mcap_ros2_with_identical_values() {
     let (lo, hi) = (t0 + 1_000_000_000, t0 + 4_000_000_000);
     for out_name in ["cut.mcap", "cut_bag"] {
         let out = dir.path().join(out_name);
-        let mut args = vec!["bag", "filter", src, out.to_str().unwrap(), "--start", "1", "--end", "4", "--topics"];
+        let mut args = vec![
+            "bag",
+            "filter",
+            src,
+            out.to_str().unwrap(),
+            "--start",
+            "1",
+            "--end",
+            "4",
+            "--topics",
+        ];
         args.extend(keep);
         tdp_ok(&args);
         let expected: BTreeMap<String, Vec<(u64, Value)>> = all
             .iter()
             .filter(|(t, _)| keep.contains(&t.as_str()))
-            .map(|(t, msgs)| (t.clone(), msgs.iter().filter(|(time, _)| (lo..=hi).contains(time)).cloned().collect::<Vec<_>>()))
+            .map(|(t, msgs)| {
+                (
+                    t.clone(),
+                    msgs.iter()
+                        .filter(|(time, _)| (lo..=hi).contains(time))
+                        .cloned()
+                        .collect::<Vec<_>>(),
+                )
+            })
             .filter(|(_, msgs)| !msgs.is_empty())
             .collect();
-        assert!(expected["/joint_state"].len() < all["/joint_state"].len(), "the window must cut something");
+        assert!(
+            expected["/joint_state"].len() < all["/joint_state"].len(),
+            "the window must cut something"
+        );
         let out_info = info(&out);
         let mine = ours(&out, &topics_with_messages(&out_info));
         assert_same(&out, "the source bag", &mine, &expected);

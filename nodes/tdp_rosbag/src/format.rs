@@ -24,7 +24,9 @@ fn yaml_value(value: &Value, bytes_limit: Option<usize>) -> serde_yaml::Value {
             Some(limit) if b.len() > limit => Y::String(format!("<{} bytes>", b.len())),
             _ => Y::Sequence(b.iter().map(|x| Y::Number(u64::from(*x).into())).collect()),
         },
-        Value::Array(items) => Y::Sequence(items.iter().map(|v| yaml_value(v, bytes_limit)).collect()),
+        Value::Array(items) => {
+            Y::Sequence(items.iter().map(|v| yaml_value(v, bytes_limit)).collect())
+        }
         Value::Struct(fields) => {
             let mut map = serde_yaml::Mapping::new();
             for (name, v) in fields {
@@ -61,9 +63,15 @@ mod tests {
             ("n".into(), Value::Float64(f64::NAN)),
         ]);
         let yaml = to_yaml(&v, Some(BYTES_SUMMARY_LIMIT));
-        assert!(yaml.starts_with("z: 'a: b'\na: 0.10000000149011612\ndata: <100 bytes>\nn: .nan\n"), "{yaml}");
+        assert!(
+            yaml.starts_with("z: 'a: b'\na: 0.10000000149011612\ndata: <100 bytes>\nn: .nan\n"),
+            "{yaml}"
+        );
         let json = to_json_line(&v, 42, Some(BYTES_SUMMARY_LIMIT));
-        assert_eq!(json, r#"{"_log_time_ns":42,"z":"a: b","a":0.10000000149011612,"data":"<100 bytes>","n":"nan"}"#);
+        assert_eq!(
+            json,
+            r#"{"_log_time_ns":42,"z":"a: b","a":0.10000000149011612,"data":"<100 bytes>","n":"nan"}"#
+        );
         assert!(to_json_line(&v, 0, None).contains("[7,7,"));
     }
 }

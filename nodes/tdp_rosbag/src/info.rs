@@ -42,7 +42,12 @@ pub struct BagInfo {
 impl BagInfo {
     /// Reads the summary of every file; falls back to a scan when one is missing.
     pub fn read(bag: &BagReader) -> Result<Self, BagError> {
-        let size_bytes = bag.files.iter().filter_map(|f| std::fs::metadata(f).ok()).map(|m| m.len()).sum();
+        let size_bytes = bag
+            .files
+            .iter()
+            .filter_map(|f| std::fs::metadata(f).ok())
+            .map(|m| m.len())
+            .sum();
         let summary = Self::from_summaries(bag)?;
         let mut info = match summary {
             Some(info) => info,
@@ -73,26 +78,51 @@ impl BagInfo {
         info.from_summary = true;
         let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
         for file in &bag.files {
-            let handle = std::fs::File::open(file).map_err(|source| BagError::Io { path: file.clone(), source })?;
+            let handle = std::fs::File::open(file).map_err(|source| BagError::Io {
+                path: file.clone(),
+                source,
+            })?;
             // SAFETY: read-only mapping of a file we don't modify; only the summary pages
             // at its end are touched.
-            let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|source| BagError::Io { path: file.clone(), source })?;
-            let Ok(Some(summary)) = mcap::Summary::read(&map) else { return Ok(None) };
-            let Some(stats) = summary.stats else { return Ok(None) };
+            let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|source| BagError::Io {
+                path: file.clone(),
+                source,
+            })?;
+            let Ok(Some(summary)) = mcap::Summary::read(&map) else {
+                return Ok(None);
+            };
+            let Some(stats) = summary.stats else {
+                return Ok(None);
+            };
             info.message_count += stats.message_count;
             if stats.message_count > 0 {
-                info.start_ns = Some(info.start_ns.map_or(stats.message_start_time, |s| s.min(stats.message_start_time)));
-                info.end_ns = Some(info.end_ns.map_or(stats.message_end_time, |e| e.max(stats.message_end_time)));
+                info.start_ns = Some(info.start_ns.map_or(stats.message_start_time, |s| {
+                    s.min(stats.message_start_time)
+                }));
+                info.end_ns = Some(
+                    info.end_ns
+                        .map_or(stats.message_end_time, |e| e.max(stats.message_end_time)),
+                );
             }
             for channel in summary.channels.values() {
-                let count = stats.channel_message_counts.get(&channel.id).copied().unwrap_or(0);
-                let entry = topics.entry(channel.topic.clone()).or_insert_with(|| TopicInfo {
-                    name: channel.topic.clone(),
-                    type_name: channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
-                    count: 0,
-                    serialization_format: channel.message_encoding.clone(),
-                    qos: qos_strings(channel.metadata.get("offered_qos_profiles")),
-                });
+                let count = stats
+                    .channel_message_counts
+                    .get(&channel.id)
+                    .copied()
+                    .unwrap_or(0);
+                let entry = topics
+                    .entry(channel.topic.clone())
+                    .or_insert_with(|| TopicInfo {
+                        name: channel.topic.clone(),
+                        type_name: channel
+                            .schema
+                            .as_ref()
+                            .map(|s| s.name.clone())
+                            .unwrap_or_default(),
+                        count: 0,
+                        serialization_format: channel.message_encoding.clone(),
+                        qos: qos_strings(channel.metadata.get("offered_qos_profiles")),
+                    });
                 entry.count += count;
             }
         }

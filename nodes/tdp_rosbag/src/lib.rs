@@ -28,15 +28,35 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum BagError {
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: not a readable MCAP file: {source}")]
-    Mcap { path: PathBuf, source: mcap::McapError },
+    Mcap {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
     #[error("{path}: stopped after {messages_read} messages: {source}")]
-    Stream { path: PathBuf, messages_read: u64, source: mcap::McapError },
+    Stream {
+        path: PathBuf,
+        messages_read: u64,
+        source: mcap::McapError,
+    },
     #[error("{path}: message {index} on {topic} refers to unknown channel {channel}")]
-    UnknownChannel { path: PathBuf, topic: String, index: u64, channel: u16 },
+    UnknownChannel {
+        path: PathBuf,
+        topic: String,
+        index: u64,
+        channel: u16,
+    },
     #[error("{path}: {topic} (message {index}): {message}")]
-    Decode { path: PathBuf, topic: String, index: u64, message: String },
+    Decode {
+        path: PathBuf,
+        topic: String,
+        index: u64,
+        message: String,
+    },
     #[error("{path}: {message}")]
     Invalid { path: PathBuf, message: String },
 }

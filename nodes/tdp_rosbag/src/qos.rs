@@ -50,11 +50,16 @@ pub struct QosDuration {
 }
 
 impl QosDuration {
-    pub const INFINITE: Self = Self { sec: 9_223_372_036, nsec: 854_775_807 };
+    pub const INFINITE: Self = Self {
+        sec: 9_223_372_036,
+        nsec: 854_775_807,
+    };
 
     pub fn is_infinite(&self) -> bool {
         // Old rosbag2 wrote 2147483647 / 4294967295 for "infinite".
-        *self == Self::INFINITE || (self.sec == 2_147_483_647 && self.nsec == 4_294_967_295) || (self.sec == 0 && self.nsec == 0)
+        *self == Self::INFINITE
+            || (self.sec == 2_147_483_647 && self.nsec == 4_294_967_295)
+            || (self.sec == 0 && self.nsec == 0)
     }
 }
 
@@ -90,7 +95,11 @@ impl QosProfile {
 
     /// `sensor_data`: best effort, volatile, keep last 5.
     pub fn sensor_data() -> Self {
-        Self { reliability: Reliability::BestEffort, depth: 5, ..Self::ros_default() }
+        Self {
+            reliability: Reliability::BestEffort,
+            depth: 5,
+            ..Self::ros_default()
+        }
     }
 
     /// Parses an `offered_qos_profiles` value (Humble integers or Jazzy names).
@@ -98,7 +107,8 @@ impl QosProfile {
         if yaml.trim().is_empty() {
             return Ok(Vec::new());
         }
-        let raw: Vec<RawProfile> = serde_yaml::from_str(yaml).map_err(|e| format!("offered_qos_profiles: {e}"))?;
+        let raw: Vec<RawProfile> =
+            serde_yaml::from_str(yaml).map_err(|e| format!("offered_qos_profiles: {e}"))?;
         raw.into_iter().map(RawProfile::validate).collect()
     }
 
@@ -126,8 +136,16 @@ impl QosProfile {
             duration(&mut out, "deadline", p.deadline);
             duration(&mut out, "lifespan", p.lifespan);
             let _ = write!(out, "\n  liveliness: {}", p.liveliness.code());
-            duration(&mut out, "liveliness_lease_duration", p.liveliness_lease_duration);
-            let _ = write!(out, "\n  avoid_ros_namespace_conventions: {}", p.avoid_ros_namespace_conventions);
+            duration(
+                &mut out,
+                "liveliness_lease_duration",
+                p.liveliness_lease_duration,
+            );
+            let _ = write!(
+                out,
+                "\n  avoid_ros_namespace_conventions: {}",
+                p.avoid_ros_namespace_conventions
+            );
         }
         out
     }
@@ -136,7 +154,12 @@ impl QosProfile {
 impl fmt::Display for QosProfile {
     /// `reliable, volatile, keep_last(10)` — the part people check when topics don't match.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}, {}, ", self.reliability.name(), self.durability.name())?;
+        write!(
+            f,
+            "{}, {}, ",
+            self.reliability.name(),
+            self.durability.name()
+        )?;
         match self.history {
             History::KeepLast => write!(f, "keep_last({})", self.depth),
             other => write!(f, "{}", other.name()),
@@ -206,7 +229,9 @@ impl RawProfile {
                 Some(l) => Liveliness::parse(l)?,
                 None => Liveliness::Automatic,
             },
-            liveliness_lease_duration: self.liveliness_lease_duration.unwrap_or(QosDuration::INFINITE),
+            liveliness_lease_duration: self
+                .liveliness_lease_duration
+                .unwrap_or(QosDuration::INFINITE),
             avoid_ros_namespace_conventions: self.avoid_ros_namespace_conventions,
         })
     }
@@ -222,12 +247,23 @@ mod tests {
         let humble = "- history: 1\n  depth: 1000\n  reliability: 1\n  durability: 1\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 10\n    nsec: 0\n  liveliness: 1\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false";
         let p = QosProfile::parse_list(humble).unwrap();
         assert_eq!(p.len(), 1);
-        assert_eq!((p[0].reliability, p[0].durability, p[0].depth), (Reliability::Reliable, Durability::TransientLocal, 1000));
+        assert_eq!(
+            (p[0].reliability, p[0].durability, p[0].depth),
+            (Reliability::Reliable, Durability::TransientLocal, 1000)
+        );
         assert_eq!(p[0].lifespan, QosDuration { sec: 10, nsec: 0 });
-        assert_eq!(QosProfile::to_list_yaml(&p), humble, "we write what Humble writes");
+        assert_eq!(
+            QosProfile::to_list_yaml(&p),
+            humble,
+            "we write what Humble writes"
+        );
         let jazzy = "- history: keep_last\n  depth: 5\n  reliability: best_effort\n  durability: volatile\n  liveliness: automatic";
         let p = QosProfile::parse_list(jazzy).unwrap();
         assert_eq!(p[0].to_string(), "best_effort, volatile, keep_last(5)");
-        assert!(QosProfile::parse_list("- history: 9\n  reliability: 1\n  durability: 1").unwrap_err().contains("history"));
+        assert!(
+            QosProfile::parse_list("- history: 9\n  reliability: 1\n  durability: 1")
+                .unwrap_err()
+                .contains("history")
+        );
     }
 }

@@ -38,7 +38,11 @@ pub struct Topic {
 
 impl Topic {
     fn new(file: &Path, channel: &mcap::records::Channel, schema: Option<&SchemaRecord>) -> Self {
-        let (qos, qos_error) = match channel.metadata.get("offered_qos_profiles").map(|y| QosProfile::parse_list(y)) {
+        let (qos, qos_error) = match channel
+            .metadata
+            .get("offered_qos_profiles")
+            .map(|y| QosProfile::parse_list(y))
+        {
             Some(Ok(q)) => (q, None),
             Some(Err(e)) => (Vec::new(), Some(e)),
             None => (Vec::new(), None),
@@ -47,11 +51,17 @@ impl Topic {
             name: channel.topic.clone(),
             type_name: schema.map(|s| s.name.clone()).unwrap_or_default(),
             schema_encoding: schema.map(|s| s.encoding.clone()).unwrap_or_default(),
-            schema: schema.map(|s| String::from_utf8_lossy(&s.data).into_owned()).unwrap_or_default(),
+            schema: schema
+                .map(|s| String::from_utf8_lossy(&s.data).into_owned())
+                .unwrap_or_default(),
             message_encoding: channel.message_encoding.clone(),
             qos,
             qos_error,
-            type_hash: channel.metadata.get("topic_type_hash").filter(|h| !h.is_empty()).cloned(),
+            type_hash: channel
+                .metadata
+                .get("topic_type_hash")
+                .filter(|h| !h.is_empty())
+                .cloned(),
             channel_id: channel.id,
             file: file.to_path_buf(),
             registry: OnceLock::new(),
@@ -63,15 +73,22 @@ impl Topic {
     pub fn registry(&self) -> Result<&Registry, String> {
         self.registry
             .get_or_init(|| {
-                let type_name = TypeName::parse(&self.type_name).map_err(|e| format!("type name: {e}"))?;
+                let type_name =
+                    TypeName::parse(&self.type_name).map_err(|e| format!("type name: {e}"))?;
                 let builtin = tdp_msgs::registry();
                 match self.schema_encoding.as_str() {
                     "ros2msg" if !self.schema.trim().is_empty() => {
-                        Registry::from_schema(&type_name, &self.schema).map_err(|e| format!("schema: {e}"))
+                        Registry::from_schema(&type_name, &self.schema)
+                            .map_err(|e| format!("schema: {e}"))
                     }
                     "" | "ros2msg" if builtin.get(&type_name).is_some() => Ok(builtin.clone()),
-                    "" | "ros2msg" => Err(format!("no schema in the bag and {} is not a type tdp knows", self.type_name)),
-                    other => Err(format!("unsupported schema encoding '{other}' (only ros2msg is understood)")),
+                    "" | "ros2msg" => Err(format!(
+                        "no schema in the bag and {} is not a type tdp knows",
+                        self.type_name
+                    )),
+                    other => Err(format!(
+                        "unsupported schema encoding '{other}' (only ros2msg is understood)"
+                    )),
                 }
             })
             .as_ref()
@@ -81,7 +98,10 @@ impl Topic {
     /// Decodes one payload of this topic.
     pub fn decode(&self, payload: &[u8]) -> Result<Decoded, String> {
         if self.message_encoding != "cdr" {
-            return Err(format!("unsupported message encoding '{}' (only cdr)", self.message_encoding));
+            return Err(format!(
+                "unsupported message encoding '{}' (only cdr)",
+                self.message_encoding
+            ));
         }
         let registry = self.registry()?;
         let type_name = TypeName::parse(&self.type_name).map_err(|e| e.to_string())?;
@@ -103,12 +123,14 @@ pub struct BagMessage {
 
 impl BagMessage {
     pub fn decode(&self) -> Result<Decoded, BagError> {
-        self.topic.decode(&self.data).map_err(|message| BagError::Decode {
-            path: self.topic.file.clone(),
-            topic: self.topic.name.clone(),
-            index: self.index,
-            message,
-        })
+        self.topic
+            .decode(&self.data)
+            .map_err(|message| BagError::Decode {
+                path: self.topic.file.clone(),
+                topic: self.topic.name.clone(),
+                index: self.index,
+                message,
+            })
     }
 }
 
@@ -129,17 +151,34 @@ pub struct BagReader {
 impl BagReader {
     pub fn open(path: impl AsRef<Path>) -> Result<Self, BagError> {
         let path = path.as_ref().to_path_buf();
-        let meta = std::fs::metadata(&path).map_err(|source| BagError::Io { path: path.clone(), source })?;
+        let meta = std::fs::metadata(&path).map_err(|source| BagError::Io {
+            path: path.clone(),
+            source,
+        })?;
         if meta.is_file() {
-            return Ok(Self { files: vec![path.clone()], path, metadata: None });
+            return Ok(Self {
+                files: vec![path.clone()],
+                path,
+                metadata: None,
+            });
         }
-        let metadata = if path.join("metadata.yaml").exists() { Some(BagMetadata::read(&path)?) } else { None };
+        let metadata = if path.join("metadata.yaml").exists() {
+            Some(BagMetadata::read(&path)?)
+        } else {
+            None
+        };
         let mut files: Vec<PathBuf> = match &metadata {
-            Some(m) if !m.rosbag2_bagfile_information.relative_file_paths.is_empty() => {
-                m.rosbag2_bagfile_information.relative_file_paths.iter().map(|f| path.join(f)).collect()
-            }
+            Some(m) if !m.rosbag2_bagfile_information.relative_file_paths.is_empty() => m
+                .rosbag2_bagfile_information
+                .relative_file_paths
+                .iter()
+                .map(|f| path.join(f))
+                .collect(),
             _ => {
-                let entries = std::fs::read_dir(&path).map_err(|source| BagError::Io { path: path.clone(), source })?;
+                let entries = std::fs::read_dir(&path).map_err(|source| BagError::Io {
+                    path: path.clone(),
+                    source,
+                })?;
                 let mut found: Vec<PathBuf> = entries
                     .filter_map(|e| e.ok().map(|e| e.path()))
                     .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
@@ -151,20 +190,35 @@ impl BagReader {
         if let Some(m) = &metadata {
             let storage = &m.rosbag2_bagfile_information.storage_identifier;
             if storage != "mcap" {
-                return Err(BagError::Invalid { path, message: format!("storage '{storage}' is not supported (only mcap)") });
+                return Err(BagError::Invalid {
+                    path,
+                    message: format!("storage '{storage}' is not supported (only mcap)"),
+                });
             }
         }
         files.retain(|f| f.extension().is_some_and(|e| e == "mcap") || f.exists());
         if files.is_empty() {
-            return Err(BagError::Invalid { path, message: "directory holds no .mcap file".into() });
+            return Err(BagError::Invalid {
+                path,
+                message: "directory holds no .mcap file".into(),
+            });
         }
-        Ok(Self { path, files, metadata })
+        Ok(Self {
+            path,
+            files,
+            metadata,
+        })
     }
 
     /// Streams every message of every file in file order, one chunk in memory at a time.
     /// After an error (truncation, bad CRC, ...) the stream ends.
     pub fn messages(&self) -> MessageStream {
-        MessageStream { files: self.files.clone().into(), current: None, topic_counts: HashMap::new(), failed: false }
+        MessageStream {
+            files: self.files.clone().into(),
+            current: None,
+            topic_counts: HashMap::new(),
+            failed: false,
+        }
     }
 }
 
@@ -222,10 +276,15 @@ struct FileStream {
 
 impl FileStream {
     fn open(path: &Path) -> Result<Self, BagError> {
-        let file = File::open(path).map_err(|source| BagError::Io { path: path.to_path_buf(), source })?;
+        let file = File::open(path).map_err(|source| BagError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         // Stream chunk contents as they decompress and check each chunk's CRC when it ends,
         // so a truncated final chunk still yields its complete messages.
-        let options = LinearReaderOptions::default().with_validate_chunk_crcs(true).with_skip_end_magic(false);
+        let options = LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_skip_end_magic(false);
         Ok(Self {
             path: path.to_path_buf(),
             file,
@@ -237,10 +296,17 @@ impl FileStream {
     }
 
     fn stream_error(&self, source: mcap::McapError) -> BagError {
-        BagError::Stream { path: self.path.clone(), messages_read: self.messages_read, source }
+        BagError::Stream {
+            path: self.path.clone(),
+            messages_read: self.messages_read,
+            source,
+        }
     }
 
-    fn next_message(&mut self, topic_counts: &mut HashMap<String, u64>) -> Option<Result<BagMessage, BagError>> {
+    fn next_message(
+        &mut self,
+        topic_counts: &mut HashMap<String, u64>,
+    ) -> Option<Result<BagMessage, BagError>> {
         loop {
             let event = match self.reader.next_event()? {
                 Ok(event) => event,
@@ -251,19 +317,34 @@ impl FileStream {
                     let buf = self.reader.insert(need.max(READ_SIZE));
                     match read_some(&mut self.file, buf) {
                         Ok(n) => self.reader.notify_read(n),
-                        Err(source) => return Some(Err(BagError::Io { path: self.path.clone(), source })),
+                        Err(source) => {
+                            return Some(Err(BagError::Io {
+                                path: self.path.clone(),
+                                source,
+                            }))
+                        }
                     }
                     continue;
                 }
-                LinearReadEvent::Record { opcode, data } => mcap::parse_record(opcode, data).map(Record::into_owned),
+                LinearReadEvent::Record { opcode, data } => {
+                    mcap::parse_record(opcode, data).map(Record::into_owned)
+                }
             };
             match record {
                 Err(e) => return Some(Err(self.stream_error(e))),
                 Ok(Record::Schema { header, data }) => {
-                    self.schemas.insert(header.id, SchemaRecord { name: header.name, encoding: header.encoding, data: data.into_owned() });
+                    self.schemas.insert(
+                        header.id,
+                        SchemaRecord {
+                            name: header.name,
+                            encoding: header.encoding,
+                            data: data.into_owned(),
+                        },
+                    );
                 }
                 Ok(Record::Channel(channel)) => {
-                    let topic = Topic::new(&self.path, &channel, self.schemas.get(&channel.schema_id));
+                    let topic =
+                        Topic::new(&self.path, &channel, self.schemas.get(&channel.schema_id));
                     self.channels.insert(channel.id, Arc::new(topic));
                 }
                 Ok(Record::Message { header, data }) => {

@@ -9,7 +9,10 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions};
 use tdp_msgs::RosMessage;
 
-use crate::metadata::{BagFileInformation, BagMetadata, FileInformation, Nanoseconds, SinceEpoch, TopicMetadata, TopicWithCount};
+use crate::metadata::{
+    BagFileInformation, BagMetadata, FileInformation, Nanoseconds, SinceEpoch, TopicMetadata,
+    TopicWithCount,
+};
 use crate::qos::QosProfile;
 use crate::BagError;
 
@@ -25,7 +28,10 @@ pub struct WriterOptions {
 
 impl Default for WriterOptions {
     fn default() -> Self {
-        Self { compress: true, chunk_size: 768 * 1024 }
+        Self {
+            compress: true,
+            chunk_size: 768 * 1024,
+        }
     }
 }
 
@@ -53,14 +59,29 @@ impl BagWriter {
             (path.to_path_buf(), None)
         } else {
             if path.exists() {
-                return Err(BagError::Invalid { path: path.into(), message: "already exists; choose a new bag directory".into() });
+                return Err(BagError::Invalid {
+                    path: path.into(),
+                    message: "already exists; choose a new bag directory".into(),
+                });
             }
-            std::fs::create_dir_all(path).map_err(|source| BagError::Io { path: path.into(), source })?;
+            std::fs::create_dir_all(path).map_err(|source| BagError::Io {
+                path: path.into(),
+                source,
+            })?;
             let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("bag");
-            (path.join(format!("{name}_0.mcap")), Some(path.to_path_buf()))
+            (
+                path.join(format!("{name}_0.mcap")),
+                Some(path.to_path_buf()),
+            )
         };
-        let out = File::create(&file).map_err(|source| BagError::Io { path: file.clone(), source })?;
-        let mcap_err = |source| BagError::Mcap { path: file.clone(), source };
+        let out = File::create(&file).map_err(|source| BagError::Io {
+            path: file.clone(),
+            source,
+        })?;
+        let mcap_err = |source| BagError::Mcap {
+            path: file.clone(),
+            source,
+        };
         let mut writer = WriteOptions::new()
             .profile("ros2")
             .library(concat!("tdp_rosbag ", env!("CARGO_PKG_VERSION")))
@@ -70,22 +91,47 @@ impl BagWriter {
             .map_err(mcap_err)?;
         // What Humble's rosbag2 writes; readers use it to recognise a rosbag2 file.
         let distro = BTreeMap::from([("ROS_DISTRO".to_string(), "humble".to_string())]);
-        writer.write_metadata(&Metadata { name: "rosbag2".into(), metadata: distro }).map_err(mcap_err)?;
-        Ok(Self { writer: Some(writer), file, dir, topics: BTreeMap::new(), by_topic: HashMap::new(), time_range: None, sequence: 0 })
+        writer
+            .write_metadata(&Metadata {
+                name: "rosbag2".into(),
+                metadata: distro,
+            })
+            .map_err(mcap_err)?;
+        Ok(Self {
+            writer: Some(writer),
+            file,
+            dir,
+            topics: BTreeMap::new(),
+            by_topic: HashMap::new(),
+            time_range: None,
+            sequence: 0,
+        })
     }
 
     fn mcap_error(&self, source: mcap::McapError) -> BagError {
-        BagError::Mcap { path: self.file.clone(), source }
+        BagError::Mcap {
+            path: self.file.clone(),
+            source,
+        }
     }
 
     fn writer(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, BagError> {
         let path = self.file.clone();
-        self.writer.as_mut().ok_or(BagError::Invalid { path, message: "bag already finished".into() })
+        self.writer.as_mut().ok_or(BagError::Invalid {
+            path,
+            message: "bag already finished".into(),
+        })
     }
 
     /// Adds a topic (channel + schema) and returns its channel id. `schema` is the full
     /// `ros2msg` text; adding the same topic again returns the existing id.
-    pub fn add_topic(&mut self, topic: &str, type_name: &str, schema: &str, qos: &[QosProfile]) -> Result<u16, BagError> {
+    pub fn add_topic(
+        &mut self,
+        topic: &str,
+        type_name: &str,
+        schema: &str,
+        qos: &[QosProfile],
+    ) -> Result<u16, BagError> {
         if let Some(id) = self.by_topic.get(topic) {
             return Ok(*id);
         }
@@ -96,7 +142,9 @@ impl BagWriter {
         ]);
         let writer = self.writer()?;
         let schema_id = writer.add_schema(type_name, "ros2msg", schema.as_bytes());
-        let id = schema_id.and_then(|s| writer.add_channel(s, topic, "cdr", &metadata)).map_err(|e| self.mcap_error(e))?;
+        let id = schema_id
+            .and_then(|s| writer.add_channel(s, topic, "cdr", &metadata))
+            .map_err(|e| self.mcap_error(e))?;
         self.by_topic.insert(topic.to_string(), id);
         self.topics.insert(
             id,
@@ -114,14 +162,27 @@ impl BagWriter {
     }
 
     /// [`Self::add_topic`] for a type tdp_msgs defines.
-    pub fn add_typed_topic<T: RosMessage>(&mut self, topic: &str, qos: &[QosProfile]) -> Result<u16, BagError> {
+    pub fn add_typed_topic<T: RosMessage>(
+        &mut self,
+        topic: &str,
+        qos: &[QosProfile],
+    ) -> Result<u16, BagError> {
         self.add_topic(topic, T::ROS_NAME, T::DEFINITION, qos)
     }
 
     /// Writes one CDR payload (encapsulation header included).
-    pub fn write(&mut self, channel: u16, log_time_ns: u64, publish_time_ns: u64, payload: &[u8]) -> Result<(), BagError> {
+    pub fn write(
+        &mut self,
+        channel: u16,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        payload: &[u8],
+    ) -> Result<(), BagError> {
         let Some(entry) = self.topics.get_mut(&channel) else {
-            return Err(BagError::Invalid { path: self.file.clone(), message: format!("channel {channel} was never added") });
+            return Err(BagError::Invalid {
+                path: self.file.clone(),
+                message: format!("channel {channel} was never added"),
+            });
         };
         entry.count += 1;
         self.time_range = Some(match self.time_range {
@@ -130,15 +191,27 @@ impl BagWriter {
         });
         // rosbag2 leaves sequence 0; we number messages so gaps are visible.
         self.sequence = self.sequence.wrapping_add(1);
-        let header = MessageHeader { channel_id: channel, sequence: self.sequence, log_time: log_time_ns, publish_time: publish_time_ns };
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
+        };
         let result = self.writer()?.write_to_known_channel(&header, payload);
         result.map_err(|e| self.mcap_error(e))
     }
 
     /// Encodes and writes a typed message.
-    pub fn write_message<T: RosMessage>(&mut self, channel: u16, log_time_ns: u64, message: &T) -> Result<(), BagError> {
-        let payload = tdp_msgs::cdr::encode(message)
-            .map_err(|e| BagError::Invalid { path: self.file.clone(), message: e.to_string() })?;
+    pub fn write_message<T: RosMessage>(
+        &mut self,
+        channel: u16,
+        log_time_ns: u64,
+        message: &T,
+    ) -> Result<(), BagError> {
+        let payload = tdp_msgs::cdr::encode(message).map_err(|e| BagError::Invalid {
+            path: self.file.clone(),
+            message: e.to_string(),
+        })?;
         self.write(channel, log_time_ns, log_time_ns, &payload)
     }
 
@@ -160,33 +233,54 @@ impl BagWriter {
     }
 
     fn finish_in_place(&mut self) -> Result<(), BagError> {
-        let Some(mut writer) = self.writer.take() else { return Ok(()) };
+        let Some(mut writer) = self.writer.take() else {
+            return Ok(());
+        };
         writer.finish().map_err(|e| self.mcap_error(e))?;
         let mut inner = writer.into_inner();
-        std::io::Write::flush(&mut inner).map_err(|source| BagError::Io { path: self.file.clone(), source })?;
+        std::io::Write::flush(&mut inner).map_err(|source| BagError::Io {
+            path: self.file.clone(),
+            source,
+        })?;
         if let Some(dir) = &self.dir {
             let (start, end) = self.time_range.unwrap_or((0, 0));
             let count = self.message_count();
-            let file_name = self.file.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+            let file_name = self
+                .file
+                .file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or_default()
+                .to_string();
             let metadata = BagMetadata {
                 rosbag2_bagfile_information: BagFileInformation {
                     version: 5,
                     storage_identifier: "mcap".into(),
-                    duration: Nanoseconds { nanoseconds: end - start },
-                    starting_time: SinceEpoch { nanoseconds_since_epoch: start },
+                    duration: Nanoseconds {
+                        nanoseconds: end - start,
+                    },
+                    starting_time: SinceEpoch {
+                        nanoseconds_since_epoch: start,
+                    },
                     message_count: count,
                     topics_with_message_count: self
                         .topics
                         .values()
-                        .map(|t| TopicWithCount { topic_metadata: t.metadata.clone(), message_count: t.count })
+                        .map(|t| TopicWithCount {
+                            topic_metadata: t.metadata.clone(),
+                            message_count: t.count,
+                        })
                         .collect(),
                     compression_format: String::new(),
                     compression_mode: String::new(),
                     relative_file_paths: vec![file_name.clone()],
                     files: vec![FileInformation {
                         path: file_name,
-                        starting_time: SinceEpoch { nanoseconds_since_epoch: start },
-                        duration: Nanoseconds { nanoseconds: end - start },
+                        starting_time: SinceEpoch {
+                            nanoseconds_since_epoch: start,
+                        },
+                        duration: Nanoseconds {
+                            nanoseconds: end - start,
+                        },
                         message_count: count,
                     }],
                 },

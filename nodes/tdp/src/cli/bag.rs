@@ -25,6 +25,12 @@ pub enum BagCommand {
     /// Copy a subset of a bag (topics, time window) into a new rosbag2 MCAP, payloads,
     /// schemas, QoS and timestamps unchanged.
     Filter(FilterArgs),
+    /// Write a small sample recording of every topic VLM-TDP speaks (1 s; what
+    /// `bags/tdp_sample.mcap` holds), to try the tools without a robot.
+    Sample {
+        /// Output: a path ending in .mcap writes a bare file, any other a rosbag2 directory.
+        output: PathBuf,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -80,6 +86,12 @@ pub fn run(command: BagCommand) -> anyhow::Result<ExitCode> {
         BagCommand::Info(a) => info(a),
         BagCommand::Echo(a) => echo(a),
         BagCommand::Filter(a) => filter(a),
+        BagCommand::Sample { output } => {
+            let count = super::sample::write(&output)
+                .with_context(|| format!("writing {}", output.display()))?;
+            eprintln!("wrote {count} messages to {}", output.display());
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }
 
@@ -89,7 +101,12 @@ fn open(path: &PathBuf) -> anyhow::Result<BagReader> {
 
 fn format_time(ns: u64) -> String {
     let t = UNIX_EPOCH + Duration::from_nanos(ns);
-    format!("{} ({}.{:09})", humantime::format_rfc3339_nanos(t), ns / 1_000_000_000, ns % 1_000_000_000)
+    format!(
+        "{} ({}.{:09})",
+        humantime::format_rfc3339_nanos(t),
+        ns / 1_000_000_000,
+        ns % 1_000_000_000
+    )
 }
 
 fn format_size(bytes: u64) -> String {
@@ -120,8 +137,16 @@ fn info(args: InfoArgs) -> anyhow::Result<ExitCode> {
         }
         println!("Messages:          {}", info.message_count);
         for (i, t) in info.topics.iter().enumerate() {
-            let lead = if i == 0 { "Topic information: " } else { "                   " };
-            let qos = if t.qos.is_empty() { "none recorded".to_string() } else { t.qos.join(" / ") };
+            let lead = if i == 0 {
+                "Topic information: "
+            } else {
+                "                   "
+            };
+            let qos = if t.qos.is_empty() {
+                "none recorded".to_string()
+            } else {
+                t.qos.join(" / ")
+            };
             println!(
                 "{lead}Topic: {} | Type: {} | Count: {} | Serialization Format: {} | QoS: {qos}",
                 t.name, t.type_name, t.count, t.serialization_format
@@ -146,7 +171,9 @@ struct Output {
 
 impl Output {
     fn new() -> Self {
-        Self { out: BufWriter::with_capacity(1 << 16, io::stdout().lock()) }
+        Self {
+            out: BufWriter::with_capacity(1 << 16, io::stdout().lock()),
+        }
     }
 
     /// `Ok(false)` when the reader went away.
@@ -209,16 +236,28 @@ fn echo(args: EchoArgs) -> anyhow::Result<ExitCode> {
         printed += 1;
     }
     out.flush();
-    let missing: Vec<&&str> = wanted.iter().filter(|t| !seen_topics.contains(**t)).collect();
+    let missing: Vec<&&str> = wanted
+        .iter()
+        .filter(|t| !seen_topics.contains(**t))
+        .collect();
     if !missing.is_empty() && printed == 0 && !failed {
         let info = BagInfo::read(&bag)?;
         let known: Vec<&str> = info.topics.iter().map(|t| t.name.as_str()).collect();
         let absent: Vec<&&&str> = missing.iter().filter(|t| !known.contains(**t)).collect();
         if !absent.is_empty() {
-            bail!("{}: no topic {:?}; the bag has {}", args.bag.display(), absent, known.join(", "));
+            bail!(
+                "{}: no topic {:?}; the bag has {}",
+                args.bag.display(),
+                absent,
+                known.join(", ")
+            );
         }
     }
-    Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
+    Ok(if failed {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn filter(args: FilterArgs) -> anyhow::Result<ExitCode> {
@@ -227,7 +266,11 @@ fn filter(args: FilterArgs) -> anyhow::Result<ExitCode> {
     let known: BTreeSet<&str> = info.topics.iter().map(|t| t.name.as_str()).collect();
     for t in &args.topics {
         if !known.contains(t.as_str()) {
-            bail!("{}: no topic {t}; the bag has {}", args.input.display(), known.iter().copied().collect::<Vec<_>>().join(", "));
+            bail!(
+                "{}: no topic {t}; the bag has {}",
+                args.input.display(),
+                known.iter().copied().collect::<Vec<_>>().join(", ")
+            );
         }
     }
     let bag_start = info.start_ns.unwrap_or(0);
@@ -235,15 +278,23 @@ fn filter(args: FilterArgs) -> anyhow::Result<ExitCode> {
         if !s.is_finite() || s < 0.0 {
             bail!("times are non-negative seconds, got {s}");
         }
-        Ok(if s >= 1e9 { (s * 1e9) as u64 } else { bag_start + (s * 1e9) as u64 })
+        Ok(if s >= 1e9 {
+            (s * 1e9) as u64
+        } else {
+            bag_start + (s * 1e9) as u64
+        })
     };
     let start = args.start.map(to_ns).transpose()?.unwrap_or(0);
     let end = args.end.map(to_ns).transpose()?.unwrap_or(u64::MAX);
     if start > end {
         bail!("--start is after --end");
     }
-    let options = WriterOptions { compress: !args.no_compression, ..WriterOptions::default() };
-    let mut writer = BagWriter::create(&args.output, &options).with_context(|| format!("creating {}", args.output.display()))?;
+    let options = WriterOptions {
+        compress: !args.no_compression,
+        ..WriterOptions::default()
+    };
+    let mut writer = BagWriter::create(&args.output, &options)
+        .with_context(|| format!("creating {}", args.output.display()))?;
     let mut channels = std::collections::HashMap::new();
     let mut failed = false;
     for message in bag.messages() {
@@ -272,10 +323,19 @@ fn filter(args: FilterArgs) -> anyhow::Result<ExitCode> {
                 c
             }
         };
-        writer.write(channel, message.log_time_ns, message.publish_time_ns, &message.data)?;
+        writer.write(
+            channel,
+            message.log_time_ns,
+            message.publish_time_ns,
+            &message.data,
+        )?;
     }
     let count = writer.message_count();
     let written = writer.finish()?;
     eprintln!("wrote {count} messages to {}", written.display());
-    Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
+    Ok(if failed {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
 }

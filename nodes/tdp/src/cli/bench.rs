@@ -1,12 +1,201 @@
-//! `tdp bench ...`: measurements side by side with a reference implementation.
+//! `tdp bench ...`: measurements side by side with a reference implementation, in one run
+//! on one machine, reported as medians and ratios.
 
-use std::process::ExitCode;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode, Stdio};
+use std::time::Instant;
 
-use clap::Subcommand;
+use anyhow::{bail, Context};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use tdp_msgs::sensor_msgs::msg::Image;
+use tdp_rosbag::{BagWriter, QosProfile, WriterOptions};
 
 #[derive(Debug, Subcommand)]
-pub enum BenchCommand {}
+pub enum BenchCommand {
+    /// Read throughput (MB/s) and peak memory of `tdp bag echo --json` on a bag of
+    /// 1280x720 rgb8 images, next to the Python `mcap` + `mcap-ros2-support` reader doing
+    /// the same job on the same file.
+    BagEcho(BagEchoArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BagEchoArgs {
+    /// The image bag to read; generated first if it does not exist.
+    #[arg(long, default_value = "target/bench/images_1280x720.mcap")]
+    bag: PathBuf,
+    /// Size of the generated bag in MB (10^6 bytes).
+    #[arg(long, default_value_t = 520)]
+    size_mb: u64,
+    /// Timed runs per reader (after one warm-up run each); the median is reported.
+    #[arg(long, default_value_t = 3)]
+    runs: usize,
+    /// Python with `mcap` and `mcap-ros2-support` (default: $TDP_PYTHON, then python3).
+    #[arg(long)]
+    python: Option<PathBuf>,
+}
+
+const TOPIC: &str = "/camera/camera/color/image_raw";
+const WIDTH_PX: u32 = 1280;
+const HEIGHT_PX: u32 = 720;
 
 pub fn run(command: BenchCommand) -> anyhow::Result<ExitCode> {
-    match command {}
+    match command {
+        BenchCommand::BagEcho(a) => bag_echo(a),
+    }
+}
+
+/// Camera-like frames: a moving gradient with per-pixel noise (xorshift), so chunks
+/// don't compress to nothing.
+fn generate_image_bag(path: &Path, size_mb: u64) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let frame_bytes = u64::from(WIDTH_PX * HEIGHT_PX * 3);
+    let frames = (size_mb * 1_000_000).div_ceil(frame_bytes);
+    // Uncompressed chunks: what `ros2 bag record` writes by default.
+    let partial = path.with_extension("partial.mcap");
+    let mut bag = BagWriter::create(
+        &partial,
+        &WriterOptions {
+            compress: false,
+            ..WriterOptions::default()
+        },
+    )?;
+    let channel = bag.add_typed_topic::<Image>(TOPIC, &[QosProfile::sensor_data()])?;
+    let progress = ProgressBar::new(frames).with_style(ProgressStyle::with_template(
+        "generating {bar:40} {pos}/{len} frames",
+    )?);
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut image = Image {
+        height: HEIGHT_PX,
+        width: WIDTH_PX,
+        encoding: "rgb8".into(),
+        step: WIDTH_PX * 3,
+        ..Image::default()
+    };
+    image.header.frame_id = "camera_color_optical_frame".into();
+    for frame in 0..frames {
+        let t_ns = 1_765_000_000_000_000_000 + frame * 33_333_333;
+        image.header.stamp.sec = (t_ns / 1_000_000_000) as i32;
+        image.header.stamp.nanosec = (t_ns % 1_000_000_000) as u32;
+        image.data.clear();
+        for p in 0..WIDTH_PX * HEIGHT_PX {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let base = ((p % WIDTH_PX) as u64 + frame * 4) as u8;
+            image.data.extend_from_slice(&[
+                base.wrapping_add(state as u8 & 15),
+                (p / WIDTH_PX) as u8,
+                (state >> 8) as u8,
+            ]);
+        }
+        bag.write_message(channel, t_ns, &image)?;
+        progress.inc(1);
+    }
+    progress.finish_and_clear();
+    bag.finish()?;
+    std::fs::rename(&partial, path)?;
+    Ok(())
+}
+
+/// Runs a command with stdout discarded; returns (wall seconds, peak RSS in bytes).
+fn measure(mut command: Command) -> anyhow::Result<(f64, u64)> {
+    let start = Instant::now();
+    let child = command
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {command:?}"))?;
+    let pid = child.id() as libc::pid_t;
+    let mut status = 0;
+    // SAFETY: plain FFI; `rusage` is a C struct that all-zero bytes initialise.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: waits for our own child; the pointers are valid for the call.
+    let reaped = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    let wall_s = start.elapsed().as_secs_f64();
+    if reaped != pid {
+        bail!("waiting for {command:?} failed");
+    }
+    if !libc::WIFEXITED(status) || libc::WEXITSTATUS(status) != 0 {
+        bail!("{command:?} failed (status {status})");
+    }
+    Ok((wall_s, usage.ru_maxrss as u64 * 1024))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn bag_echo(args: BagEchoArgs) -> anyhow::Result<ExitCode> {
+    if !args.bag.exists() {
+        eprintln!(
+            "generating {} ({} MB of {WIDTH_PX}x{HEIGHT_PX} rgb8)",
+            args.bag.display(),
+            args.size_mb
+        );
+        generate_image_bag(&args.bag, args.size_mb)?;
+    }
+    let size_bytes = std::fs::metadata(&args.bag)?.len();
+    let python = args
+        .python
+        .or_else(|| std::env::var_os("TDP_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("python3"));
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/peers/mcap_echo.py");
+    let tdp = std::env::current_exe()?;
+    let bag = args.bag.to_string_lossy().to_string();
+    let echo_args = ["bag", "echo", &bag, "--topic", TOPIC, "--json"].map(String::from);
+    let python_args = [
+        script.to_string_lossy().to_string(),
+        bag.clone(),
+        TOPIC.to_string(),
+    ];
+    let readers = [
+        ("tdp bag echo --json", tdp, echo_args.to_vec()),
+        (
+            "python mcap + mcap-ros2-support",
+            python,
+            python_args.to_vec(),
+        ),
+    ];
+    println!(
+        "bag: {} ({:.1} MB, {WIDTH_PX}x{HEIGHT_PX} rgb8)",
+        args.bag.display(),
+        size_bytes as f64 / 1e6
+    );
+    println!(
+        "{:<34} {:>12} {:>10} {:>16}",
+        "reader", "median s", "MB/s", "peak RSS MB"
+    );
+    let mut results = Vec::new();
+    for (name, program, program_args) in &readers {
+        let make = || {
+            let mut c = Command::new(program);
+            c.args(program_args);
+            c
+        };
+        measure(make())?; // warm-up: page cache, Python imports
+        let mut times = Vec::new();
+        let mut peak = 0;
+        for _ in 0..args.runs.max(1) {
+            let (t, rss) = measure(make())?;
+            times.push(t);
+            peak = peak.max(rss);
+        }
+        let t = median(times);
+        let mb_s = size_bytes as f64 / 1e6 / t;
+        println!(
+            "{name:<34} {t:>12.3} {mb_s:>10.0} {:>16.1}",
+            peak as f64 / 1e6
+        );
+        results.push((t, peak));
+    }
+    println!(
+        "tdp is {:.1}x the Python reader's throughput; its peak memory is {:.1}% of the file size",
+        results[1].0 / results[0].0,
+        100.0 * results[0].1 as f64 / size_bytes as f64
+    );
+    Ok(ExitCode::SUCCESS)
 }

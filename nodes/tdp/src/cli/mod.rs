@@ -2,6 +2,7 @@
 
 mod bag;
 mod bench;
+mod sample;
 
 use std::process::ExitCode;
 

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The test command: set up a fresh machine, build everything, run every test.
+#
+#   ./launch_scripts/test.sh
+#
+# Steps: setup.sh (idempotent) -> env.sh -> cargo fmt --check -> clippy -D warnings ->
+# build -> all tests inside a private loopback-only network namespace
+# (../shared/tools/netns-run), so no DDS traffic can reach a real interface.
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo"
+
+./launch_scripts/setup.sh
+# shellcheck source=launch_scripts/env.sh
+source launch_scripts/env.sh
+
+netns_run="$TDP_SHARED/tools/netns-run"
+if [[ ! -x "$netns_run" ]]; then
+  echo "test.sh: $netns_run is missing; the shared folder must be beside the checkout (or set TDP_SHARED)" >&2
+  exit 1
+fi
+
+step() { printf '\n== %s\n' "$*" >&2; }
+
+step "cargo fmt --check"
+cargo fmt --all -- --check
+step "cargo clippy"
+cargo clippy --workspace --all-targets --locked -- -D warnings
+step "cargo build"
+cargo build --workspace --all-targets --locked
+step "cargo test (inside netns-run)"
+"$netns_run" cargo test --workspace --locked --offline "$@"
+step "all tests passed"

@@ -1,0 +1,112 @@
+//! The `tdp` command as a user meets it: help, the bundled sample, damaged bags.
+
+mod common;
+
+use common::*;
+
+#[test]
+fn help_answers_for_every_subcommand() {
+    for args in [
+        &["--help"][..],
+        &["bag", "--help"],
+        &["bag", "echo", "--help"],
+        &["bag", "filter", "--help"],
+        &["bench", "bag-echo", "--help"],
+    ] {
+        let out = tdp_ok(args);
+        assert!(out.contains("Usage:"), "{args:?}: {out}");
+    }
+    assert!(tdp_ok(&["bag", "echo", "--help"]).contains("--json"));
+}
+
+#[test]
+fn bundled_sample_is_reproducible_and_complete() {
+    let dir = tempfile::tempdir().unwrap();
+    let fresh = dir.path().join("sample.mcap");
+    tdp_ok(&["bag", "sample", fresh.to_str().unwrap()]);
+    let bundled = repo_root().join("bags/tdp_sample.mcap");
+    assert_eq!(
+        std::fs::read(&fresh).unwrap(),
+        std::fs::read(&bundled).unwrap(),
+        "bags/tdp_sample.mcap is stale: regenerate with `tdp bag sample bags/tdp_sample.mcap`"
+    );
+    let info: serde_json::Value = serde_json::from_str(&tdp_ok(&[
+        "bag",
+        "info",
+        bundled.to_str().unwrap(),
+        "--json",
+    ]))
+    .unwrap();
+    let topics: Vec<&str> = info["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["name"].as_str().unwrap())
+        .collect();
+    for t in [
+        "/franka/joint_states",
+        "/camera/camera/color/image_raw",
+        "/tdp/voxel_trajectory",
+        "/tdp/action_chunk",
+        "/fr3_arm_controller/joint_trajectory",
+    ] {
+        assert!(topics.contains(&t), "{t} missing from {topics:?}");
+    }
+    let echo = tdp_ok(&[
+        "bag",
+        "echo",
+        bundled.to_str().unwrap(),
+        "--topic",
+        "/tdp/voxel_trajectory",
+    ]);
+    assert!(
+        echo.contains("waypoints:\n- 95\n- 94\n- 93\n") && echo.ends_with("---\n"),
+        "{echo}"
+    );
+}
+
+#[test]
+fn echo_on_a_truncated_bag_prints_what_it_can_and_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let bundled = std::fs::read(repo_root().join("bags/tdp_sample.mcap")).unwrap();
+    let cut = dir.path().join("crashed.mcap");
+    std::fs::write(&cut, &bundled[..bundled.len() * 2 / 3]).unwrap();
+    let out = tdp(&[
+        "bag",
+        "echo",
+        cut.to_str().unwrap(),
+        "--topic",
+        "/franka/joint_states",
+        "--json",
+    ]);
+    assert!(!out.status.success());
+    let printed = json_lines(&String::from_utf8(out.stdout).unwrap());
+    assert!(
+        printed.len() > 10 && printed.len() < 100,
+        "printed {}",
+        printed.len()
+    );
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        stderr.contains("crashed.mcap") && stderr.contains("stopped after"),
+        "{stderr}"
+    );
+    // info agrees on what is readable and says why it stopped.
+    let out = tdp(&["bag", "info", cut.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8(out.stderr)
+        .unwrap()
+        .contains("before the fault"));
+}
+
+#[test]
+fn unknown_topic_lists_the_topics_there_are() {
+    let bag = repo_root().join("bags/tdp_sample.mcap");
+    let out = tdp(&["bag", "echo", bag.to_str().unwrap(), "--topic", "/nope"]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        stderr.contains("/nope") && stderr.contains("/franka/joint_states"),
+        "{stderr}"
+    );
+}
