@@ -262,6 +262,9 @@ impl Iterator for MessageStream {
     }
 }
 
+/// The largest record we accept (a 4K 16-bit depth image is ~25 MB).
+const MAX_RECORD_BYTES: usize = 512 << 20;
+
 /// Read size per request; the reader asks for more when a record needs it.
 const READ_SIZE: usize = 256 * 1024;
 
@@ -282,9 +285,12 @@ impl FileStream {
         })?;
         // Stream chunk contents as they decompress and check each chunk's CRC when it ends,
         // so a truncated final chunk still yields its complete messages.
+        // A record length above the limit is corruption, not data: refuse it rather than
+        // allocate whatever a flipped bit asks for.
         let options = LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
-            .with_skip_end_magic(false);
+            .with_skip_end_magic(false)
+            .with_record_length_limit(MAX_RECORD_BYTES);
         Ok(Self {
             path: path.to_path_buf(),
             file,

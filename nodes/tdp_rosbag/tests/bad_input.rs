@@ -308,3 +308,33 @@ fn not_a_bag_is_an_error_not_a_panic() {
         .to_string()
         .contains("no .mcap"));
 }
+
+#[test]
+fn random_corruption_never_panics() {
+    let dir = tempfile::tempdir().unwrap();
+    for compress in [false, true] {
+        let full = write_sample(&dir.path().join(format!("src_{compress}.mcap")), compress);
+        let bytes = std::fs::read(&full).unwrap();
+        let path = dir.path().join("fuzzed.mcap");
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for _ in 0..300 {
+            let mut corrupt = bytes.clone();
+            for _ in 0..1 + next() % 4 {
+                let at = (next() % corrupt.len() as u64) as usize;
+                corrupt[at] = next() as u8;
+            }
+            std::fs::write(&path, &corrupt).unwrap();
+            let bag = BagReader::open(&path).unwrap();
+            for message in bag.messages().flatten() {
+                let _ = message.decode();
+            }
+            let _ = BagInfo::read(&bag);
+        }
+    }
+}
