@@ -1,0 +1,19 @@
+//! The node runtime every VLM-TDP node (and `tdp topic` / `tdp bag play|record`) uses.
+//!
+//! - [`config`]: the one YAML loader (unknown keys refused, errors name the key) and the
+//!   `node:` section every node config has (name, namespace, domain, sim time, remaps, QoS).
+//! - [`qos`]: named QoS presets and explicit profiles, and their DDS forms.
+//! - [`runtime`]: a started node — DDS context on `ROS_DOMAIN_ID`, the ros2-client
+//!   spinner, `/rosout` logging, typed and raw-CDR publishers/subscriptions, the graph,
+//!   and shutdown on SIGINT/SIGTERM.
+//! - [`raw`]: publish and receive CDR payloads of any type without a Rust struct.
+
+pub mod config;
+pub mod qos;
+pub mod raw;
+pub mod runtime;
+
+pub use config::{load_yaml, parse_yaml, ConfigError, NodeSettings};
+pub use qos::QosSpec;
+pub use raw::{RawPayload, RawPublisher, RawSubscription};
+pub use runtime::{DiscoveredWriter, NodeRuntime, RuntimeError, Shutdown};

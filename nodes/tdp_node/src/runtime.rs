@@ -1,0 +1,211 @@
+//! A running node: DDS context, ros2-client node and spinner, publishers and
+//! subscriptions (typed and raw), the graph, and shutdown.
+
+use std::time::Duration;
+
+use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue};
+use ros2msg::TypeName;
+use rustdds::RTPSEntity;
+use tdp_msgs::RosMessage;
+use tdp_rosbag::QosProfile;
+use tokio_util::sync::CancellationToken;
+
+use crate::config::NodeSettings;
+use crate::qos::{from_dds, to_ros2_client};
+use crate::raw::{RawPublisher, RawSubscription};
+
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    #[error("{0}")]
+    Config(#[from] crate::config::ConfigError),
+    #[error("DDS: {0}")]
+    Dds(String),
+    #[error("'{name}' is not a valid ROS topic name: {message}")]
+    TopicName { name: String, message: String },
+}
+
+fn dds<E: std::fmt::Debug>(e: E) -> RuntimeError {
+    RuntimeError::Dds(format!("{e:?}"))
+}
+
+/// A publisher seen on the graph.
+#[derive(Debug, Clone)]
+pub struct DiscoveredWriter {
+    /// ROS topic name (`/chatter`), from the DDS name (`rt/chatter`).
+    pub topic: String,
+    /// ROS type name (`std_msgs/msg/String`), from the DDS name when it follows ROS rules.
+    pub type_name: String,
+    pub dds_type_name: String,
+    pub qos: QosProfile,
+}
+
+/// `rt/chatter` → `/chatter`; other DDS topics (not ROS) → `None`.
+pub fn ros_topic_name(dds_name: &str) -> Option<String> {
+    dds_name.strip_prefix("rt/").map(|t| format!("/{t}"))
+}
+
+/// `std_msgs::msg::dds_::String_` → `std_msgs/msg/String`.
+pub fn ros_type_name(dds_type: &str) -> Option<String> {
+    let parts: Vec<&str> = dds_type.split("::").collect();
+    match parts.as_slice() {
+        [pkg, kind, "dds_", name] => Some(format!("{pkg}/{kind}/{}", name.strip_suffix('_')?)),
+        _ => None,
+    }
+}
+
+/// SIGINT/SIGTERM handling: the first signal cancels the token (finish cleanly), a
+/// second one exits at once.
+#[derive(Clone)]
+pub struct Shutdown {
+    pub token: CancellationToken,
+}
+
+impl Shutdown {
+    /// Installs the handlers; call inside a tokio runtime.
+    pub fn install() -> Self {
+        let token = CancellationToken::new();
+        let t = token.clone();
+        tokio::spawn(async move {
+            let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(s) => s,
+                Err(e) => {
+                    tracing::error!("cannot listen for SIGTERM: {e}");
+                    return;
+                }
+            };
+            for count in 0.. {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+                if count == 0 {
+                    tracing::info!("shutting down (signal again to abort)");
+                    t.cancel();
+                } else {
+                    tracing::warn!("second signal: aborting");
+                    std::process::exit(130);
+                }
+            }
+        });
+        Self { token }
+    }
+}
+
+/// A started node. Drop order matters: publishers and subscriptions first, then the
+/// node, then the context, so peers see us leave.
+pub struct NodeRuntime {
+    pub settings: NodeSettings,
+    pub node: Node,
+    pub context: Context,
+    publisher: rustdds::Publisher,
+    subscriber: rustdds::Subscriber,
+}
+
+impl NodeRuntime {
+    /// Creates the DDS participant on the configured domain and the ROS node, and starts
+    /// the ros2-client spinner (graph, parameters, sim time) on the current tokio runtime.
+    pub fn start(settings: NodeSettings) -> Result<Self, RuntimeError> {
+        let settings = settings.validate()?;
+        let domain_id = settings.domain_id.unwrap_or(0);
+        let context = Context::with_options(ContextOptions::new().domain_id(domain_id)).map_err(dds)?;
+        let name = NodeName::new(&settings.namespace, &settings.name).map_err(dds)?;
+        let options = NodeOptions::new()
+            .enable_rosout(settings.rosout)
+            .declare_parameter("use_sim_time", ParameterValue::Boolean(settings.use_sim_time));
+        let mut node = context.new_node(name, options).map_err(dds)?;
+        let spinner = node.spinner().map_err(dds)?;
+        tokio::spawn(async move {
+            if let Err(e) = spinner.spin().await {
+                tracing::error!("ROS spinner stopped: {e:?}");
+            }
+        });
+        let participant = context.domain_participant();
+        let publisher = participant.create_publisher(&rustdds::QosPolicyBuilder::new().build()).map_err(dds)?;
+        let subscriber = participant.create_subscriber(&rustdds::QosPolicyBuilder::new().build()).map_err(dds)?;
+        tracing::info!("node {}{} on domain {domain_id}", settings.namespace.trim_end_matches('/'), format_args!("/{}", settings.name));
+        Ok(Self { settings, node, context, publisher, subscriber })
+    }
+
+    /// The QoS for `topic`: the config's entry if there is one, else `default`.
+    pub fn qos_for(&self, topic: &str, default: QosProfile) -> QosProfile {
+        self.settings.qos.get(topic).map(|q| q.0).unwrap_or(default)
+    }
+
+    fn dds_topic(&self, topic: &str, type_name: &TypeName, qos: &QosProfile) -> Result<rustdds::Topic, RuntimeError> {
+        let graph_name = self.settings.resolve_topic(topic);
+        let name = Name::parse(&graph_name).map_err(|e| RuntimeError::TopicName { name: graph_name.clone(), message: format!("{e:?}") })?;
+        self.node
+            .create_topic(&name, MessageTypeName::new(&type_name.package, &type_name.name), &to_ros2_client(qos))
+            .map_err(dds)
+    }
+
+    /// A typed publisher.
+    pub fn publisher<T: RosMessage>(&mut self, topic: &str, qos: QosProfile) -> Result<ros2_client::Publisher<T>, RuntimeError> {
+        let t = self.dds_topic(topic, &T::type_name(), &qos)?;
+        self.node.create_publisher(&t, Some(to_ros2_client(&qos))).map_err(dds)
+    }
+
+    /// A typed subscription.
+    pub fn subscription<T: RosMessage>(&mut self, topic: &str, qos: QosProfile) -> Result<ros2_client::Subscription<T>, RuntimeError> {
+        let t = self.dds_topic(topic, &T::type_name(), &qos)?;
+        self.node.create_subscription(&t, Some(to_ros2_client(&qos))).map_err(dds)
+    }
+
+    /// A publisher of raw CDR payloads of `type_name`.
+    pub fn raw_publisher(&mut self, topic: &str, type_name: &TypeName, qos: QosProfile) -> Result<RawPublisher, RuntimeError> {
+        let t = self.dds_topic(topic, type_name, &qos)?;
+        self.publisher.create_datawriter_no_key(&t, Some(to_ros2_client(&qos).into())).map_err(dds)
+    }
+
+    /// A subscription delivering raw CDR payloads of `type_name`.
+    pub fn raw_subscription(&mut self, topic: &str, type_name: &TypeName, qos: QosProfile) -> Result<RawSubscription, RuntimeError> {
+        let t = self.dds_topic(topic, type_name, &qos)?;
+        self.subscriber.create_simple_datareader_no_key(&t, Some(to_ros2_client(&qos).into())).map_err(dds)
+    }
+
+    /// Publishers other participants announced, ROS topics only.
+    pub fn discovered_writers(&self) -> Vec<DiscoveredWriter> {
+        let own = self.context.domain_participant().guid().prefix;
+        self.context
+            .domain_participant()
+            .discovered_writers()
+            .into_iter()
+            .filter(|w| w.publication_topic_data.key.prefix != own)
+            .filter_map(|w| {
+                let data = &w.publication_topic_data;
+                let topic = ros_topic_name(&data.topic_name)?;
+                Some(DiscoveredWriter {
+                    topic,
+                    type_name: ros_type_name(&data.type_name).unwrap_or_else(|| data.type_name.clone()),
+                    dds_type_name: data.type_name.clone(),
+                    qos: from_dds(&data.qos()),
+                })
+            })
+            .collect()
+    }
+
+    /// Waits until some publisher of `topic` is on the graph (or `timeout` passes).
+    pub async fn wait_for_writers(&self, topic: &str, timeout: Duration) -> Vec<DiscoveredWriter> {
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            let found: Vec<DiscoveredWriter> = self.discovered_writers().into_iter().filter(|w| w.topic == topic).collect();
+            if !found.is_empty() || tokio::time::Instant::now() >= deadline {
+                return found;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ros_names_from_dds_names() {
+        assert_eq!(ros_topic_name("rt/franka/joint_states").as_deref(), Some("/franka/joint_states"));
+        assert_eq!(ros_topic_name("DCPSParticipant"), None);
+        assert_eq!(ros_type_name("sensor_msgs::msg::dds_::Image_").as_deref(), Some("sensor_msgs/msg/Image"));
+        assert_eq!(ros_type_name("Foo"), None);
+    }
+}
