@@ -28,7 +28,7 @@ fn dds<E: std::fmt::Debug>(e: E) -> RuntimeError {
     RuntimeError::Dds(format!("{e:?}"))
 }
 
-/// A publisher seen on the graph.
+/// A publisher (or subscription) seen on the graph.
 #[derive(Debug, Clone)]
 pub struct DiscoveredWriter {
     /// ROS topic name (`/chatter`), from the DDS name (`rt/chatter`).
@@ -37,6 +37,12 @@ pub struct DiscoveredWriter {
     pub type_name: String,
     pub dds_type_name: String,
     pub qos: QosProfile,
+}
+
+/// Nanoseconds since the epoch of an RTPS timestamp (32.32 fixed point seconds).
+pub fn timestamp_ns(t: rustdds::Timestamp) -> u64 {
+    let ticks = t.to_ticks();
+    (ticks >> 32) * 1_000_000_000 + (((ticks & 0xffff_ffff) * 1_000_000_000) >> 32)
 }
 
 /// `rt/chatter` → `/chatter`; other DDS topics (not ROS) → `None`.
@@ -182,6 +188,33 @@ impl NodeRuntime {
                 })
             })
             .collect()
+    }
+
+    /// Subscriptions other participants announced, ROS topics only (QoS is theirs).
+    pub fn discovered_readers(&self) -> Vec<DiscoveredWriter> {
+        let own = self.context.domain_participant().guid().prefix;
+        self.context
+            .domain_participant()
+            .discovered_readers()
+            .into_iter()
+            .filter(|r| r.subscription_topic_data.key().prefix != own)
+            .filter_map(|r| {
+                let data = &r.subscription_topic_data;
+                let topic = ros_topic_name(data.topic_name())?;
+                Some(DiscoveredWriter {
+                    topic,
+                    type_name: ros_type_name(data.type_name()).unwrap_or_else(|| data.type_name().clone()),
+                    dds_type_name: data.type_name().clone(),
+                    qos: from_dds(&data.qos()),
+                })
+            })
+            .collect()
+    }
+
+    /// How many subscriptions of `topic` other participants announced (a writer's own
+    /// matched count is not exposed by RustDDS 0.15).
+    pub fn remote_subscriptions(&self, topic: &str) -> usize {
+        self.discovered_readers().iter().filter(|r| r.topic == topic).count()
     }
 
     /// Waits until some publisher of `topic` is on the graph (or `timeout` passes).

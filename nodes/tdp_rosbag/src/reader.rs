@@ -38,6 +38,18 @@ pub struct Topic {
 
 impl Topic {
     fn new(file: &Path, channel: &mcap::records::Channel, schema: Option<&SchemaRecord>) -> Self {
+        Self::from_parts(file, channel.id, &channel.topic, &channel.message_encoding, &channel.metadata, schema)
+    }
+
+    fn from_parts(
+        file: &Path,
+        channel_id: u16,
+        topic: &str,
+        message_encoding: &str,
+        metadata: &std::collections::BTreeMap<String, String>,
+        schema: Option<&SchemaRecord>,
+    ) -> Self {
+        let channel = ChannelParts { id: channel_id, topic, message_encoding, metadata };
         let (qos, qos_error) = match channel
             .metadata
             .get("offered_qos_profiles")
@@ -48,13 +60,13 @@ impl Topic {
             None => (Vec::new(), None),
         };
         Topic {
-            name: channel.topic.clone(),
+            name: channel.topic.to_string(),
             type_name: schema.map(|s| s.name.clone()).unwrap_or_default(),
             schema_encoding: schema.map(|s| s.encoding.clone()).unwrap_or_default(),
             schema: schema
                 .map(|s| String::from_utf8_lossy(&s.data).into_owned())
                 .unwrap_or_default(),
-            message_encoding: channel.message_encoding.clone(),
+            message_encoding: channel.message_encoding.to_string(),
             qos,
             qos_error,
             type_hash: channel
@@ -134,6 +146,13 @@ impl BagMessage {
     }
 }
 
+struct ChannelParts<'a> {
+    id: u16,
+    topic: &'a str,
+    message_encoding: &'a str,
+    metadata: &'a std::collections::BTreeMap<String, String>,
+}
+
 struct SchemaRecord {
     name: String,
     encoding: String,
@@ -208,6 +227,34 @@ impl BagReader {
             files,
             metadata,
         })
+    }
+
+    /// Every topic (channel) of the bag, from the summary section when there is one and by
+    /// scanning otherwise; a topic in several files is listed once.
+    pub fn topics(&self) -> Result<Vec<Arc<Topic>>, BagError> {
+        let mut topics: Vec<Arc<Topic>> = Vec::new();
+        for file in &self.files {
+            let found = match summary_topics(file)? {
+                Some(t) => t,
+                None => {
+                    let mut stream = FileStream::open(file)?;
+                    let mut counts = HashMap::new();
+                    while let Some(item) = stream.next_message(&mut counts) {
+                        if item.is_err() {
+                            break; // what was read before the fault is what there is
+                        }
+                    }
+                    stream.channels.into_values().collect()
+                }
+            };
+            for t in found {
+                if !topics.iter().any(|known| known.name == t.name) {
+                    topics.push(t);
+                }
+            }
+        }
+        topics.sort_by(|a, b| a.name.cmp(&b.name));
+        Ok(topics)
     }
 
     /// Streams every message of every file in file order, one chunk in memory at a time.
@@ -379,6 +426,22 @@ impl FileStream {
             }
         }
     }
+}
+
+fn summary_topics(file: &Path) -> Result<Option<Vec<Arc<Topic>>>, BagError> {
+    let handle = File::open(file).map_err(|source| BagError::Io { path: file.to_path_buf(), source })?;
+    // SAFETY: read-only mapping of a file we don't modify; only the summary is touched.
+    let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|source| BagError::Io { path: file.to_path_buf(), source })?;
+    let Ok(Some(summary)) = mcap::Summary::read(&map) else { return Ok(None) };
+    let topics = summary
+        .channels
+        .values()
+        .map(|c| {
+            let schema = c.schema.as_ref().map(|s| SchemaRecord { name: s.name.clone(), encoding: s.encoding.clone(), data: s.data.to_vec() });
+            Arc::new(Topic::from_parts(file, c.id, &c.topic, &c.message_encoding, &c.metadata, schema.as_ref()))
+        })
+        .collect();
+    Ok(Some(topics))
 }
 
 /// Reads into `buf` until it is full or the file ends (0 = end of file).

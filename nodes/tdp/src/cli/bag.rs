@@ -25,6 +25,13 @@ pub enum BagCommand {
     /// Copy a subset of a bag (topics, time window) into a new rosbag2 MCAP, payloads,
     /// schemas, QoS and timestamps unchanged.
     Filter(FilterArgs),
+    /// Publish a bag's messages over DDS with their original timing and recorded QoS, for
+    /// any type (payloads are republished as recorded).
+    Play(super::bag_dds::PlayArgs),
+    /// Record topics from DDS into a rosbag2 MCAP, with each topic's offered QoS.
+    /// Ctrl-C finishes a valid file; chunks are flushed every second, so a crash loses
+    /// at most the last one.
+    Record(super::bag_dds::RecordArgs),
     /// Write a small sample recording of every topic VLM-TDP speaks (1 s; what
     /// `bags/tdp_sample.mcap` holds), to try the tools without a robot.
     Sample {
@@ -86,6 +93,8 @@ pub fn run(command: BagCommand) -> anyhow::Result<ExitCode> {
         BagCommand::Info(a) => info(a),
         BagCommand::Echo(a) => echo(a),
         BagCommand::Filter(a) => filter(a),
+        BagCommand::Play(a) => super::bag_dds::play(a),
+        BagCommand::Record(a) => super::bag_dds::record(a),
         BagCommand::Sample { output } => {
             let count = super::sample::write(&output)
                 .with_context(|| format!("writing {}", output.display()))?;

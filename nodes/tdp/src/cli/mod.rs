@@ -1,8 +1,10 @@
 //! The subcommand tree. Doc comments are the `--help` text.
 
 mod bag;
+mod bag_dds;
 mod bench;
 mod sample;
+mod topic;
 
 use std::process::ExitCode;
 
@@ -24,6 +26,9 @@ enum Command {
     /// Inspect, print and cut rosbag2 MCAP recordings (bare .mcap or bag directory).
     #[command(subcommand)]
     Bag(bag::BagCommand),
+    /// Topics on the live ROS graph: list, echo, hz, pub (run inside netns-run here).
+    #[command(subcommand)]
+    Topic(topic::TopicCommand),
     /// Benchmarks that compare us with a reference implementation on this machine.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -32,6 +37,7 @@ enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Bag(c) => bag::run(c),
+        Command::Topic(c) => topic::run(c),
         Command::Bench(c) => bench::run(c),
     }
 }
