@@ -18,10 +18,11 @@ fn main() -> ExitCode {
     }
 }
 
-/// One logging set-up: `RUST_LOG` if set, else info for us and warn for the DDS crates.
+/// One logging set-up: `RUST_LOG` if set, else info for us; the DDS crates only report
+/// errors (RustDDS warns about every large datagram).
 fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("info,rustdds=warn,ros2_client=warn,mcap=warn")
+        tracing_subscriber::EnvFilter::new("info,rustdds=error,ros2_client=error,mcap=warn")
     });
     tracing_subscriber::fmt()
         .with_env_filter(filter)

@@ -101,10 +101,12 @@ impl Shutdown {
 /// node, then the context, so peers see us leave.
 pub struct NodeRuntime {
     pub settings: NodeSettings,
-    pub node: Node,
-    pub context: Context,
+    // Fields drop in this order: DDS publisher/subscriber, node, context.
     publisher: rustdds::Publisher,
     subscriber: rustdds::Subscriber,
+    pub node: Node,
+    pub context: Context,
+    spinner: Option<tokio::task::JoinHandle<()>>,
 }
 
 impl NodeRuntime {
@@ -120,7 +122,7 @@ impl NodeRuntime {
             .declare_parameter("use_sim_time", ParameterValue::Boolean(settings.use_sim_time));
         let mut node = context.new_node(name, options).map_err(dds)?;
         let spinner = node.spinner().map_err(dds)?;
-        tokio::spawn(async move {
+        let spinner = tokio::spawn(async move {
             if let Err(e) = spinner.spin().await {
                 tracing::error!("ROS spinner stopped: {e:?}");
             }
@@ -129,7 +131,22 @@ impl NodeRuntime {
         let publisher = participant.create_publisher(&rustdds::QosPolicyBuilder::new().build()).map_err(dds)?;
         let subscriber = participant.create_subscriber(&rustdds::QosPolicyBuilder::new().build()).map_err(dds)?;
         tracing::info!("node {}{} on domain {domain_id}", settings.namespace.trim_end_matches('/'), format_args!("/{}", settings.name));
-        Ok(Self { settings, node, context, publisher, subscriber })
+        Ok(Self { settings, publisher, subscriber, node, context, spinner: Some(spinner) })
+    }
+
+    /// Leaves the graph in order: stop the spinner and let it drop what it holds, then the
+    /// node, then the DDS participant, so peers see us go (and RustDDS has nobody left
+    /// to complain about). Readers and writers the caller made must be dropped first.
+    pub async fn close(self) {
+        let NodeRuntime { publisher, subscriber, node, context, spinner, .. } = self;
+        drop((publisher, subscriber));
+        drop(node); // tells the spinner to stop
+        if let Some(handle) = spinner {
+            if tokio::time::timeout(Duration::from_secs(2), handle).await.is_err() {
+                tracing::warn!("ROS spinner did not stop within 2 s");
+            }
+        }
+        drop(context);
     }
 
     /// The QoS for `topic`: the config's entry if there is one, else `default`.

@@ -197,6 +197,9 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
         }
         // Let reliable writers finish delivering before they disappear.
         tokio::time::sleep(Duration::from_millis(500)).await;
+        drop(played);
+        drop(clock);
+        node.close().await;
         eprintln!("published {published} messages");
         Ok(ExitCode::SUCCESS)
     })
@@ -239,6 +242,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         let mut flush = tokio::time::interval(Duration::from_secs(1));
         let mut written = 0u64;
         let mut failed = false;
+        let mut receivers = Vec::new();
         loop {
             tokio::select! {
                 _ = shutdown.token.cancelled() => break,
@@ -265,7 +269,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
                         let reader = node.raw_subscription(&topic, &definition, compatible_qos(&offered))?;
                         tracing::info!("recording {topic} [{type_name}]");
                         let tx = tx.clone();
-                        tokio::spawn(async move {
+                        receivers.push(tokio::spawn(async move {
                             let mut stream = std::pin::pin!(reader.as_async_stream());
                             while let Some(sample) = stream.next().await {
                                 let Ok(sample) = sample else { continue };
@@ -276,7 +280,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
                                     break;
                                 }
                             }
-                        });
+                        }));
                         subscribed.insert(topic);
                     }
                 }
@@ -307,6 +311,20 @@ pub fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
                 tracing::warn!("no publisher of {t} was seen; it is not in the bag");
             }
         }
+        // Keep what already arrived, then stop the receivers (they own the readers).
+        while let Ok(r) = rx.try_recv() {
+            if failed || bag.write(r.channel, r.log_time_ns, r.publish_time_ns, &r.payload).is_err() {
+                break;
+            }
+            written += 1;
+        }
+        for r in &receivers {
+            r.abort();
+        }
+        for r in receivers {
+            let _ = r.await;
+        }
+        node.close().await;
         let path = bag.finish()?;
         eprintln!("recorded {written} messages to {}", path.display());
         Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })

@@ -106,12 +106,14 @@ pub fn run(command: TopicCommand) -> anyhow::Result<ExitCode> {
         let shutdown = Shutdown::install();
         let name = format!("tdp_topic_{}", std::process::id());
         let mut node = NodeRuntime::start(NodeSettings { rosout: false, ..NodeSettings::named(&name) })?;
-        match command {
+        let result = match command {
             TopicCommand::List { wait } => list(&node, wait).await,
             TopicCommand::Echo(a) => echo(&mut node, a, shutdown).await,
             TopicCommand::Hz { topic, window, type_name } => hz(&mut node, &topic, window, type_name, shutdown).await,
             TopicCommand::Pub(a) => publish(&mut node, a, shutdown).await,
-        }
+        };
+        node.close().await;
+        result
     })
 }
 
