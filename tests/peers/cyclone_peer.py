@@ -1,0 +1,255 @@
+#!/usr/bin/env python3
+"""A ROS 2 peer on Eclipse Cyclone DDS (what rmw_cyclonedds_cpp uses), for interop tests.
+
+Message types are built at run time from definitions rosbags knows (its ROS 2 Humble
+typestore, plus our own .msg files for tdp_msgs), named as a ROS 2 RMW names them
+(`std_msgs::msg::dds_::String_` on topic `rt/chatter`), speaking XCDR1 like rmw does.
+
+    cyclone_peer.py sub --topic T --type pkg/msg/T [--qos reliable|best_effort] --count N [--timeout S]
+    cyclone_peer.py sub-bag BAG [--timeout S]       every topic of BAG, until its counts arrived
+    cyclone_peer.py pub --topic T --type pkg/msg/T --values JSON_LIST [--qos ...] [--rate HZ]
+
+`sub`/`sub-bag` print "READY" on stderr once their readers exist, then one JSON line per
+message: {"topic": ..., "value": {...}} (value conventions as tests/peers/bag_dump.py).
+`pub` waits until a subscriber has matched, then publishes each value of the list.
+"""
+import argparse
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import sys
+import time
+import types as pytypes
+
+# Large best-effort messages (a 1280x720 image is 2.7 MB of fragments) need a receive
+# buffer above Linux's 208 KiB default, as the ROS 2 docs advise for rmw_cyclonedds.
+os.environ.setdefault(
+    "CYCLONEDDS_URI",
+    '<CycloneDDS><Domain><Internal><SocketReceiveBufferSize min="default" max="4MB"/></Internal></Domain></CycloneDDS>',
+)
+
+import cyclonedds.idl.types as t  # noqa: E402 (after the environment is set)
+from cyclonedds.core import Policy, Qos, WaitSet, ReadCondition, ViewState, InstanceState, SampleState
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.idl import IdlStruct
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+from cyclonedds.util import duration
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys.base import Nodetype
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+PRIMITIVES = {
+    "bool": bool, "byte": t.uint8, "char": t.uint8, "int8": t.int8, "uint8": t.uint8,
+    "int16": t.int16, "uint16": t.uint16, "int32": t.int32, "uint32": t.uint32,
+    "int64": t.int64, "uint64": t.uint64, "float32": t.float32, "float64": t.float64, "string": str,
+}
+
+
+def typestore(extra_bag=None):
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    custom = {}
+    for path in sorted((ROOT / "msgs" / "msg").glob("*.msg")):
+        custom.update(get_types_from_msg(path.read_text(), f"tdp_msgs/msg/{path.stem}"))
+    ts.register(custom)
+    if extra_bag is not None:
+        from rosbags.highlevel import AnyReader
+        with AnyReader([extra_bag], default_typestore=ts) as reader:
+            ts.register({k: v for k, v in reader.typestore.fielddefs.items() if k not in ts.fielddefs})
+    return ts
+
+
+class Types:
+    """Cyclone IdlStruct classes for ROS types, built from a rosbags typestore."""
+
+    def __init__(self, ts):
+        self.ts = ts
+        self.classes = {}
+
+    def annotation(self, desc):
+        kind, rest = desc
+        if kind == Nodetype.BASE:
+            return PRIMITIVES[rest[0]]
+        if kind == Nodetype.NAME:
+            return self.get(rest)
+        elem, count = rest
+        inner = self.annotation(elem)
+        if kind == Nodetype.ARRAY:
+            return t.array[inner, count]
+        return t.sequence[inner, count] if count else t.sequence[inner]
+
+    def get(self, ros_name):
+        if ros_name in self.classes:
+            return self.classes[ros_name]
+        pkg, kind, name = ros_name.split("/")
+        fields = self.ts.fielddefs[ros_name][1]
+        annotations = {n: self.annotation(d) for n, d in fields}
+        if not annotations:
+            annotations = {"structure_needs_at_least_one_member": t.uint8}
+        cls = pytypes.new_class(
+            f"{pkg}_{name}", (IdlStruct,), {"typename": f"{pkg}::{kind}::dds_::{name}_"},
+            lambda ns: ns.update({"__annotations__": annotations}),
+        )
+        cls = dataclasses.dataclass(cls)
+        self.classes[ros_name] = cls
+        return cls
+
+    def build(self, ros_name, value):
+        """An instance of the class for ros_name from a JSON-like value."""
+        cls = self.get(ros_name)
+        fields = dict(self.ts.fielddefs[ros_name][1])
+        kwargs = {}
+        for f in dataclasses.fields(cls):
+            v = value.get(f.name) if isinstance(value, dict) else None
+            kwargs[f.name] = self.build_field(fields.get(f.name), v)
+        return cls(**kwargs)
+
+    def build_field(self, desc, v):
+        if desc is None:
+            return 0
+        kind, rest = desc
+        if kind == Nodetype.BASE:
+            name = rest[0]
+            if name == "string":
+                return v or ""
+            if name == "bool":
+                return bool(v)
+            if name.startswith("float"):
+                return float(v or 0.0)
+            return int(v or 0)
+        if kind == Nodetype.NAME:
+            return self.build(rest, v or {})
+        elem, count = rest
+        items = list(v or [])
+        if kind == Nodetype.ARRAY and not items:
+            items = [None] * count
+        return [self.build_field(elem, x) for x in items]
+
+
+def plain(v):
+    if isinstance(v, bool):
+        return v
+    if isinstance(v, int):
+        return v
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return v
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (bytes, bytearray)):
+        return list(v)
+    if isinstance(v, (list, tuple)):
+        return [plain(x) for x in v]
+    if dataclasses.is_dataclass(v):
+        return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+    raise TypeError(type(v))
+
+
+def qos(reliability, depth=100):
+    rel = Policy.Reliability.Reliable(duration(seconds=1)) if reliability == "reliable" else Policy.Reliability.BestEffort
+    return Qos(rel, Policy.Durability.Volatile, Policy.History.KeepLast(depth), Policy.DataRepresentation(use_cdrv0_representation=True))
+
+
+def dds_topic(name):
+    return "rt" + name if name.startswith("/") else "rt/" + name
+
+
+def receive(dp, readers, expected, timeout):
+    """readers: {topic: reader}; expected: {topic: count}. Prints JSON lines as they come."""
+    got = {topic: 0 for topic in readers}
+    end = time.time() + timeout
+    while time.time() < end and any(got[k] < expected[k] for k in readers):
+        progressed = False
+        for topic, reader in readers.items():
+            for sample in reader.take(N=100):
+                if type(sample).__name__ == "InvalidSample":
+                    continue  # a state change (e.g. "no writers left"), not data
+                got[topic] += 1
+                progressed = True
+                sys.stdout.write(json.dumps({"topic": topic, "value": plain(sample)}, ensure_ascii=False) + "\n")
+        sys.stdout.flush()
+        if not progressed:
+            time.sleep(0.005)
+    missing = {k: expected[k] - got[k] for k in readers if got[k] < expected[k]}
+    if missing:
+        print(f"timed out; still missing {missing}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main():
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("sub")
+    s.add_argument("--topic", required=True)
+    s.add_argument("--type", required=True)
+    s.add_argument("--qos", default="reliable")
+    s.add_argument("--count", type=int, required=True)
+    s.add_argument("--timeout", type=float, default=30)
+    b = sub.add_parser("sub-bag")
+    b.add_argument("bag", type=pathlib.Path)
+    b.add_argument("--timeout", type=float, default=60)
+    w = sub.add_parser("pub")
+    w.add_argument("--topic", required=True)
+    w.add_argument("--type", required=True)
+    w.add_argument("--values", help="JSON list of messages")
+    w.add_argument("--values-file", type=pathlib.Path, help="file holding the JSON list")
+    w.add_argument("--qos", default="reliable")
+    w.add_argument("--rate", type=float, default=50)
+    w.add_argument("--timeout", type=float, default=30)
+    a = p.parse_args()
+
+    dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID") or 0))
+    if a.cmd == "sub":
+        types = Types(typestore())
+        topic = Topic(dp, dds_topic(a.topic), types.get(a.type))
+        readers = {a.topic: DataReader(dp, topic, qos=qos(a.qos))}
+        print("READY", file=sys.stderr, flush=True)
+        sys.exit(receive(dp, readers, {a.topic: a.count}, a.timeout))
+    if a.cmd == "sub-bag":
+        from rosbags.highlevel import AnyReader
+        ts = typestore(a.bag)
+        types = Types(ts)
+        expected, msgtype, reliability = {}, {}, {}
+        with AnyReader([a.bag], default_typestore=ts) as reader:
+            for conn in reader.connections:
+                if conn.msgcount:
+                    expected[conn.topic] = expected.get(conn.topic, 0) + conn.msgcount
+                    msgtype[conn.topic] = conn.msgtype
+                    offered = getattr(conn.ext, "offered_qos_profiles", None) or []
+                    best_effort = any(int(q.reliability.value) == 2 for q in offered)
+                    reliability[conn.topic] = "best_effort" if best_effort else "reliable"
+        readers = {}
+        for topic in expected:
+            cls = types.get(msgtype[topic])
+            readers[topic] = DataReader(dp, Topic(dp, dds_topic(topic), cls), qos=qos(reliability[topic], 2000))
+        print("READY", file=sys.stderr, flush=True)
+        sys.exit(receive(dp, readers, expected, a.timeout))
+    if a.cmd == "pub":
+        types = Types(typestore())
+        cls = types.get(a.type)
+        writer = DataWriter(dp, Topic(dp, dds_topic(a.topic), cls), qos=qos(a.qos, 100))
+        end = time.time() + a.timeout
+        while writer.get_publication_matched_status().current_count == 0:
+            if time.time() > end:
+                print("no subscriber matched", file=sys.stderr)
+                sys.exit(1)
+            time.sleep(0.01)
+        time.sleep(0.5)  # let the subscriber's side see our writer too
+        values = json.loads(a.values_file.read_text() if a.values_file else a.values)
+        for value in values:
+            writer.write(types.build(a.type, value))
+            time.sleep(1.0 / a.rate)
+        time.sleep(1.0)  # reliable repairs before we leave
+        print("PUBLISHED", file=sys.stderr, flush=True)
+
+
+if __name__ == "__main__":
+    main()
