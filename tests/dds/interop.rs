@@ -24,25 +24,35 @@ fn require_netns() {
 }
 
 fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .canonicalize()
+        .unwrap()
 }
 
 /// The `tdp` binary next to this test's own executable (target/<profile>/tdp).
 fn tdp_bin() -> PathBuf {
     let exe = std::env::current_exe().unwrap();
     let bin = exe.parent().and_then(Path::parent).unwrap().join("tdp");
-    assert!(bin.exists(), "{} is missing: run `cargo build --workspace` first", bin.display());
+    assert!(
+        bin.exists(),
+        "{} is missing: run `cargo build --workspace` first",
+        bin.display()
+    );
     bin
 }
 
 fn python() -> PathBuf {
-    std::env::var_os("TDP_PYTHON").map(PathBuf::from).unwrap_or_else(|| repo_root().join(".venv/bin/python"))
+    std::env::var_os("TDP_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join(".venv/bin/python"))
 }
 
 /// Each test runs on its own DDS domain, so tests running at once don't hear each other.
 fn peer(script: &str, domain: u16) -> Command {
     let mut c = Command::new(python());
-    c.arg(repo_root().join("tests/peers").join(script)).env("ROS_DOMAIN_ID", domain.to_string());
+    c.arg(repo_root().join("tests/peers").join(script))
+        .env("ROS_DOMAIN_ID", domain.to_string());
     c
 }
 
@@ -62,7 +72,11 @@ struct Running {
 
 impl Running {
     fn spawn(mut command: Command) -> Self {
-        let mut child = command.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("process starts");
+        let mut child = command
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("process starts");
         let stderr = child.stderr.take().unwrap();
         let mut out = child.stdout.take().unwrap();
         let stdout = std::thread::spawn(move || {
@@ -76,7 +90,11 @@ impl Running {
                 let _ = tx.send(line);
             }
         });
-        Self { child, stderr: rx, stdout: Some(stdout) }
+        Self {
+            child,
+            stderr: rx,
+            stdout: Some(stdout),
+        }
     }
 
     /// Waits for a stderr line containing `marker`; returns the lines seen so far.
@@ -95,7 +113,10 @@ impl Running {
                 Err(_) => break,
             }
         }
-        panic!("no '{marker}' within {timeout:?}; stderr so far:\n{}", seen.join("\n"));
+        panic!(
+            "no '{marker}' within {timeout:?}; stderr so far:\n{}",
+            seen.join("\n")
+        );
     }
 
     /// Waits for exit; returns (success, stdout, stderr).
@@ -110,7 +131,10 @@ impl Running {
             if std::time::Instant::now() > deadline {
                 let _ = self.child.kill();
                 let err: Vec<String> = self.stderr.try_iter().collect();
-                panic!("process did not finish within {timeout:?}; stderr:\n{}", err.join("\n"));
+                panic!(
+                    "process did not finish within {timeout:?}; stderr:\n{}",
+                    err.join("\n")
+                );
             }
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -129,16 +153,24 @@ impl Drop for Running {
 fn canonical(type_name: &str, value: &Json) -> Json {
     let t = TypeName::parse(type_name).unwrap();
     let payload = dynamic::encode(tdp_msgs::registry(), &t, &Value::from_json(value)).unwrap();
-    dynamic::decode(tdp_msgs::registry(), &t, &payload).unwrap().value.to_json(None)
+    dynamic::decode(tdp_msgs::registry(), &t, &payload)
+        .unwrap()
+        .value
+        .to_json(None)
 }
 
 fn json_lines(text: &str) -> Vec<Json> {
-    text.lines().filter(|l| l.starts_with('{')).map(|l| serde_json::from_str(l).unwrap()).collect()
+    text.lines()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
 }
 
 /// The test traffic: per topic, a type, a reliability and the messages (as JSON).
 fn traffic() -> Vec<(&'static str, &'static str, bool, Vec<Json>)> {
-    let strings: Vec<Json> = (0..4).map(|i| json!({"data": format!("héllo wörld {i}")})).collect();
+    let strings: Vec<Json> = (0..4)
+        .map(|i| json!({"data": format!("héllo wörld {i}")}))
+        .collect();
     let joints: Vec<Json> = (0..4)
         .map(|i| {
             json!({
@@ -168,11 +200,32 @@ fn traffic() -> Vec<(&'static str, &'static str, bool, Vec<Json>)> {
         .collect();
     let mut out = Vec::new();
     for (reliable, suffix) in [(true, ""), (false, "_be")] {
-        let topic = |base: &str| -> &'static str { Box::leak(format!("{base}{suffix}").into_boxed_str()) };
-        out.push((topic("/chatter"), "std_msgs/msg/String", reliable, strings.clone()));
-        out.push((topic("/franka/joint_states"), "sensor_msgs/msg/JointState", reliable, joints.clone()));
-        out.push((topic("/camera/camera/color/image_raw"), "sensor_msgs/msg/Image", reliable, images.clone()));
-        out.push((topic("/tdp/voxel_trajectory"), "tdp_msgs/msg/VoxelTrajectory", reliable, voxels.clone()));
+        let topic =
+            |base: &str| -> &'static str { Box::leak(format!("{base}{suffix}").into_boxed_str()) };
+        out.push((
+            topic("/chatter"),
+            "std_msgs/msg/String",
+            reliable,
+            strings.clone(),
+        ));
+        out.push((
+            topic("/franka/joint_states"),
+            "sensor_msgs/msg/JointState",
+            reliable,
+            joints.clone(),
+        ));
+        out.push((
+            topic("/camera/camera/color/image_raw"),
+            "sensor_msgs/msg/Image",
+            reliable,
+            images.clone(),
+        ));
+        out.push((
+            topic("/tdp/voxel_trajectory"),
+            "tdp_msgs/msg/VoxelTrajectory",
+            reliable,
+            voxels.clone(),
+        ));
     }
     out
 }
@@ -180,13 +233,23 @@ fn traffic() -> Vec<(&'static str, &'static str, bool, Vec<Json>)> {
 fn per_topic(lines: &[Json]) -> BTreeMap<String, Vec<Json>> {
     let mut out: BTreeMap<String, Vec<Json>> = BTreeMap::new();
     for l in lines {
-        out.entry(l["topic"].as_str().unwrap().to_string()).or_default().push(l["value"].clone());
+        out.entry(l["topic"].as_str().unwrap().to_string())
+            .or_default()
+            .push(l["value"].clone());
     }
     out
 }
 
-fn assert_same_messages(what: &str, got: &BTreeMap<String, Vec<Json>>, expected: &BTreeMap<String, Vec<Json>>) {
-    assert_eq!(got.keys().collect::<Vec<_>>(), expected.keys().collect::<Vec<_>>(), "{what}: topics");
+fn assert_same_messages(
+    what: &str,
+    got: &BTreeMap<String, Vec<Json>>,
+    expected: &BTreeMap<String, Vec<Json>>,
+) {
+    assert_eq!(
+        got.keys().collect::<Vec<_>>(),
+        expected.keys().collect::<Vec<_>>(),
+        "{what}: topics"
+    );
     for (topic, want) in expected {
         let have = &got[topic];
         assert_eq!(have.len(), want.len(), "{what}: {topic} count");
@@ -198,8 +261,16 @@ fn assert_same_messages(what: &str, got: &BTreeMap<String, Vec<Json>>, expected:
 
 /// rosbags' reading of a bag, per topic in order.
 fn rosbags_read(bag: &Path) -> BTreeMap<String, Vec<Json>> {
-    let out = peer("bag_dump.py", 0).args(["--reader", "rosbags"]).arg(bag).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = peer("bag_dump.py", 0)
+        .args(["--reader", "rosbags"])
+        .arg(bag)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     per_topic(&json_lines(&String::from_utf8(out.stdout).unwrap()))
 }
 
@@ -212,20 +283,37 @@ fn play_to_cyclone(bag: &Path, topics: &[String], domain: u16) {
     sub.wait_for("READY", Duration::from_secs(30));
     let play = Running::spawn({
         let mut c = tdp(domain);
-        c.args(["bag", "play"]).arg(bag).args(["--wait-for-subscribers", "20", "--delay", "1", "--topics"]).args(topics);
+        c.args(["bag", "play"])
+            .arg(bag)
+            .args(["--wait-for-subscribers", "20", "--delay", "1", "--topics"])
+            .args(topics);
         c
     });
     let (ok, _, err) = play.finish(Duration::from_secs(90));
     assert!(ok, "tdp bag play failed: {err}");
     let (ok, out, err) = sub.finish(Duration::from_secs(60));
     assert!(ok, "cyclone subscriber: {err}");
-    assert_same_messages(&format!("play {}", bag.display()), &per_topic(&json_lines(&out)), &rosbags_read(bag));
+    assert_same_messages(
+        &format!("play {}", bag.display()),
+        &per_topic(&json_lines(&out)),
+        &rosbags_read(bag),
+    );
 }
 
 fn topics_with_messages(bag: &Path) -> Vec<String> {
-    let out = Command::new(tdp_bin()).args(["bag", "info", "--json"]).arg(bag).output().unwrap();
+    let out = Command::new(tdp_bin())
+        .args(["bag", "info", "--json"])
+        .arg(bag)
+        .output()
+        .unwrap();
     let info: Json = serde_json::from_slice(&out.stdout).unwrap();
-    info["topics"].as_array().unwrap().iter().filter(|t| t["count"].as_u64().unwrap() > 0).map(|t| t["name"].as_str().unwrap().to_string()).collect()
+    info["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["count"].as_u64().unwrap() > 0)
+        .map(|t| t["name"].as_str().unwrap().to_string())
+        .collect()
 }
 
 #[test]
@@ -242,7 +330,11 @@ fn bag_play_reaches_a_cyclone_subscriber_with_values_intact() {
     let mut t_ns = 1_765_000_000_000_000_000u64;
     for (topic, type_name, reliable, messages) in traffic() {
         let t = TypeName::parse(type_name).unwrap();
-        let qos = if reliable { QosProfile::ros_default() } else { QosProfile::sensor_data() };
+        let qos = if reliable {
+            QosProfile::ros_default()
+        } else {
+            QosProfile::sensor_data()
+        };
         let schema = tdp_msgs::registry().schema_text(&t).unwrap();
         let channel = bag.add_topic(topic, type_name, &schema, &[qos]).unwrap();
         for m in &messages {
@@ -265,31 +357,74 @@ fn cyclone_publishers_are_recorded_into_a_bag_rosbags_reads_identically() {
     let topics: Vec<&str> = traffic.iter().map(|t| t.0).collect();
     let record = Running::spawn({
         let mut c = tdp(12);
-        c.args(["bag", "record"]).arg(&out_bag).args(["--max-messages", &total.to_string(), "--duration", "120", "--topics"]).args(&topics);
+        c.args(["bag", "record"])
+            .arg(&out_bag)
+            .args([
+                "--max-messages",
+                &total.to_string(),
+                "--duration",
+                "120",
+                "--topics",
+            ])
+            .args(&topics);
         c
     });
     for (topic, type_name, reliable, messages) in &traffic {
         let values = dir.path().join("values.json");
         std::fs::write(&values, serde_json::to_string(messages).unwrap()).unwrap();
         let out = peer("cyclone_peer.py", 12)
-            .args(["pub", "--topic", topic, "--type", type_name, "--qos", if *reliable { "reliable" } else { "best_effort" }, "--rate", "20", "--values-file"])
+            .args([
+                "pub",
+                "--topic",
+                topic,
+                "--type",
+                type_name,
+                "--qos",
+                if *reliable { "reliable" } else { "best_effort" },
+                "--rate",
+                "20",
+                "--values-file",
+            ])
             .arg(&values)
             .output()
             .unwrap();
-        assert!(out.status.success(), "cyclone pub {topic}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "cyclone pub {topic}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     let (ok, _, err) = record.finish(Duration::from_secs(60));
     assert!(ok, "tdp bag record: {err}");
-    let expected: BTreeMap<String, Vec<Json>> =
-        traffic.iter().map(|(topic, type_name, _, messages)| (topic.to_string(), messages.iter().map(|m| canonical(type_name, m)).collect())).collect();
-    assert_same_messages("recorded bag read by rosbags", &rosbags_read(&out_bag), &expected);
+    let expected: BTreeMap<String, Vec<Json>> = traffic
+        .iter()
+        .map(|(topic, type_name, _, messages)| {
+            (
+                topic.to_string(),
+                messages.iter().map(|m| canonical(type_name, m)).collect(),
+            )
+        })
+        .collect();
+    assert_same_messages(
+        "recorded bag read by rosbags",
+        &rosbags_read(&out_bag),
+        &expected,
+    );
 
     // The offered QoS of each publisher is in the bag.
-    let info = Command::new(tdp_bin()).args(["bag", "info", "--json"]).arg(&out_bag).output().unwrap();
+    let info = Command::new(tdp_bin())
+        .args(["bag", "info", "--json"])
+        .arg(&out_bag)
+        .output()
+        .unwrap();
     let info: Json = serde_json::from_slice(&info.stdout).unwrap();
     for t in info["topics"].as_array().unwrap() {
         let qos = t["qos"][0].as_str().unwrap();
-        let want = if t["name"].as_str().unwrap().ends_with("_be") { "best_effort" } else { "reliable" };
+        let want = if t["name"].as_str().unwrap().ends_with("_be") {
+            "best_effort"
+        } else {
+            "reliable"
+        };
         assert!(qos.starts_with(want), "{}: {qos}", t["name"]);
     }
 }
@@ -299,18 +434,38 @@ fn topic_echo_prints_what_a_cyclone_publisher_sends() {
     require_netns();
     let echo = Running::spawn({
         let mut c = tdp(13);
-        c.args(["topic", "echo", "/chatter", "--json", "--count", "3", "--wait", "30"]);
+        c.args([
+            "topic", "echo", "/chatter", "--json", "--count", "3", "--wait", "30",
+        ]);
         c
     });
     let values = json!([{"data": "one"}, {"data": "two ✓"}, {"data": "three"}]);
-    let out = peer("cyclone_peer.py", 13).args(["pub", "--topic", "/chatter", "--type", "std_msgs/msg/String", "--values", &values.to_string()]).output().unwrap();
-    assert!(out.status.success(), "cyclone pub: {}", String::from_utf8_lossy(&out.stderr));
+    let out = peer("cyclone_peer.py", 13)
+        .args([
+            "pub",
+            "--topic",
+            "/chatter",
+            "--type",
+            "std_msgs/msg/String",
+            "--values",
+            &values.to_string(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "cyclone pub: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let (ok, stdout, err) = echo.finish(Duration::from_secs(30));
     assert!(ok, "tdp topic echo: {err}");
-    let got: Vec<Json> = json_lines(&stdout).into_iter().map(|mut v| {
-        v.as_object_mut().unwrap().shift_remove("_log_time_ns");
-        v
-    }).collect();
+    let got: Vec<Json> = json_lines(&stdout)
+        .into_iter()
+        .map(|mut v| {
+            v.as_object_mut().unwrap().shift_remove("_log_time_ns");
+            v
+        })
+        .collect();
     assert_eq!(Json::Array(got), values);
 }
 
@@ -319,15 +474,32 @@ fn reliable_echo_of_a_best_effort_publisher_says_why_nothing_arrives() {
     require_netns();
     let publisher = Running::spawn({
         let mut c = peer("cyclone_peer.py", 14);
-        c.args(["pub", "--topic", "/be_only", "--type", "std_msgs/msg/String", "--qos", "best_effort", "--values", "[{\"data\": \"x\"}]", "--timeout", "15"]);
+        c.args([
+            "pub",
+            "--topic",
+            "/be_only",
+            "--type",
+            "std_msgs/msg/String",
+            "--qos",
+            "best_effort",
+            "--values",
+            "[{\"data\": \"x\"}]",
+            "--timeout",
+            "15",
+        ]);
         c
     });
     let echo = Running::spawn({
         let mut c = tdp(14);
-        c.args(["topic", "echo", "/be_only", "--qos", "reliable", "--count", "1", "--wait", "20"]);
+        c.args([
+            "topic", "echo", "/be_only", "--qos", "reliable", "--count", "1", "--wait", "20",
+        ]);
         c
     });
     let lines = echo.wait_for("best_effort", Duration::from_secs(25));
-    assert!(lines.iter().any(|l| l.contains("will never receive")), "{lines:?}");
+    assert!(
+        lines.iter().any(|l| l.contains("will never receive")),
+        "{lines:?}"
+    );
     drop(publisher);
 }

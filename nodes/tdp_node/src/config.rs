@@ -12,9 +12,16 @@ use crate::qos::QosSpec;
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("{path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{source_name}: key '{key}': {message}")]
-    Invalid { source_name: String, key: String, message: String },
+    Invalid {
+        source_name: String,
+        key: String,
+        message: String,
+    },
 }
 
 /// Parses YAML into `T`, refusing unknown keys (when `T` says so) and naming the key at
@@ -23,13 +30,24 @@ pub fn parse_yaml<T: DeserializeOwned>(text: &str, source_name: &str) -> Result<
     let deserializer = serde_yaml::Deserializer::from_str(text);
     serde_path_to_error::deserialize(deserializer).map_err(|e| {
         let key = e.path().to_string();
-        ConfigError::Invalid { source_name: source_name.into(), key: if key == "." { "(top level)".into() } else { key }, message: e.into_inner().to_string() }
+        ConfigError::Invalid {
+            source_name: source_name.into(),
+            key: if key == "." {
+                "(top level)".into()
+            } else {
+                key
+            },
+            message: e.into_inner().to_string(),
+        }
     })
 }
 
 /// Reads and parses a YAML config file.
 pub fn load_yaml<T: DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.into(),
+        source,
+    })?;
     parse_yaml(&text, &path.display().to_string())
 }
 
@@ -72,29 +90,56 @@ impl Default for NodeSettings {
 impl NodeSettings {
     /// A named node with every other setting at its default.
     pub fn named(name: &str) -> Self {
-        Self { name: name.into(), ..Self::default() }
+        Self {
+            name: name.into(),
+            ..Self::default()
+        }
     }
 
     /// Checks names; fills the domain from `ROS_DOMAIN_ID` when not set.
     pub fn validate(mut self) -> Result<Self, ConfigError> {
-        let invalid = |key: &str, message: String| ConfigError::Invalid { source_name: "node settings".into(), key: key.into(), message };
-        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') || self.name.starts_with(|c: char| c.is_ascii_digit()) {
-            return Err(invalid("node.name", format!("'{}' is not a ROS node name (letters, digits, _; not starting with a digit)", self.name)));
+        let invalid = |key: &str, message: String| ConfigError::Invalid {
+            source_name: "node settings".into(),
+            key: key.into(),
+            message,
+        };
+        if self.name.is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_')
+            || self.name.starts_with(|c: char| c.is_ascii_digit())
+        {
+            return Err(invalid(
+                "node.name",
+                format!(
+                    "'{}' is not a ROS node name (letters, digits, _; not starting with a digit)",
+                    self.name
+                ),
+            ));
         }
         if !self.namespace.starts_with('/') {
-            return Err(invalid("node.namespace", format!("'{}' must start with '/'", self.namespace)));
+            return Err(invalid(
+                "node.namespace",
+                format!("'{}' must start with '/'", self.namespace),
+            ));
         }
         if self.domain_id.is_none() {
             self.domain_id = Some(domain_from_env().map_err(|m| invalid("ROS_DOMAIN_ID", m))?);
         }
         match self.domain_id {
-            Some(d) if d > 232 => return Err(invalid("node.domain_id", format!("{d} is outside 0-232"))),
+            Some(d) if d > 232 => {
+                return Err(invalid("node.domain_id", format!("{d} is outside 0-232")))
+            }
             _ => {}
         }
         for (from, to) in &self.remap {
             for name in [from, to] {
                 if name.is_empty() || name.contains(char::is_whitespace) {
-                    return Err(invalid(&format!("node.remap.{from}"), format!("'{name}' is not a topic name")));
+                    return Err(invalid(
+                        &format!("node.remap.{from}"),
+                        format!("'{name}' is not a topic name"),
+                    ));
                 }
             }
         }
@@ -107,7 +152,11 @@ impl NodeSettings {
         if topic.starts_with('/') {
             topic.to_string()
         } else if let Some(private) = topic.strip_prefix("~/") {
-            format!("{}/{}/{private}", self.namespace.trim_end_matches('/'), self.name)
+            format!(
+                "{}/{}/{private}",
+                self.namespace.trim_end_matches('/'),
+                self.name
+            )
         } else {
             format!("{}/{topic}", self.namespace.trim_end_matches('/'))
         }
@@ -119,7 +168,12 @@ pub fn domain_from_env() -> Result<u16, String> {
     match std::env::var("ROS_DOMAIN_ID") {
         Err(_) => Ok(0),
         Ok(v) if v.trim().is_empty() => Ok(0),
-        Ok(v) => v.trim().parse::<u16>().ok().filter(|d| *d <= 232).ok_or_else(|| format!("'{v}' is not a domain id (0-232)")),
+        Ok(v) => v
+            .trim()
+            .parse::<u16>()
+            .ok()
+            .filter(|d| *d <= 232)
+            .ok_or_else(|| format!("'{v}' is not a domain id (0-232)")),
     }
 }
 
@@ -138,17 +192,43 @@ mod tests {
         let cases = [
             ("node: {nmae: x}", "node.nmae", "unknown field `nmae`"),
             ("node: {domain_id: -1}", "node.domain_id", "expected u16"),
-            ("node: {qos: {/a: fast}}", "node.qos./a", "unknown QoS preset 'fast'"),
-            ("node: {qos: {/a: {reliability: sometimes}}}", "node.qos./a", "reliability"),
-            ("node: {use_sim_time: maybe}", "node.use_sim_time", "invalid type"),
+            (
+                "node: {qos: {/a: fast}}",
+                "node.qos./a",
+                "unknown QoS preset 'fast'",
+            ),
+            (
+                "node: {qos: {/a: {reliability: sometimes}}}",
+                "node.qos./a",
+                "reliability",
+            ),
+            (
+                "node: {use_sim_time: maybe}",
+                "node.use_sim_time",
+                "invalid type",
+            ),
         ];
         for (text, key, message) in cases {
-            let err = parse_yaml::<File>(text, "test.yaml").unwrap_err().to_string();
-            assert!(err.contains(&format!("key '{key}'")) && err.contains(message), "{text}: {err}");
+            let err = parse_yaml::<File>(text, "test.yaml")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains(&format!("key '{key}'")) && err.contains(message),
+                "{text}: {err}"
+            );
         }
-        let ok: File = parse_yaml("node: {name: cam, qos: {/a: sensor_data, /b: {reliability: best_effort, depth: 3}}}", "t").unwrap();
+        let ok: File = parse_yaml(
+            "node: {name: cam, qos: {/a: sensor_data, /b: {reliability: best_effort, depth: 3}}}",
+            "t",
+        )
+        .unwrap();
         assert_eq!(ok.node.qos.len(), 2);
-        let err = NodeSettings { name: "2bad".into(), ..NodeSettings::default() }.validate().unwrap_err();
+        let err = NodeSettings {
+            name: "2bad".into(),
+            ..NodeSettings::default()
+        }
+        .validate()
+        .unwrap_err();
         assert!(err.to_string().contains("node.name"));
     }
 
@@ -156,7 +236,8 @@ mod tests {
     fn topic_resolution() {
         let mut s = NodeSettings::named("policy");
         s.namespace = "/cell1".into();
-        s.remap.insert("joint_states".into(), "/franka/joint_states".into());
+        s.remap
+            .insert("joint_states".into(), "/franka/joint_states".into());
         assert_eq!(s.resolve_topic("joint_states"), "/franka/joint_states");
         assert_eq!(s.resolve_topic("image"), "/cell1/image");
         assert_eq!(s.resolve_topic("~/status"), "/cell1/policy/status");

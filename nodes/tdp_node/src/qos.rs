@@ -29,7 +29,11 @@ pub fn preset(name: &str) -> Option<QosProfile> {
 
 /// Reliable + transient-local, depth 1 (what ROS calls a latched topic).
 pub fn latched() -> QosProfile {
-    QosProfile { durability: Durability::TransientLocal, depth: 1, ..QosProfile::ros_default() }
+    QosProfile {
+        durability: Durability::TransientLocal,
+        depth: 1,
+        ..QosProfile::ros_default()
+    }
 }
 
 #[derive(Deserialize)]
@@ -60,21 +64,33 @@ impl<'de> Deserialize<'de> for QosSpec {
             p.reliability = match r.as_str() {
                 "reliable" => Reliability::Reliable,
                 "best_effort" => Reliability::BestEffort,
-                other => return Err(D::Error::custom(format!("reliability '{other}' (expected reliable or best_effort)"))),
+                other => {
+                    return Err(D::Error::custom(format!(
+                        "reliability '{other}' (expected reliable or best_effort)"
+                    )))
+                }
             };
         }
         if let Some(x) = e.durability {
             p.durability = match x.as_str() {
                 "volatile" => Durability::Volatile,
                 "transient_local" => Durability::TransientLocal,
-                other => return Err(D::Error::custom(format!("durability '{other}' (expected volatile or transient_local)"))),
+                other => {
+                    return Err(D::Error::custom(format!(
+                        "durability '{other}' (expected volatile or transient_local)"
+                    )))
+                }
             };
         }
         if let Some(h) = e.history {
             p.history = match h.as_str() {
                 "keep_last" => History::KeepLast,
                 "keep_all" => History::KeepAll,
-                other => return Err(D::Error::custom(format!("history '{other}' (expected keep_last or keep_all)"))),
+                other => {
+                    return Err(D::Error::custom(format!(
+                        "history '{other}' (expected keep_last or keep_all)"
+                    )))
+                }
             };
         }
         if let Some(depth) = e.depth {
@@ -97,7 +113,9 @@ pub fn to_ros2_client(p: &QosProfile) -> ros::QosProfile {
     ros::QosProfile {
         reliability: match p.reliability {
             Reliability::BestEffort => ros::Reliability::BestEffort,
-            _ => ros::Reliability::Reliable { when_full: ros::WhenFull::Wait(Duration::from_millis(100)) },
+            _ => ros::Reliability::Reliable {
+                when_full: ros::WhenFull::Wait(Duration::from_millis(100)),
+            },
         },
         durability: match p.durability {
             Durability::TransientLocal => ros::Durability::TransientLocal,
@@ -105,7 +123,9 @@ pub fn to_ros2_client(p: &QosProfile) -> ros::QosProfile {
         },
         history: match p.history {
             History::KeepAll => ros::History::KeepAll,
-            _ => ros::History::KeepLast { depth: p.depth.max(1) as usize },
+            _ => ros::History::KeepLast {
+                depth: p.depth.max(1) as usize,
+            },
         },
         deadline: duration(p.deadline),
         lifespan: duration(p.lifespan),

@@ -52,7 +52,10 @@ impl DeserializerAdapter<RawPayload> for RawAdapter {
     type Decoded = RawPayload;
 
     fn supported_encodings() -> &'static [RepresentationIdentifier] {
-        &[RepresentationIdentifier::CDR_LE, RepresentationIdentifier::CDR_BE]
+        &[
+            RepresentationIdentifier::CDR_LE,
+            RepresentationIdentifier::CDR_BE,
+        ]
     }
 
     fn transform_decoded(decoded: RawPayload) -> RawPayload {
@@ -67,7 +70,11 @@ pub struct RawDecoder;
 impl<'de> Decode<'de, RawPayload> for RawDecoder {
     type Error = UnsupportedRepresentation;
 
-    fn decode_bytes(self, input: &'de [u8], encoding: RepresentationIdentifier) -> Result<RawPayload, Self::Error> {
+    fn decode_bytes(
+        self,
+        input: &'de [u8],
+        encoding: RepresentationIdentifier,
+    ) -> Result<RawPayload, Self::Error> {
         let header: [u8; 4] = match encoding {
             RepresentationIdentifier::CDR_LE => [0, 1, 0, 0],
             RepresentationIdentifier::CDR_BE => [0, 0, 0, 0],

@@ -3,7 +3,9 @@
 
 use std::time::Duration;
 
-use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue};
+use ros2_client::{
+    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue,
+};
 use ros2msg::TypeName;
 use rustdds::RTPSEntity;
 use tdp_msgs::RosMessage;
@@ -72,13 +74,14 @@ impl Shutdown {
         let token = CancellationToken::new();
         let t = token.clone();
         tokio::spawn(async move {
-            let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-                Ok(s) => s,
-                Err(e) => {
-                    tracing::error!("cannot listen for SIGTERM: {e}");
-                    return;
-                }
-            };
+            let mut term =
+                match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                    Ok(s) => s,
+                    Err(e) => {
+                        tracing::error!("cannot listen for SIGTERM: {e}");
+                        return;
+                    }
+                };
             for count in 0.. {
                 tokio::select! {
                     _ = tokio::signal::ctrl_c() => {}
@@ -115,11 +118,15 @@ impl NodeRuntime {
     pub fn start(settings: NodeSettings) -> Result<Self, RuntimeError> {
         let settings = settings.validate()?;
         let domain_id = settings.domain_id.unwrap_or(0);
-        let context = Context::with_options(ContextOptions::new().domain_id(domain_id)).map_err(dds)?;
+        let context =
+            Context::with_options(ContextOptions::new().domain_id(domain_id)).map_err(dds)?;
         let name = NodeName::new(&settings.namespace, &settings.name).map_err(dds)?;
         let options = NodeOptions::new()
             .enable_rosout(settings.rosout)
-            .declare_parameter("use_sim_time", ParameterValue::Boolean(settings.use_sim_time));
+            .declare_parameter(
+                "use_sim_time",
+                ParameterValue::Boolean(settings.use_sim_time),
+            );
         let mut node = context.new_node(name, options).map_err(dds)?;
         let spinner = node.spinner().map_err(dds)?;
         let spinner = tokio::spawn(async move {
@@ -128,21 +135,46 @@ impl NodeRuntime {
             }
         });
         let participant = context.domain_participant();
-        let publisher = participant.create_publisher(&rustdds::QosPolicyBuilder::new().build()).map_err(dds)?;
-        let subscriber = participant.create_subscriber(&rustdds::QosPolicyBuilder::new().build()).map_err(dds)?;
-        tracing::info!("node {}{} on domain {domain_id}", settings.namespace.trim_end_matches('/'), format_args!("/{}", settings.name));
-        Ok(Self { settings, publisher, subscriber, node, context, spinner: Some(spinner) })
+        let publisher = participant
+            .create_publisher(&rustdds::QosPolicyBuilder::new().build())
+            .map_err(dds)?;
+        let subscriber = participant
+            .create_subscriber(&rustdds::QosPolicyBuilder::new().build())
+            .map_err(dds)?;
+        tracing::info!(
+            "node {}{} on domain {domain_id}",
+            settings.namespace.trim_end_matches('/'),
+            format_args!("/{}", settings.name)
+        );
+        Ok(Self {
+            settings,
+            publisher,
+            subscriber,
+            node,
+            context,
+            spinner: Some(spinner),
+        })
     }
 
     /// Leaves the graph in order: stop the spinner and let it drop what it holds, then the
     /// node, then the DDS participant, so peers see us go (and RustDDS has nobody left
     /// to complain about). Readers and writers the caller made must be dropped first.
     pub async fn close(self) {
-        let NodeRuntime { publisher, subscriber, node, context, spinner, .. } = self;
+        let NodeRuntime {
+            publisher,
+            subscriber,
+            node,
+            context,
+            spinner,
+            ..
+        } = self;
         drop((publisher, subscriber));
         drop(node); // tells the spinner to stop
         if let Some(handle) = spinner {
-            if tokio::time::timeout(Duration::from_secs(2), handle).await.is_err() {
+            if tokio::time::timeout(Duration::from_secs(2), handle)
+                .await
+                .is_err()
+            {
                 tracing::warn!("ROS spinner did not stop within 2 s");
             }
         }
@@ -154,36 +186,74 @@ impl NodeRuntime {
         self.settings.qos.get(topic).map(|q| q.0).unwrap_or(default)
     }
 
-    fn dds_topic(&self, topic: &str, type_name: &TypeName, qos: &QosProfile) -> Result<rustdds::Topic, RuntimeError> {
+    fn dds_topic(
+        &self,
+        topic: &str,
+        type_name: &TypeName,
+        qos: &QosProfile,
+    ) -> Result<rustdds::Topic, RuntimeError> {
         let graph_name = self.settings.resolve_topic(topic);
-        let name = Name::parse(&graph_name).map_err(|e| RuntimeError::TopicName { name: graph_name.clone(), message: format!("{e:?}") })?;
+        let name = Name::parse(&graph_name).map_err(|e| RuntimeError::TopicName {
+            name: graph_name.clone(),
+            message: format!("{e:?}"),
+        })?;
         self.node
-            .create_topic(&name, MessageTypeName::new(&type_name.package, &type_name.name), &to_ros2_client(qos))
+            .create_topic(
+                &name,
+                MessageTypeName::new(&type_name.package, &type_name.name),
+                &to_ros2_client(qos),
+            )
             .map_err(dds)
     }
 
     /// A typed publisher.
-    pub fn publisher<T: RosMessage>(&mut self, topic: &str, qos: QosProfile) -> Result<ros2_client::Publisher<T>, RuntimeError> {
+    pub fn publisher<T: RosMessage>(
+        &mut self,
+        topic: &str,
+        qos: QosProfile,
+    ) -> Result<ros2_client::Publisher<T>, RuntimeError> {
         let t = self.dds_topic(topic, &T::type_name(), &qos)?;
-        self.node.create_publisher(&t, Some(to_ros2_client(&qos))).map_err(dds)
+        self.node
+            .create_publisher(&t, Some(to_ros2_client(&qos)))
+            .map_err(dds)
     }
 
     /// A typed subscription.
-    pub fn subscription<T: RosMessage>(&mut self, topic: &str, qos: QosProfile) -> Result<ros2_client::Subscription<T>, RuntimeError> {
+    pub fn subscription<T: RosMessage>(
+        &mut self,
+        topic: &str,
+        qos: QosProfile,
+    ) -> Result<ros2_client::Subscription<T>, RuntimeError> {
         let t = self.dds_topic(topic, &T::type_name(), &qos)?;
-        self.node.create_subscription(&t, Some(to_ros2_client(&qos))).map_err(dds)
+        self.node
+            .create_subscription(&t, Some(to_ros2_client(&qos)))
+            .map_err(dds)
     }
 
     /// A publisher of raw CDR payloads of `type_name`.
-    pub fn raw_publisher(&mut self, topic: &str, type_name: &TypeName, qos: QosProfile) -> Result<RawPublisher, RuntimeError> {
+    pub fn raw_publisher(
+        &mut self,
+        topic: &str,
+        type_name: &TypeName,
+        qos: QosProfile,
+    ) -> Result<RawPublisher, RuntimeError> {
         let t = self.dds_topic(topic, type_name, &qos)?;
-        self.publisher.create_datawriter_no_key(&t, Some(to_ros2_client(&qos).into())).map_err(dds)
+        self.publisher
+            .create_datawriter_no_key(&t, Some(to_ros2_client(&qos).into()))
+            .map_err(dds)
     }
 
     /// A subscription delivering raw CDR payloads of `type_name`.
-    pub fn raw_subscription(&mut self, topic: &str, type_name: &TypeName, qos: QosProfile) -> Result<RawSubscription, RuntimeError> {
+    pub fn raw_subscription(
+        &mut self,
+        topic: &str,
+        type_name: &TypeName,
+        qos: QosProfile,
+    ) -> Result<RawSubscription, RuntimeError> {
         let t = self.dds_topic(topic, type_name, &qos)?;
-        self.subscriber.create_simple_datareader_no_key(&t, Some(to_ros2_client(&qos).into())).map_err(dds)
+        self.subscriber
+            .create_simple_datareader_no_key(&t, Some(to_ros2_client(&qos).into()))
+            .map_err(dds)
     }
 
     /// Publishers other participants announced, ROS topics only.
@@ -199,7 +269,8 @@ impl NodeRuntime {
                 let topic = ros_topic_name(&data.topic_name)?;
                 Some(DiscoveredWriter {
                     topic,
-                    type_name: ros_type_name(&data.type_name).unwrap_or_else(|| data.type_name.clone()),
+                    type_name: ros_type_name(&data.type_name)
+                        .unwrap_or_else(|| data.type_name.clone()),
                     dds_type_name: data.type_name.clone(),
                     qos: from_dds(&data.qos()),
                 })
@@ -220,7 +291,8 @@ impl NodeRuntime {
                 let topic = ros_topic_name(data.topic_name())?;
                 Some(DiscoveredWriter {
                     topic,
-                    type_name: ros_type_name(data.type_name()).unwrap_or_else(|| data.type_name().clone()),
+                    type_name: ros_type_name(data.type_name())
+                        .unwrap_or_else(|| data.type_name().clone()),
                     dds_type_name: data.type_name().clone(),
                     qos: from_dds(&data.qos()),
                 })
@@ -231,14 +303,21 @@ impl NodeRuntime {
     /// How many subscriptions of `topic` other participants announced (a writer's own
     /// matched count is not exposed by RustDDS 0.15).
     pub fn remote_subscriptions(&self, topic: &str) -> usize {
-        self.discovered_readers().iter().filter(|r| r.topic == topic).count()
+        self.discovered_readers()
+            .iter()
+            .filter(|r| r.topic == topic)
+            .count()
     }
 
     /// Waits until some publisher of `topic` is on the graph (or `timeout` passes).
     pub async fn wait_for_writers(&self, topic: &str, timeout: Duration) -> Vec<DiscoveredWriter> {
         let deadline = tokio::time::Instant::now() + timeout;
         loop {
-            let found: Vec<DiscoveredWriter> = self.discovered_writers().into_iter().filter(|w| w.topic == topic).collect();
+            let found: Vec<DiscoveredWriter> = self
+                .discovered_writers()
+                .into_iter()
+                .filter(|w| w.topic == topic)
+                .collect();
             if !found.is_empty() || tokio::time::Instant::now() >= deadline {
                 return found;
             }
@@ -253,9 +332,15 @@ mod tests {
 
     #[test]
     fn ros_names_from_dds_names() {
-        assert_eq!(ros_topic_name("rt/franka/joint_states").as_deref(), Some("/franka/joint_states"));
+        assert_eq!(
+            ros_topic_name("rt/franka/joint_states").as_deref(),
+            Some("/franka/joint_states")
+        );
         assert_eq!(ros_topic_name("DCPSParticipant"), None);
-        assert_eq!(ros_type_name("sensor_msgs::msg::dds_::Image_").as_deref(), Some("sensor_msgs/msg/Image"));
+        assert_eq!(
+            ros_type_name("sensor_msgs::msg::dds_::Image_").as_deref(),
+            Some("sensor_msgs/msg/Image")
+        );
         assert_eq!(ros_type_name("Foo"), None);
     }
 }

@@ -38,7 +38,14 @@ pub struct Topic {
 
 impl Topic {
     fn new(file: &Path, channel: &mcap::records::Channel, schema: Option<&SchemaRecord>) -> Self {
-        Self::from_parts(file, channel.id, &channel.topic, &channel.message_encoding, &channel.metadata, schema)
+        Self::from_parts(
+            file,
+            channel.id,
+            &channel.topic,
+            &channel.message_encoding,
+            &channel.metadata,
+            schema,
+        )
     }
 
     fn from_parts(
@@ -49,7 +56,12 @@ impl Topic {
         metadata: &std::collections::BTreeMap<String, String>,
         schema: Option<&SchemaRecord>,
     ) -> Self {
-        let channel = ChannelParts { id: channel_id, topic, message_encoding, metadata };
+        let channel = ChannelParts {
+            id: channel_id,
+            topic,
+            message_encoding,
+            metadata,
+        };
         let (qos, qos_error) = match channel
             .metadata
             .get("offered_qos_profiles")
@@ -429,16 +441,35 @@ impl FileStream {
 }
 
 fn summary_topics(file: &Path) -> Result<Option<Vec<Arc<Topic>>>, BagError> {
-    let handle = File::open(file).map_err(|source| BagError::Io { path: file.to_path_buf(), source })?;
+    let handle = File::open(file).map_err(|source| BagError::Io {
+        path: file.to_path_buf(),
+        source,
+    })?;
     // SAFETY: read-only mapping of a file we don't modify; only the summary is touched.
-    let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|source| BagError::Io { path: file.to_path_buf(), source })?;
-    let Ok(Some(summary)) = mcap::Summary::read(&map) else { return Ok(None) };
+    let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|source| BagError::Io {
+        path: file.to_path_buf(),
+        source,
+    })?;
+    let Ok(Some(summary)) = mcap::Summary::read(&map) else {
+        return Ok(None);
+    };
     let topics = summary
         .channels
         .values()
         .map(|c| {
-            let schema = c.schema.as_ref().map(|s| SchemaRecord { name: s.name.clone(), encoding: s.encoding.clone(), data: s.data.to_vec() });
-            Arc::new(Topic::from_parts(file, c.id, &c.topic, &c.message_encoding, &c.metadata, schema.as_ref()))
+            let schema = c.schema.as_ref().map(|s| SchemaRecord {
+                name: s.name.clone(),
+                encoding: s.encoding.clone(),
+                data: s.data.to_vec(),
+            });
+            Arc::new(Topic::from_parts(
+                file,
+                c.id,
+                &c.topic,
+                &c.message_encoding,
+                &c.metadata,
+                schema.as_ref(),
+            ))
         })
         .collect();
     Ok(Some(topics))

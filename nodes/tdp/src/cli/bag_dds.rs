@@ -67,16 +67,25 @@ pub struct RecordArgs {
 }
 
 fn now_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
 }
 
 fn start_node(role: &str) -> anyhow::Result<NodeRuntime> {
     let name = format!("tdp_bag_{role}_{}", std::process::id());
-    Ok(NodeRuntime::start(NodeSettings { rosout: false, ..NodeSettings::named(&name) })?)
+    Ok(NodeRuntime::start(NodeSettings {
+        rosout: false,
+        ..NodeSettings::named(&name)
+    })?)
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    Ok(tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?)
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?)
 }
 
 struct PlayedTopic {
@@ -92,8 +101,11 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
     }
     let mut overrides = BTreeMap::new();
     for o in &a.qos_overrides {
-        let (topic, preset) = o.split_once('=').with_context(|| format!("--qos {o}: expected TOPIC=PRESET"))?;
-        let qos = tdp_node::qos::preset(preset).with_context(|| format!("--qos {o}: unknown preset '{preset}'"))?;
+        let (topic, preset) = o
+            .split_once('=')
+            .with_context(|| format!("--qos {o}: expected TOPIC=PRESET"))?;
+        let qos = tdp_node::qos::preset(preset)
+            .with_context(|| format!("--qos {o}: unknown preset '{preset}'"))?;
         overrides.insert(topic.to_string(), qos);
     }
     runtime()?.block_on(async move {
@@ -107,15 +119,30 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
             let type_name = match TypeName::parse(&topic.type_name) {
                 Ok(t) => t,
                 Err(e) => {
-                    tracing::error!("not playing {}: type '{}' is not a ROS type name ({e})", topic.name, topic.type_name);
+                    tracing::error!(
+                        "not playing {}: type '{}' is not a ROS type name ({e})",
+                        topic.name,
+                        topic.type_name
+                    );
                     continue;
                 }
             };
             // The QoS it was recorded with (the first offered profile), as ros2 bag play does.
-            let qos = overrides.get(&topic.name).copied().or(topic.qos.first().copied()).unwrap_or_else(QosProfile::ros_default);
+            let qos = overrides
+                .get(&topic.name)
+                .copied()
+                .or(topic.qos.first().copied())
+                .unwrap_or_else(QosProfile::ros_default);
             let writer = node.raw_publisher(&topic.name, &type_name, qos)?;
             tracing::info!("playing {} [{}] with {qos}", topic.name, topic.type_name);
-            played.insert(topic.name.clone(), PlayedTopic { topic, type_name, writer });
+            played.insert(
+                topic.name.clone(),
+                PlayedTopic {
+                    topic,
+                    type_name,
+                    writer,
+                },
+            );
         }
         for t in &a.topics {
             if !played.contains_key(t) {
@@ -126,11 +153,21 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
             bail!("nothing to play");
         }
         let clock = match a.clock {
-            Some(hz) if hz > 0.0 => Some((node.publisher::<Clock>("/clock", QosProfile { depth: 1, ..QosProfile::ros_default() })?, Duration::from_secs_f64(1.0 / hz))),
+            Some(hz) if hz > 0.0 => Some((
+                node.publisher::<Clock>(
+                    "/clock",
+                    QosProfile {
+                        depth: 1,
+                        ..QosProfile::ros_default()
+                    },
+                )?,
+                Duration::from_secs_f64(1.0 / hz),
+            )),
             _ => None,
         };
         let deadline = Instant::now() + Duration::from_secs_f64(a.wait_for_subscribers.max(0.0));
-        while played.keys().any(|t| node.remote_subscriptions(t) == 0) && Instant::now() < deadline {
+        while played.keys().any(|t| node.remote_subscriptions(t) == 0) && Instant::now() < deadline
+        {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
         tokio::time::sleep(Duration::from_secs_f64(a.delay.max(0.0))).await;
@@ -148,7 +185,9 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
                         break;
                     }
                 };
-                let Some(p) = played.get(&message.topic.name) else { continue };
+                let Some(p) = played.get(&message.topic.name) else {
+                    continue;
+                };
                 let (bag_t0, wall_t0) = *start.get_or_insert((message.log_time_ns, Instant::now()));
                 let offset_ns = message.log_time_ns.saturating_sub(bag_t0) as f64 / a.rate;
                 let due = wall_t0 + Duration::from_nanos(offset_ns as u64);
@@ -157,8 +196,12 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
                     let now = Instant::now();
                     if let Some((clock_pub, period)) = &clock {
                         if now >= next_clock {
-                            let bag_now = bag_t0 + ((now - wall_t0).as_nanos() as f64 * a.rate) as u64;
-                            let stamp = tdp_msgs::builtin_interfaces::msg::Time { sec: (bag_now / 1_000_000_000) as i32, nanosec: (bag_now % 1_000_000_000) as u32 };
+                            let bag_now =
+                                bag_t0 + ((now - wall_t0).as_nanos() as f64 * a.rate) as u64;
+                            let stamp = tdp_msgs::builtin_interfaces::msg::Time {
+                                sec: (bag_now / 1_000_000_000) as i32,
+                                nanosec: (bag_now % 1_000_000_000) as u32,
+                            };
                             let _ = clock_pub.publish(Clock { clock: stamp });
                             next_clock = now + *period;
                         }
@@ -166,7 +209,11 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
                     if now >= due {
                         break;
                     }
-                    let wake = if clock.is_some() { due.min(next_clock) } else { due };
+                    let wake = if clock.is_some() {
+                        due.min(next_clock)
+                    } else {
+                        due
+                    };
                     tokio::select! {
                         _ = shutdown.token.cancelled() => break 'outer,
                         _ = tokio::time::sleep_until(wake.into()) => {}
@@ -176,11 +223,16 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
                     Ok((ros2msg::cdr::ByteOrder::Little, _)) => message.data,
                     // A big-endian payload is re-encoded from the bag's schema.
                     _ => match message.decode().map_err(|e| e.to_string()).and_then(|d| {
-                        message.topic.registry().and_then(|r| dynamic::encode(r, &p.type_name, &d.value).map_err(|e| e.to_string()))
+                        message.topic.registry().and_then(|r| {
+                            dynamic::encode(r, &p.type_name, &d.value).map_err(|e| e.to_string())
+                        })
                     }) {
                         Ok(bytes) => bytes,
                         Err(e) => {
-                            registry_errors.log(&format!("{} (message {}): cannot republish: {e}", p.topic.name, message.index));
+                            registry_errors.log(&format!(
+                                "{} (message {}): cannot republish: {e}",
+                                p.topic.name, message.index
+                            ));
                             continue;
                         }
                     },
@@ -216,19 +268,33 @@ struct Received {
 /// A subscription compatible with every publisher seen: best effort if any offers only
 /// that, transient-local only if all are (so latched messages are caught).
 fn compatible_qos(offered: &[QosProfile]) -> QosProfile {
-    let mut qos = QosProfile { depth: 100, ..QosProfile::ros_default() };
-    if offered.iter().any(|q| q.reliability == Reliability::BestEffort) {
+    let mut qos = QosProfile {
+        depth: 100,
+        ..QosProfile::ros_default()
+    };
+    if offered
+        .iter()
+        .any(|q| q.reliability == Reliability::BestEffort)
+    {
         qos.reliability = Reliability::BestEffort;
     }
-    if !offered.is_empty() && offered.iter().all(|q| q.durability == Durability::TransientLocal) {
+    if !offered.is_empty()
+        && offered
+            .iter()
+            .all(|q| q.durability == Durability::TransientLocal)
+    {
         qos.durability = Durability::TransientLocal;
     }
     qos
 }
 
 pub fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
-    let options = WriterOptions { compress: a.compress, ..WriterOptions::default() };
-    let mut bag = BagWriter::create(&a.output, &options).with_context(|| format!("creating {}", a.output.display()))?;
+    let options = WriterOptions {
+        compress: a.compress,
+        ..WriterOptions::default()
+    };
+    let mut bag = BagWriter::create(&a.output, &options)
+        .with_context(|| format!("creating {}", a.output.display()))?;
     runtime()?.block_on(async move {
         let shutdown = Shutdown::install();
         let mut node = start_node("record")?;

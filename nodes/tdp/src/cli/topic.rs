@@ -101,15 +101,25 @@ fn qos_of(choice: QosChoice) -> QosProfile {
 }
 
 pub fn run(command: TopicCommand) -> anyhow::Result<ExitCode> {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
     rt.block_on(async move {
         let shutdown = Shutdown::install();
         let name = format!("tdp_topic_{}", std::process::id());
-        let mut node = NodeRuntime::start(NodeSettings { rosout: false, ..NodeSettings::named(&name) })?;
+        let mut node = NodeRuntime::start(NodeSettings {
+            rosout: false,
+            ..NodeSettings::named(&name)
+        })?;
         let result = match command {
             TopicCommand::List { wait } => list(&node, wait).await,
             TopicCommand::Echo(a) => echo(&mut node, a, shutdown).await,
-            TopicCommand::Hz { topic, window, type_name } => hz(&mut node, &topic, window, type_name, shutdown).await,
+            TopicCommand::Hz {
+                topic,
+                window,
+                type_name,
+            } => hz(&mut node, &topic, window, type_name, shutdown).await,
             TopicCommand::Pub(a) => publish(&mut node, a, shutdown).await,
         };
         node.close().await;
@@ -133,36 +143,65 @@ async fn list(node: &NodeRuntime, wait_s: f64) -> anyhow::Result<ExitCode> {
 }
 
 /// The type to use for `topic`: given, or the one its publishers announce.
-async fn resolve_type(node: &NodeRuntime, topic: &str, given: Option<String>, wait_s: f64) -> anyhow::Result<TypeName> {
-    let writers = node.wait_for_writers(topic, Duration::from_secs_f64(if given.is_some() { 0.5 } else { wait_s })).await;
+async fn resolve_type(
+    node: &NodeRuntime,
+    topic: &str,
+    given: Option<String>,
+    wait_s: f64,
+) -> anyhow::Result<TypeName> {
+    let writers = node
+        .wait_for_writers(
+            topic,
+            Duration::from_secs_f64(if given.is_some() { 0.5 } else { wait_s }),
+        )
+        .await;
     let announced: Vec<&str> = writers.iter().map(|w| w.type_name.as_str()).collect();
     let name = match given {
         Some(g) => {
             let t = TypeName::parse(&g).with_context(|| format!("--type {g}"))?;
             if let Some(other) = announced.iter().find(|a| **a != t.ros_name()) {
-                tracing::warn!("{topic} is published as {other}, not {t}: those publishers will not match");
+                tracing::warn!(
+                    "{topic} is published as {other}, not {t}: those publishers will not match"
+                );
             }
             t
         }
         None => match announced.first() {
-            Some(t) => TypeName::parse(t).with_context(|| format!("{topic} is published with type '{t}', not a ROS type"))?,
-            None => bail!("no publisher of {topic} seen in {wait_s} s; start one or give --type pkg/msg/Type"),
+            Some(t) => TypeName::parse(t)
+                .with_context(|| format!("{topic} is published with type '{t}', not a ROS type"))?,
+            None => bail!(
+                "no publisher of {topic} seen in {wait_s} s; start one or give --type pkg/msg/Type"
+            ),
         },
     };
     if tdp_msgs::registry().get(&name).is_none() {
-        bail!("tdp has no definition of {name}; it knows {} types (see msgs/interfaces)", tdp_msgs::DEFINITIONS.len());
+        bail!(
+            "tdp has no definition of {name}; it knows {} types (see msgs/interfaces)",
+            tdp_msgs::DEFINITIONS.len()
+        );
     }
     Ok(name)
 }
 
 /// What `ros2 topic echo` does: best effort if any publisher is, transient-local if all are.
 fn adapted_qos(node: &NodeRuntime, topic: &str) -> QosProfile {
-    let writers: Vec<_> = node.discovered_writers().into_iter().filter(|w| w.topic == topic).collect();
+    let writers: Vec<_> = node
+        .discovered_writers()
+        .into_iter()
+        .filter(|w| w.topic == topic)
+        .collect();
     let mut qos = QosProfile::ros_default();
-    if writers.iter().any(|w| w.qos.reliability == Reliability::BestEffort) {
+    if writers
+        .iter()
+        .any(|w| w.qos.reliability == Reliability::BestEffort)
+    {
         qos.reliability = Reliability::BestEffort;
     }
-    if !writers.is_empty() && writers.iter().all(|w| w.qos.durability == Durability::TransientLocal) {
+    if !writers.is_empty()
+        && writers
+            .iter()
+            .all(|w| w.qos.durability == Durability::TransientLocal)
+    {
         qos.durability = Durability::TransientLocal;
     }
     qos
@@ -170,11 +209,17 @@ fn adapted_qos(node: &NodeRuntime, topic: &str) -> QosProfile {
 
 /// Says so when a publisher can never match `qos` (instead of waiting silently).
 fn warn_incompatible(node: &NodeRuntime, topic: &str, qos: &QosProfile) {
-    for w in node.discovered_writers().into_iter().filter(|w| w.topic == topic) {
-        if qos.reliability == Reliability::Reliable && w.qos.reliability == Reliability::BestEffort {
+    for w in node
+        .discovered_writers()
+        .into_iter()
+        .filter(|w| w.topic == topic)
+    {
+        if qos.reliability == Reliability::Reliable && w.qos.reliability == Reliability::BestEffort
+        {
             tracing::warn!("a publisher of {topic} offers best_effort; this reliable subscription will never receive from it (use --qos sensor-data)");
         }
-        if qos.durability == Durability::TransientLocal && w.qos.durability == Durability::Volatile {
+        if qos.durability == Durability::TransientLocal && w.qos.durability == Durability::Volatile
+        {
             tracing::warn!("a publisher of {topic} is volatile; a transient_local subscription will not match it");
         }
     }
@@ -182,7 +227,10 @@ fn warn_incompatible(node: &NodeRuntime, topic: &str, qos: &QosProfile) {
 
 async fn echo(node: &mut NodeRuntime, a: EchoArgs, shutdown: Shutdown) -> anyhow::Result<ExitCode> {
     let type_name = resolve_type(node, &a.topic, a.type_name.clone(), a.wait).await?;
-    let qos = a.qos.map(qos_of).unwrap_or_else(|| adapted_qos(node, &a.topic));
+    let qos = a
+        .qos
+        .map(qos_of)
+        .unwrap_or_else(|| adapted_qos(node, &a.topic));
     warn_incompatible(node, &a.topic, &qos);
     let reader = node.raw_subscription(&a.topic, &type_name, qos)?;
     let registry = tdp_msgs::registry();
@@ -207,15 +255,30 @@ async fn echo(node: &mut NodeRuntime, a: EchoArgs, shutdown: Shutdown) -> anyhow
         let value = match dynamic::decode(registry, &type_name, &payload) {
             Ok(d) => d.value,
             Err(e) => {
-                bad.log(&format!("{}: dropped a malformed {type_name} ({} bytes): {e}", a.topic, payload.len()));
+                bad.log(&format!(
+                    "{}: dropped a malformed {type_name} ({} bytes): {e}",
+                    a.topic,
+                    payload.len()
+                ));
                 continue;
             }
         };
-        let now_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
-        let text = if a.json { to_json_line(&value, now_ns, bytes_limit) + "\n" } else { to_yaml(&value, bytes_limit) + "---\n" };
+        let now_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        let text = if a.json {
+            to_json_line(&value, now_ns, bytes_limit) + "\n"
+        } else {
+            to_yaml(&value, bytes_limit) + "---\n"
+        };
         use std::io::Write;
         let mut out = std::io::stdout().lock();
-        if out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_err() {
+        if out
+            .write_all(text.as_bytes())
+            .and_then(|_| out.flush())
+            .is_err()
+        {
             break; // reader went away
         }
         printed += 1;
@@ -232,7 +295,11 @@ pub struct RateLimitedLog {
 
 impl RateLimitedLog {
     pub fn new(interval: Duration) -> Self {
-        Self { interval, last: None, suppressed: 0 }
+        Self {
+            interval,
+            last: None,
+            suppressed: 0,
+        }
     }
 
     pub fn log(&mut self, message: &str) {
@@ -250,7 +317,13 @@ impl RateLimitedLog {
     }
 }
 
-async fn hz(node: &mut NodeRuntime, topic: &str, window: usize, type_name: Option<String>, shutdown: Shutdown) -> anyhow::Result<ExitCode> {
+async fn hz(
+    node: &mut NodeRuntime,
+    topic: &str,
+    window: usize,
+    type_name: Option<String>,
+    shutdown: Shutdown,
+) -> anyhow::Result<ExitCode> {
     let type_name = resolve_type(node, topic, type_name, 10.0).await?;
     let qos = adapted_qos(node, topic);
     let reader = node.raw_subscription(topic, &type_name, qos)?;
@@ -286,23 +359,38 @@ async fn hz(node: &mut NodeRuntime, topic: &str, window: usize, type_name: Optio
     Ok(ExitCode::SUCCESS)
 }
 
-async fn publish(node: &mut NodeRuntime, a: PubArgs, shutdown: Shutdown) -> anyhow::Result<ExitCode> {
-    let type_name = TypeName::parse(&a.type_name).with_context(|| format!("type {}", a.type_name))?;
+async fn publish(
+    node: &mut NodeRuntime,
+    a: PubArgs,
+    shutdown: Shutdown,
+) -> anyhow::Result<ExitCode> {
+    let type_name =
+        TypeName::parse(&a.type_name).with_context(|| format!("type {}", a.type_name))?;
     let registry = tdp_msgs::registry();
     if registry.get(&type_name).is_none() {
         bail!("tdp has no definition of {type_name}");
     }
-    let yaml: serde_yaml::Value = serde_yaml::from_str(&a.values).with_context(|| format!("values '{}' are not YAML", a.values))?;
+    let yaml: serde_yaml::Value = serde_yaml::from_str(&a.values)
+        .with_context(|| format!("values '{}' are not YAML", a.values))?;
     let json = serde_json::to_value(&yaml).context("values must be a YAML map")?;
-    let value = if json.is_null() { Value::Struct(Vec::new()) } else { Value::from_json(&json) };
-    let payload = dynamic::encode(registry, &type_name, &value).with_context(|| format!("values do not fit {type_name}"))?;
+    let value = if json.is_null() {
+        Value::Struct(Vec::new())
+    } else {
+        Value::from_json(&json)
+    };
+    let payload = dynamic::encode(registry, &type_name, &value)
+        .with_context(|| format!("values do not fit {type_name}"))?;
     let writer = node.raw_publisher(&a.topic, &type_name, qos_of(a.qos))?;
     let deadline = Instant::now() + Duration::from_secs_f64(a.wait.max(0.0));
     while node.remote_subscriptions(&a.topic) == 0 && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     if node.remote_subscriptions(&a.topic) == 0 {
-        tracing::warn!("no subscriber of {} after {} s; publishing anyway", a.topic, a.wait);
+        tracing::warn!(
+            "no subscriber of {} after {} s; publishing anyway",
+            a.topic,
+            a.wait
+        );
     }
     let count = if a.once { Some(1) } else { a.count };
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(1.0 / a.rate.max(1e-3)));
@@ -312,7 +400,12 @@ async fn publish(node: &mut NodeRuntime, a: PubArgs, shutdown: Shutdown) -> anyh
             _ = shutdown.token.cancelled() => break,
             _ = ticker.tick() => {}
         }
-        if let Err(e) = writer.write(RawPayload { payload: payload.clone() }, None) {
+        if let Err(e) = writer.write(
+            RawPayload {
+                payload: payload.clone(),
+            },
+            None,
+        ) {
             tracing::error!("publishing on {}: {e:?}", a.topic);
         } else {
             sent += 1;
