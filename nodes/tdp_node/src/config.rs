@@ -233,6 +233,17 @@ mod tests {
     }
 
     #[test]
+    fn documented_defaults_are_the_defaults() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/node.yaml");
+        let file: File = load_yaml(&path).unwrap();
+        assert_eq!(
+            file.node,
+            NodeSettings::named("tdp_node"),
+            "config/node.yaml drifted from NodeSettings::default()"
+        );
+    }
+
+    #[test]
     fn topic_resolution() {
         let mut s = NodeSettings::named("policy");
         s.namespace = "/cell1".into();

@@ -9,6 +9,7 @@
 //! - [`raw`]: publish and receive CDR payloads of any type without a Rust struct.
 
 pub mod config;
+pub mod logging;
 pub mod qos;
 pub mod raw;
 pub mod runtime;

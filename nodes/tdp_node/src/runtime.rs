@@ -116,6 +116,14 @@ impl NodeRuntime {
     /// Creates the DDS participant on the configured domain and the ROS node, and starts
     /// the ros2-client spinner (graph, parameters, sim time) on the current tokio runtime.
     pub fn start(settings: NodeSettings) -> Result<Self, RuntimeError> {
+        Self::start_with_logging(settings, None)
+    }
+
+    /// [`Self::start`], also sending our log records to this node's `/rosout`.
+    pub fn start_with_logging(
+        settings: NodeSettings,
+        rosout: Option<&crate::logging::RosoutSink>,
+    ) -> Result<Self, RuntimeError> {
         let settings = settings.validate()?;
         let domain_id = settings.domain_id.unwrap_or(0);
         let context =
@@ -128,6 +136,9 @@ impl NodeRuntime {
                 ParameterValue::Boolean(settings.use_sim_time),
             );
         let mut node = context.new_node(name, options).map_err(dds)?;
+        if let (Some(sink), true) = (rosout, settings.rosout) {
+            sink.attach(&node);
+        }
         let spinner = node.spinner().map_err(dds)?;
         let spinner = tokio::spawn(async move {
             if let Err(e) = spinner.spin().await {

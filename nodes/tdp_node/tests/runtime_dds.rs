@@ -1,0 +1,93 @@
+//! The runtime on real DDS, in one process: typed and raw topics, /rosout forwarding.
+//! Runs inside `../shared/tools/netns-run` (the test command does).
+
+use std::time::Duration;
+
+use futures::StreamExt;
+use tdp_msgs::rcl_interfaces::msg::Log;
+use tdp_msgs::std_msgs::msg::String as RosString;
+use tdp_msgs::RosMessage;
+use tdp_node::{logging, NodeRuntime, NodeSettings};
+use tdp_rosbag::QosProfile;
+
+fn require_netns() {
+    assert_eq!(
+        std::env::var("TDP_NETNS").as_deref(),
+        Ok("1"),
+        "DDS tests must run inside ../shared/tools/netns-run"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn logs_reach_rosout_and_raw_meets_typed() {
+    require_netns();
+    let sink = logging::init();
+    let settings = |name: &str| NodeSettings {
+        domain_id: Some(21),
+        ..NodeSettings::named(name)
+    };
+    let mut talker = NodeRuntime::start_with_logging(settings("talker"), Some(&sink)).unwrap();
+    let mut listener = NodeRuntime::start(NodeSettings {
+        rosout: false,
+        ..settings("listener")
+    })
+    .unwrap();
+
+    // /rosout is reliable + transient-local in ROS 2.
+    let rosout_qos = QosProfile {
+        depth: 100,
+        ..tdp_node::qos::latched()
+    };
+    let rosout = listener
+        .raw_subscription("/rosout", &Log::type_name(), rosout_qos)
+        .unwrap();
+    let chatter = listener
+        .raw_subscription(
+            "/chatter",
+            &RosString::type_name(),
+            QosProfile::ros_default(),
+        )
+        .unwrap();
+    let publisher = talker
+        .publisher::<RosString>("/chatter", QosProfile::ros_default())
+        .unwrap();
+    assert!(!listener
+        .wait_for_writers("/chatter", Duration::from_secs(10))
+        .await
+        .is_empty());
+    tokio::time::sleep(Duration::from_millis(500)).await;
+
+    let mut logs = std::pin::pin!(rosout.as_async_stream());
+    let mut texts = std::pin::pin!(chatter.as_async_stream());
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    let (mut got_log, mut got_text) = (false, false);
+    while !(got_log && got_text) && tokio::time::Instant::now() < deadline {
+        // Only records from our own crates go to /rosout; pose as one.
+        tracing::info!(target: "tdp_node::test", "hello from the talker");
+        publisher
+            .publish(RosString {
+                data: "typed → raw".into(),
+            })
+            .unwrap();
+        tokio::select! {
+            Some(Ok(s)) = logs.next() => {
+                let log: Log = tdp_msgs::cdr::decode(&s.into_value().payload).unwrap();
+                if log.msg == "hello from the talker" {
+                    assert_eq!((log.level, log.name.as_str()), (Log::INFO, "talker"));
+                    got_log = true;
+                }
+            }
+            Some(Ok(s)) = texts.next() => {
+                let text: RosString = tdp_msgs::cdr::decode(&s.into_value().payload).unwrap();
+                assert_eq!(text.data, "typed → raw");
+                got_text = true;
+            }
+            _ = tokio::time::sleep(Duration::from_millis(200)) => {}
+        }
+    }
+    assert!(
+        got_text,
+        "the raw subscription received the typed publisher's message"
+    );
+    assert!(got_log, "the log record arrived on /rosout");
+}
