@@ -503,3 +503,55 @@ fn reliable_echo_of_a_best_effort_publisher_says_why_nothing_arrives() {
     );
     drop(publisher);
 }
+
+fn interrupt(running: &Running) {
+    let status = Command::new("kill").args(["-INT", &running.child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+}
+
+#[test]
+fn bag_record_finishes_a_valid_bag_on_ctrl_c() {
+    require_netns();
+    let dir = tempfile::tempdir().unwrap();
+    let out_bag = dir.path().join("interrupted.mcap");
+    let _publisher = Running::spawn({
+        let mut c = tdp(15);
+        c.args(["topic", "pub", "/tick", "std_msgs/msg/String", "{data: tick}", "--rate", "20", "--wait", "0"]);
+        c
+    });
+    let record = Running::spawn({
+        let mut c = tdp(15);
+        c.args(["bag", "record"]).arg(&out_bag).args(["--topics", "/tick"]);
+        c
+    });
+    record.wait_for("recording /tick", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(1500));
+    interrupt(&record);
+    let (ok, _, err) = record.finish(Duration::from_secs(20));
+    assert!(ok, "Ctrl-C ends recording cleanly: {err}");
+    let got = rosbags_read(&out_bag);
+    let ticks = &got["/tick"];
+    assert!(ticks.len() >= 10, "{} messages", ticks.len());
+    assert!(ticks.iter().all(|m| m == &json!({"data": "tick"})));
+}
+
+#[test]
+fn bag_record_onto_a_full_disk_stops_and_says_so() {
+    require_netns();
+    let dir = tempfile::tempdir().unwrap();
+    let full = dir.path().join("full.mcap");
+    std::os::unix::fs::symlink("/dev/full", &full).unwrap();
+    let _publisher = Running::spawn({
+        let mut c = tdp(16);
+        c.args(["topic", "pub", "/tick", "std_msgs/msg/String", "{data: tick}", "--rate", "50", "--wait", "0"]);
+        c
+    });
+    let record = Running::spawn({
+        let mut c = tdp(16);
+        c.args(["bag", "record"]).arg(&full).args(["--topics", "/tick", "--duration", "30"]);
+        c
+    });
+    let (ok, _, err) = record.finish(Duration::from_secs(30));
+    assert!(!ok, "a full disk is a failure");
+    assert!(err.contains("No space left on device") && err.contains("full.mcap"), "{err}");
+}

@@ -37,6 +37,8 @@ pub enum BagError {
         path: PathBuf,
         source: mcap::McapError,
     },
+    #[error("{path}: writing failed: {source}")]
+    McapWrite { path: PathBuf, source: mcap::McapError },
     #[error("{path}: stopped after {messages_read} messages: {source}")]
     Stream {
         path: PathBuf,

@@ -78,7 +78,7 @@ impl BagWriter {
             path: file.clone(),
             source,
         })?;
-        let mcap_err = |source| BagError::Mcap {
+        let mcap_err = |source| BagError::McapWrite {
             path: file.clone(),
             source,
         };
@@ -109,7 +109,7 @@ impl BagWriter {
     }
 
     fn mcap_error(&self, source: mcap::McapError) -> BagError {
-        BagError::Mcap {
+        BagError::McapWrite {
             path: self.file.clone(),
             source,
         }
