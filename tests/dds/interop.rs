@@ -505,7 +505,10 @@ fn reliable_echo_of_a_best_effort_publisher_says_why_nothing_arrives() {
 }
 
 fn interrupt(running: &Running) {
-    let status = Command::new("kill").args(["-INT", &running.child.id().to_string()]).status().unwrap();
+    let status = Command::new("kill")
+        .args(["-INT", &running.child.id().to_string()])
+        .status()
+        .unwrap();
     assert!(status.success());
 }
 
@@ -516,12 +519,24 @@ fn bag_record_finishes_a_valid_bag_on_ctrl_c() {
     let out_bag = dir.path().join("interrupted.mcap");
     let _publisher = Running::spawn({
         let mut c = tdp(15);
-        c.args(["topic", "pub", "/tick", "std_msgs/msg/String", "{data: tick}", "--rate", "20", "--wait", "0"]);
+        c.args([
+            "topic",
+            "pub",
+            "/tick",
+            "std_msgs/msg/String",
+            "{data: tick}",
+            "--rate",
+            "20",
+            "--wait",
+            "0",
+        ]);
         c
     });
     let record = Running::spawn({
         let mut c = tdp(15);
-        c.args(["bag", "record"]).arg(&out_bag).args(["--topics", "/tick"]);
+        c.args(["bag", "record"])
+            .arg(&out_bag)
+            .args(["--topics", "/tick"]);
         c
     });
     record.wait_for("recording /tick", Duration::from_secs(20));
@@ -543,15 +558,102 @@ fn bag_record_onto_a_full_disk_stops_and_says_so() {
     std::os::unix::fs::symlink("/dev/full", &full).unwrap();
     let _publisher = Running::spawn({
         let mut c = tdp(16);
-        c.args(["topic", "pub", "/tick", "std_msgs/msg/String", "{data: tick}", "--rate", "50", "--wait", "0"]);
+        c.args([
+            "topic",
+            "pub",
+            "/tick",
+            "std_msgs/msg/String",
+            "{data: tick}",
+            "--rate",
+            "50",
+            "--wait",
+            "0",
+        ]);
         c
     });
     let record = Running::spawn({
         let mut c = tdp(16);
-        c.args(["bag", "record"]).arg(&full).args(["--topics", "/tick", "--duration", "30"]);
+        c.args(["bag", "record"])
+            .arg(&full)
+            .args(["--topics", "/tick", "--duration", "30"]);
         c
     });
     let (ok, _, err) = record.finish(Duration::from_secs(30));
     assert!(!ok, "a full disk is a failure");
-    assert!(err.contains("No space left on device") && err.contains("full.mcap"), "{err}");
+    assert!(
+        err.contains("No space left on device") && err.contains("full.mcap"),
+        "{err}"
+    );
+}
+
+#[test]
+fn malformed_cdr_from_a_peer_is_reported_and_echo_keeps_running() {
+    require_netns();
+    let echo = Running::spawn({
+        let mut c = tdp(17);
+        c.args([
+            "topic",
+            "echo",
+            "/mixed",
+            "--type",
+            "std_msgs/msg/String",
+            "--json",
+            "--count",
+            "2",
+            "--wait",
+            "5",
+        ]);
+        c
+    });
+    std::thread::sleep(Duration::from_secs(1));
+    // A JointState announced as std_msgs/String: its bytes are no valid String.
+    let bad = json!([{"header": {"stamp": {"sec": 2000000000}}, "name": ["a"], "position": [1.0]}]);
+    let out = peer("cyclone_peer.py", 17)
+        .args([
+            "pub",
+            "--topic",
+            "/mixed",
+            "--type",
+            "sensor_msgs/msg/JointState",
+            "--as-type",
+            "std_msgs/msg/String",
+            "--values",
+            &bad.to_string(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let good = json!([{"data": "still here"}, {"data": "and again"}]);
+    let out = peer("cyclone_peer.py", 17)
+        .args([
+            "pub",
+            "--topic",
+            "/mixed",
+            "--type",
+            "std_msgs/msg/String",
+            "--values",
+            &good.to_string(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (ok, stdout, err) = echo.finish(Duration::from_secs(30));
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("dropped a malformed std_msgs/msg/String"),
+        "{err}"
+    );
+    let got: Vec<String> = json_lines(&stdout)
+        .iter()
+        .map(|v| v["data"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(got, ["still here", "and again"]);
 }

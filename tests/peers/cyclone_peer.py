@@ -19,6 +19,7 @@ import json
 import math
 import os
 import pathlib
+import struct
 import sys
 import time
 import types as pytypes
@@ -184,6 +185,86 @@ def receive(dp, readers, expected, timeout):
     return 0
 
 
+def image_payload(stamp_ns, frame_id, data):
+    """A sensor_msgs/Image CDR payload (1280x720 rgb8), built with struct rather than
+    Python's per-element serializer, as a C++ node's generated code would."""
+    fid = frame_id.encode() + b"\0"
+    body = struct.pack("<iII", stamp_ns // 10**9, stamp_ns % 10**9, len(fid)) + fid
+    body += b"\0" * (-len(body) % 4)
+    body += struct.pack("<III", 720, 1280, 5) + b"rgb8\0" + b"\0"  # ... encoding, is_bigendian
+    body += b"\0" * (-len(body) % 4)
+    body += struct.pack("<II", 3840, len(data)) + data
+    return b"\0\1\0\0" + body
+
+
+def bench(a, dp):
+    """One side of `tdp bench dds`: Cyclone's C core moves the bytes; Python only stamps
+    and parses the header fields, so the binding's per-byte serializer is out of the way."""
+    ts = typestore()
+    base = Types(ts).get("sensor_msgs/msg/Image")
+
+    class FastImage(base):
+        payload = b""
+
+        def serialize(self, *args, **kwargs):
+            return self.payload
+
+        @classmethod
+        def deserialize(cls, data, *args, **kwargs):
+            sec, nsec, flen = struct.unpack_from("<iII", data, 4)
+            return pytypes.SimpleNamespace(stamp=sec * 10**9 + nsec, frame=bytes(data[16:16 + flen - 1]).decode())
+
+    topic = Topic(dp, "rt/bench/image", base)
+    count = round(a.rate * a.seconds)
+    cpu0 = time.process_time()
+    if a.cmd == "bench-pub":
+        writer = DataWriter(dp, topic, qos=qos(a.qos, 10))
+        end = time.time() + 30
+        while writer.get_publication_matched_status().current_count == 0 and time.time() < end:
+            time.sleep(0.01)
+        time.sleep(1.0)
+        data = bytes(i % 251 for i in range(1280 * 720 * 3))
+        sample = base.__new__(FastImage)
+        period, start, sent = 1.0 / a.rate, time.time(), 0
+        cpu0 = time.process_time()
+        for seq in range(count):
+            delay = start + seq * period - time.time()
+            if delay > 0:
+                time.sleep(delay)
+            sample.payload = image_payload(time.time_ns(), str(seq), data)
+            writer.write(sample)
+            sent += 1
+        cpu = 100 * (time.process_time() - cpu0) / (time.time() - start)
+        time.sleep(2.0)
+        print(json.dumps({"sent": sent, "cpu_pct": cpu}), flush=True)
+        return 0
+    topic_fast = topic
+    topic_fast.data_type = FastImage
+    reader = DataReader(dp, topic_fast, qos=qos(a.qos, 30))
+    print("READY", file=sys.stderr, flush=True)
+    latencies, seen, first, last = [], set(), None, time.time()
+    end = time.time() + a.seconds + 40
+    while len(seen) < count and time.time() < end and not (first and time.time() - last > 5):
+        samples = reader.take(N=10)
+        if not samples:
+            time.sleep(0.0005)
+            continue
+        for s in samples:
+            if type(s).__name__ == "InvalidSample":
+                continue
+            now = time.time_ns()
+            if first is None:
+                first, cpu0 = time.time(), time.process_time()
+            last = time.time()
+            latencies.append((now - s.stamp) / 1e6)
+            seen.add(s.frame)
+    latencies.sort()
+    pct = lambda p: latencies[round((len(latencies) - 1) * p)] if latencies else float("nan")
+    cpu = 100 * (time.process_time() - cpu0) / max(time.time() - (first or time.time()), 1e-3)
+    print(json.dumps({"received": len(seen), "p50_ms": pct(0.5), "p99_ms": pct(0.99), "cpu_pct": cpu}), flush=True)
+    return 0
+
+
 def main():
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -204,9 +285,17 @@ def main():
     w.add_argument("--qos", default="reliable")
     w.add_argument("--rate", type=float, default=50)
     w.add_argument("--timeout", type=float, default=30)
+    w.add_argument("--as-type", help="announce this DDS type name instead (to send a peer bytes it cannot decode)")
+    for name in ("bench-pub", "bench-sub"):
+        x = sub.add_parser(name)
+        x.add_argument("--qos", default="reliable")
+        x.add_argument("--rate", type=float, default=30)
+        x.add_argument("--seconds", type=float, default=20)
     a = p.parse_args()
 
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID") or 0))
+    if a.cmd.startswith("bench-"):
+        sys.exit(bench(a, dp))
     if a.cmd == "sub":
         types = Types(typestore())
         topic = Topic(dp, dds_topic(a.topic), types.get(a.type))
@@ -235,6 +324,10 @@ def main():
     if a.cmd == "pub":
         types = Types(typestore())
         cls = types.get(a.type)
+        if a.as_type:
+            pkg, kind, name = a.as_type.split("/")
+            cls = dataclasses.dataclass(pytypes.new_class(
+                "Impostor", (cls,), {"typename": f"{pkg}::{kind}::dds_::{name}_"}))
         writer = DataWriter(dp, Topic(dp, dds_topic(a.topic), cls), qos=qos(a.qos, 100))
         end = time.time() + a.timeout
         while writer.get_publication_matched_status().current_count == 0:
@@ -245,7 +338,10 @@ def main():
         time.sleep(0.5)  # let the subscriber's side see our writer too
         values = json.loads(a.values_file.read_text() if a.values_file else a.values)
         for value in values:
-            writer.write(types.build(a.type, value))
+            sample = types.build(a.type, value)
+            if a.as_type:
+                sample = cls(**{f.name: getattr(sample, f.name) for f in dataclasses.fields(sample)})
+            writer.write(sample)
             time.sleep(1.0 / a.rate)
         time.sleep(1.0)  # reliable repairs before we leave
         print("PUBLISHED", file=sys.stderr, flush=True)

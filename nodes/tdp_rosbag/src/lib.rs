@@ -38,7 +38,10 @@ pub enum BagError {
         source: mcap::McapError,
     },
     #[error("{path}: writing failed: {source}")]
-    McapWrite { path: PathBuf, source: mcap::McapError },
+    McapWrite {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
     #[error("{path}: stopped after {messages_read} messages: {source}")]
     Stream {
         path: PathBuf,

@@ -17,6 +17,13 @@ pub enum BenchCommand {
     /// 1280x720 rgb8 images, next to the Python `mcap` + `mcap-ros2-support` reader doing
     /// the same job on the same file.
     BagEcho(BagEchoArgs),
+    /// DDS throughput for camera images: 1280x720 rgb8 at 30 Hz for 20 s between two
+    /// processes, RustDDS↔RustDDS and RustDDS↔Cyclone, reliable and best effort (lost
+    /// messages, latency p50/p99, CPU%). Run inside netns-run.
+    Dds(super::bench_dds::DdsArgs),
+    /// One side of a `tdp bench dds` run.
+    #[command(hide = true)]
+    DdsPeer(super::bench_dds::PeerArgs),
 }
 
 #[derive(Debug, Args)]
@@ -42,6 +49,8 @@ const HEIGHT_PX: u32 = 720;
 pub fn run(command: BenchCommand) -> anyhow::Result<ExitCode> {
     match command {
         BenchCommand::BagEcho(a) => bag_echo(a),
+        BenchCommand::Dds(a) => super::bench_dds::dds(a),
+        BenchCommand::DdsPeer(a) => super::bench_dds::peer(a),
     }
 }
 

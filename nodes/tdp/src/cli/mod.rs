@@ -3,6 +3,7 @@
 mod bag;
 mod bag_dds;
 mod bench;
+mod bench_dds;
 mod sample;
 mod topic;
 
