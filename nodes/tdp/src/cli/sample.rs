@@ -4,8 +4,10 @@
 use std::f64::consts::PI;
 use std::path::Path;
 
+use nalgebra::Point3;
+use tdp_geometry::{Cell, VoxelGrid};
 use tdp_msgs::builtin_interfaces::msg::{Duration as RosDuration, Time};
-use tdp_msgs::geometry_msgs::msg::{Point, TransformStamped};
+use tdp_msgs::geometry_msgs::msg::TransformStamped;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, SubTask, TaskPlan, VoxelTrajectory};
@@ -129,38 +131,20 @@ pub fn write(path: &Path) -> anyhow::Result<u64> {
         },
     )?;
     // A short path down a column of the 6x6x6 grid: cells (2,3,5) -> (2,3,4) -> (2,3,3).
-    let dims = [6u32, 6, 6];
-    let waypoints: Vec<u32> = [(2u32, 3u32, 5u32), (2, 3, 4), (2, 3, 3)]
-        .iter()
-        .map(|(i, j, k)| (i * dims[1] + j) * dims[2] + k)
-        .collect();
-    let mut grid = vec![0u8; 216];
-    for (order, w) in waypoints.iter().enumerate() {
-        grid[*w as usize] = order as u8 + 1;
-    }
-    bag.write_message(
-        voxels,
-        START_NS + 1_000_000,
-        &VoxelTrajectory {
-            header: header(START_NS, "fr3_link0"),
-            plan_id: plan_id.into(),
-            subtask_index: 0,
-            dims,
-            workspace_min: Point {
-                x: 0.25,
-                y: -0.3,
-                z: 0.0,
-            },
-            workspace_max: Point {
-                x: 0.75,
-                y: 0.3,
-                z: 0.5,
-            },
-            voxels: grid,
-            waypoints,
-            source: "oracle".into(),
-        },
+    let grid = VoxelGrid::new(
+        Point3::new(0.25, -0.3, 0.0),
+        Point3::new(0.75, 0.3, 0.5),
+        [6, 6, 6],
     )?;
+    let path = [(2, 3, 5), (2, 3, 4), (2, 3, 3)].map(|(i, j, k)| Cell { i, j, k });
+    let trajectory = VoxelTrajectory {
+        header: header(START_NS, "fr3_link0"),
+        plan_id: plan_id.into(),
+        subtask_index: 0,
+        source: "oracle".into(),
+        ..grid.to_message(&path)?
+    };
+    bag.write_message(voxels, START_NS + 1_000_000, &trajectory)?;
 
     // 1 s of driver traffic: arm at 100 Hz, cameras and gripper at 10 Hz, policy at 10 Hz.
     for step in 0..100u64 {
