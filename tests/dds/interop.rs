@@ -657,3 +657,53 @@ fn malformed_cdr_from_a_peer_is_reported_and_echo_keeps_running() {
         .collect();
     assert_eq!(got, ["still here", "and again"]);
 }
+
+#[test]
+fn topic_list_and_hz_see_a_publisher() {
+    require_netns();
+    let _publisher = Running::spawn({
+        let mut c = tdp(18);
+        c.args([
+            "topic",
+            "pub",
+            "/rate_test",
+            "std_msgs/msg/String",
+            "{data: x}",
+            "--rate",
+            "20",
+            "--wait",
+            "0",
+        ]);
+        c
+    });
+    let list = tdp(18)
+        .args(["topic", "list", "--wait", "3"])
+        .output()
+        .unwrap();
+    let list = String::from_utf8(list.stdout).unwrap();
+    assert!(
+        list.lines()
+            .any(|l| l == "/rate_test [std_msgs/msg/String]"),
+        "{list}"
+    );
+    let hz = Running::spawn({
+        let mut c = tdp(18);
+        c.args(["topic", "hz", "/rate_test"]);
+        c
+    });
+    std::thread::sleep(Duration::from_secs(5));
+    interrupt(&hz);
+    let (ok, out, err) = hz.finish(Duration::from_secs(10));
+    assert!(ok, "{err}");
+    let rate: f64 = out
+        .lines()
+        .filter_map(|l| l.strip_prefix("average rate: "))
+        .last()
+        .expect("a rate line")
+        .parse()
+        .unwrap();
+    assert!(
+        (15.0..25.0).contains(&rate),
+        "20 Hz measured as {rate}: {out}"
+    );
+}

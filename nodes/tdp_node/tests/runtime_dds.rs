@@ -91,3 +91,44 @@ async fn logs_reach_rosout_and_raw_meets_typed() {
     );
     assert!(got_log, "the log record arrived on /rosout");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn use_sim_time_follows_clock() {
+    use tdp_msgs::builtin_interfaces::msg::Time;
+    use tdp_msgs::rosgraph_msgs::msg::Clock;
+    require_netns();
+    let settings = |name: &str, sim: bool| NodeSettings {
+        domain_id: Some(22),
+        use_sim_time: sim,
+        rosout: false,
+        ..NodeSettings::named(name)
+    };
+    let follower = NodeRuntime::start(settings("follower", true)).unwrap();
+    let wall = NodeRuntime::start(settings("wall_clock", false)).unwrap();
+    let mut sim = NodeRuntime::start(settings("sim", false)).unwrap();
+    let clock = sim
+        .publisher::<Clock>("/clock", QosProfile::ros_default())
+        .unwrap();
+    let sim_ns = 42_000_000_005i64;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(15);
+    while follower.node.time_now().to_nanos() != sim_ns && tokio::time::Instant::now() < deadline {
+        clock
+            .publish(Clock {
+                clock: Time {
+                    sec: 42,
+                    nanosec: 5,
+                },
+            })
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(
+        follower.node.time_now().to_nanos(),
+        sim_ns,
+        "use_sim_time: time is the last /clock"
+    );
+    assert!(
+        wall.node.time_now().to_nanos() > 1_700_000_000_000_000_000,
+        "without it: the system clock"
+    );
+}
