@@ -697,8 +697,8 @@ fn topic_list_and_hz_see_a_publisher() {
     assert!(ok, "{err}");
     let rate: f64 = out
         .lines()
-        .filter_map(|l| l.strip_prefix("average rate: "))
-        .last()
+        .rev()
+        .find_map(|l| l.strip_prefix("average rate: "))
         .expect("a rate line")
         .parse()
         .unwrap();
