@@ -17,7 +17,7 @@ mod reader;
 mod writer;
 
 pub use info::{BagInfo, TopicInfo};
-pub use metadata::BagMetadata;
+pub use metadata::{BagLayout, BagMetadata};
 pub use qos::{Durability, History, Liveliness, QosDuration, QosProfile, Reliability};
 pub use reader::{BagMessage, BagReader, Topic};
 pub use writer::{BagWriter, WriterOptions};

@@ -64,6 +64,56 @@ pub struct FileInformation {
     pub message_count: u64,
 }
 
+/// What a reader needs from any distro's `metadata.yaml` (Humble v5 … Rolling), read
+/// leniently: later versions add and restructure fields we do not use.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BagLayout {
+    pub storage_identifier: String,
+    pub relative_file_paths: Vec<String>,
+    pub compression_mode: String,
+    pub compression_format: String,
+}
+
+impl BagLayout {
+    pub fn read(dir: &Path) -> Result<Self, BagError> {
+        let path = dir.join("metadata.yaml");
+        let text = std::fs::read_to_string(&path).map_err(|source| BagError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let invalid = |message: String| BagError::Invalid {
+            path: path.clone(),
+            message,
+        };
+        let root: serde_yaml::Value =
+            serde_yaml::from_str(&text).map_err(|e| invalid(format!("not YAML: {e}")))?;
+        let info = root.get("rosbag2_bagfile_information").ok_or_else(|| {
+            invalid("no rosbag2_bagfile_information: not a rosbag2 metadata file".into())
+        })?;
+        let text_field = |key: &str| {
+            info.get(key)
+                .and_then(|v| v.as_str())
+                .unwrap_or_default()
+                .to_string()
+        };
+        let relative_file_paths = info
+            .get("relative_file_paths")
+            .and_then(|v| v.as_sequence())
+            .map(|s| {
+                s.iter()
+                    .filter_map(|p| p.as_str().map(String::from))
+                    .collect()
+            })
+            .unwrap_or_default();
+        Ok(Self {
+            storage_identifier: text_field("storage_identifier"),
+            relative_file_paths,
+            compression_mode: text_field("compression_mode"),
+            compression_format: text_field("compression_format"),
+        })
+    }
+}
+
 impl BagMetadata {
     pub fn read(dir: &Path) -> Result<Self, BagError> {
         let path = dir.join("metadata.yaml");

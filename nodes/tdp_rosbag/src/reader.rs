@@ -11,7 +11,7 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use ros2msg::dynamic::{self, Decoded};
 use ros2msg::{Registry, TypeName};
 
-use crate::metadata::BagMetadata;
+use crate::metadata::BagLayout;
 use crate::qos::QosProfile;
 use crate::BagError;
 
@@ -176,7 +176,7 @@ struct SchemaRecord {
 pub struct BagReader {
     pub path: PathBuf,
     pub files: Vec<PathBuf>,
-    pub metadata: Option<BagMetadata>,
+    pub metadata: Option<BagLayout>,
 }
 
 impl BagReader {
@@ -194,17 +194,14 @@ impl BagReader {
             });
         }
         let metadata = if path.join("metadata.yaml").exists() {
-            Some(BagMetadata::read(&path)?)
+            Some(BagLayout::read(&path)?)
         } else {
             None
         };
         let mut files: Vec<PathBuf> = match &metadata {
-            Some(m) if !m.rosbag2_bagfile_information.relative_file_paths.is_empty() => m
-                .rosbag2_bagfile_information
-                .relative_file_paths
-                .iter()
-                .map(|f| path.join(f))
-                .collect(),
+            Some(m) if !m.relative_file_paths.is_empty() => {
+                m.relative_file_paths.iter().map(|f| path.join(f)).collect()
+            }
             _ => {
                 let entries = std::fs::read_dir(&path).map_err(|source| BagError::Io {
                     path: path.clone(),
@@ -219,11 +216,20 @@ impl BagReader {
             }
         };
         if let Some(m) = &metadata {
-            let storage = &m.rosbag2_bagfile_information.storage_identifier;
+            let storage = &m.storage_identifier;
             if storage != "mcap" {
                 return Err(BagError::Invalid {
                     path,
-                    message: format!("storage '{storage}' is not supported (only mcap)"),
+                    message: format!("storage '{storage}' is not supported (only mcap; convert with `ros2 bag convert`)"),
+                });
+            }
+            if m.compression_mode.eq_ignore_ascii_case("file") {
+                return Err(BagError::Invalid {
+                    path,
+                    message: format!(
+                        "files are {}-compressed as a whole; run `ros2 bag decompress` (per-chunk compression is fine)",
+                        m.compression_format
+                    ),
                 });
             }
         }

@@ -338,3 +338,20 @@ fn random_corruption_never_panics() {
         }
     }
 }
+
+#[test]
+fn newer_metadata_layouts_are_read_and_file_compression_is_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = write_sample(&dir.path().join("jazzy_like"), true);
+    // A later distro's metadata: more fields, structured QoS, a type hash.
+    let metadata = "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n  duration: {nanoseconds: 1}\n  starting_time: {nanoseconds_since_epoch: 1}\n  message_count: 60\n  topics_with_message_count:\n    - topic_metadata: {name: /x, type: a/msg/B, serialization_format: cdr, offered_qos_profiles: [{history: keep_last}], type_description_hash: RIHS01_00}\n      message_count: 60\n  compression_format: ''\n  compression_mode: ''\n  relative_file_paths: [jazzy_like_0.mcap]\n  files: []\n  custom_data: {a: b}\n  ros_distro: jazzy\n";
+    std::fs::write(bag.join("metadata.yaml"), metadata).unwrap();
+    let (messages, err) = read_all(&bag);
+    assert!(err.is_none() && messages.len() == 60);
+    let compressed = metadata
+        .replace("compression_mode: ''", "compression_mode: FILE")
+        .replace("compression_format: ''", "compression_format: zstd");
+    std::fs::write(bag.join("metadata.yaml"), compressed).unwrap();
+    let e = BagReader::open(&bag).unwrap_err().to_string();
+    assert!(e.contains("ros2 bag decompress"), "{e}");
+}
