@@ -1,0 +1,18 @@
+//! Camera frames to what the policy and the planner need, as library functions the node
+//! (and tests, and `tdp topdown`) call:
+//!
+//! - [`decode`]: sensor_msgs/Image → RGB or depth in metres, honouring `step` and
+//!   `is_bigendian`, refusing what does not add up.
+//! - [`resize`]: aspect-preserving resize + centre crop to the policy's input size.
+//! - [`camera`]: pinhole intrinsics from CameraInfo and deprojection.
+//! - [`topdown`]: the orthographic top-down view and height map on the voxel grid's box.
+
+pub mod camera;
+pub mod decode;
+pub mod resize;
+pub mod topdown;
+
+pub use camera::{CameraError, Intrinsics};
+pub use decode::{decode_color, decode_depth, DepthImage, FrameError};
+pub use resize::resize_center_crop;
+pub use topdown::{top_down, TopDown};
