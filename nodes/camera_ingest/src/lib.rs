@@ -8,7 +8,10 @@
 //! - [`topdown`]: the orthographic top-down view and height map on the voxel grid's box.
 
 pub mod camera;
+pub mod config;
 pub mod decode;
+pub mod ingest;
+pub mod node;
 pub mod resize;
 pub mod topdown;
 

@@ -350,3 +350,25 @@ mod tests {
         assert!(VoxelGrid::new(Point3::origin(), Point3::new(1.0, 1.0, 1.0), [6, 27, 6]).is_err());
     }
 }
+
+/// The `workspace:` config section every node that uses the grid shares.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorkspaceConfig {
+    /// Box corner nearest the robot, on its right, at the table surface [m, base frame].
+    pub min_m: [f64; 3],
+    /// Opposite corner [m, base frame].
+    pub max_m: [f64; 3],
+    /// Rows (along x), columns (along -y), levels (along z).
+    pub dims: [u32; 3],
+}
+
+impl WorkspaceConfig {
+    pub fn grid(&self) -> Result<VoxelGrid, GridError> {
+        VoxelGrid::new(
+            Point3::from(self.min_m),
+            Point3::from(self.max_m),
+            self.dims,
+        )
+    }
+}

@@ -7,4 +7,4 @@
 pub mod fr3;
 pub mod grid;
 
-pub use grid::{Cell, GridError, VoxelGrid};
+pub use grid::{Cell, GridError, VoxelGrid, WorkspaceConfig};

@@ -4,6 +4,7 @@
 
 use std::fmt::Write as _;
 use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
 
 use ros2_client::{builtin_interfaces::Time, log::LogLevel, NodeLoggingHandle, RosoutRaw};
 use tracing::field::{Field, Visit};
@@ -92,5 +93,36 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
             meta.module_path().unwrap_or_default(),
             meta.line().unwrap_or_default(),
         );
+    }
+}
+
+/// Logs a repeating problem once per interval, with how many were suppressed.
+pub struct RateLimitedLog {
+    interval: Duration,
+    last: Option<Instant>,
+    suppressed: u64,
+}
+
+impl RateLimitedLog {
+    pub fn new(interval: Duration) -> Self {
+        Self {
+            interval,
+            last: None,
+            suppressed: 0,
+        }
+    }
+
+    pub fn log(&mut self, message: &str) {
+        if self.last.is_some_and(|t| t.elapsed() < self.interval) {
+            self.suppressed += 1;
+            return;
+        }
+        if self.suppressed > 0 {
+            tracing::error!("{message} (and {} more like it)", self.suppressed);
+        } else {
+            tracing::error!("{message}");
+        }
+        self.last = Some(Instant::now());
+        self.suppressed = 0;
     }
 }

@@ -15,7 +15,7 @@ use tdp_node::{raw::RawPayload, NodeRuntime, NodeSettings, RawPublisher, Shutdow
 use tdp_rosbag::{BagReader, BagWriter, Durability, QosProfile, Reliability, Topic, WriterOptions};
 use tokio::sync::mpsc;
 
-use super::topic::RateLimitedLog;
+use tdp_node::logging::RateLimitedLog;
 
 #[derive(Debug, Args)]
 pub struct PlayArgs {

@@ -8,6 +8,7 @@ use anyhow::{bail, Context};
 use clap::{Args, Subcommand, ValueEnum};
 use futures::StreamExt;
 use ros2msg::{dynamic, TypeName, Value};
+use tdp_node::logging::RateLimitedLog;
 use tdp_node::{raw::RawPayload, NodeRuntime, NodeSettings, Shutdown};
 use tdp_rosbag::format::{to_json_line, to_yaml, BYTES_SUMMARY_LIMIT};
 use tdp_rosbag::{Durability, QosProfile, Reliability};
@@ -284,37 +285,6 @@ async fn echo(node: &mut NodeRuntime, a: EchoArgs, shutdown: Shutdown) -> anyhow
         printed += 1;
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Logs a repeating problem once per interval, with how many were suppressed.
-pub struct RateLimitedLog {
-    interval: Duration,
-    last: Option<Instant>,
-    suppressed: u64,
-}
-
-impl RateLimitedLog {
-    pub fn new(interval: Duration) -> Self {
-        Self {
-            interval,
-            last: None,
-            suppressed: 0,
-        }
-    }
-
-    pub fn log(&mut self, message: &str) {
-        if self.last.is_some_and(|t| t.elapsed() < self.interval) {
-            self.suppressed += 1;
-            return;
-        }
-        if self.suppressed > 0 {
-            tracing::error!("{message} (and {} more like it)", self.suppressed);
-        } else {
-            tracing::error!("{message}");
-        }
-        self.last = Some(Instant::now());
-        self.suppressed = 0;
-    }
 }
 
 async fn hz(

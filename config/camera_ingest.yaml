@@ -1,0 +1,46 @@
+# camera_ingest: RealSense frames -> policy images and the planner's top-down view.
+# Every key is shown with its default.
+node:
+  name: camera_ingest
+  # (the rest of the node section: see config/node.yaml)
+
+topics:
+  # Inputs (realsense2_camera defaults; front camera needs align_depth.enable:=true).
+  front_color: /camera/camera/color/image_raw
+  front_depth: /camera/camera/aligned_depth_to_color/image_raw
+  front_camera_info: /camera/camera/color/camera_info
+  wrist_color: /wrist_camera/camera/color/image_raw
+  # Outputs.
+  front_image: /tdp/front/image
+  wrist_image: /tdp/wrist/image
+  topdown_image: /tdp/topdown/image
+  topdown_height: /tdp/topdown/height
+
+# The policy's input size (aspect-preserving resize, then centre crop) [px].
+policy_image:
+  width_px: 96
+  height_px: 96
+
+# Colour and depth of one RealSense frameset carry the same stamp; other drivers may
+# need a tolerance [ms].
+pairing_tolerance_ms: 0.0
+
+# The top-down view for the planner, over the workspace box below.
+topdown:
+  width_px: 300
+  height_px: 300
+  # Views per second (0 = only on the first frame pair).
+  rate_hz: 1.0
+
+# The box the voxel grid covers (robot base frame fr3_link0) [m]; shared with the planner.
+workspace:
+  min_m: [0.2, -0.3, 0.0]
+  max_m: [0.8, 0.3, 0.5]
+  dims: [6, 6, 6]
+
+# Pose of the front camera's optical frame in the robot base frame (ROS's T_base_camera):
+# translation [m] and rotation quaternion x, y, z, w. The default looks from 1.3 m in front
+# of the robot, 0.9 m up, at the table centre (0.5, 0, 0).
+T_base_camera:
+  translation_m: [1.3, 0.0, 0.9]
+  rotation_xyzw: [-0.660948, -0.660948, 0.251292, 0.251292]

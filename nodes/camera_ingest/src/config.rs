@@ -1,0 +1,191 @@
+//! `config/camera_ingest.yaml`: every key, its unit and default.
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use serde::Deserialize;
+use tdp_geometry::{VoxelGrid, WorkspaceConfig};
+use tdp_node::{ConfigError, NodeSettings};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Topics {
+    pub front_color: String,
+    pub front_depth: String,
+    pub front_camera_info: String,
+    pub wrist_color: String,
+    pub front_image: String,
+    pub wrist_image: String,
+    pub topdown_image: String,
+    pub topdown_height: String,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Size {
+    pub width_px: u32,
+    pub height_px: u32,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TopDownConfig {
+    pub width_px: u32,
+    pub height_px: u32,
+    pub rate_hz: f64,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pose {
+    pub translation_m: [f64; 3],
+    /// ROS order: x, y, z, w.
+    pub rotation_xyzw: [f64; 4],
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraIngestConfig {
+    pub node: NodeSettings,
+    pub topics: Topics,
+    pub policy_image: Size,
+    pub pairing_tolerance_ms: f64,
+    pub topdown: TopDownConfig,
+    pub workspace: WorkspaceConfig,
+    #[serde(rename = "T_base_camera")]
+    pub base_from_camera: Pose,
+}
+
+/// The validated form the node runs on.
+#[derive(Debug, Clone)]
+pub struct Validated {
+    pub config: CameraIngestConfig,
+    pub grid: VoxelGrid,
+    pub base_from_camera: Isometry3<f64>,
+}
+
+fn invalid(key: &str, message: String) -> ConfigError {
+    ConfigError::Invalid {
+        source_name: "camera_ingest config".into(),
+        key: key.into(),
+        message,
+    }
+}
+
+impl CameraIngestConfig {
+    /// The defaults: `config/camera_ingest.yaml` as shipped (embedded, so the node runs
+    /// with no file at all).
+    pub fn embedded() -> Self {
+        tdp_node::parse_yaml(
+            include_str!("../../../config/camera_ingest.yaml"),
+            "config/camera_ingest.yaml (embedded)",
+        )
+        .expect("the shipped config parses (a test checks it)")
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        tdp_node::load_yaml(path)
+    }
+
+    pub fn validate(self) -> Result<Validated, ConfigError> {
+        let grid = self
+            .workspace
+            .grid()
+            .map_err(|e| invalid("workspace", e.to_string()))?;
+        for (key, size) in [
+            (
+                "policy_image",
+                (self.policy_image.width_px, self.policy_image.height_px),
+            ),
+            ("topdown", (self.topdown.width_px, self.topdown.height_px)),
+        ] {
+            if size.0 == 0 || size.1 == 0 || size.0 > 4096 || size.1 > 4096 {
+                return Err(invalid(
+                    key,
+                    format!(
+                        "{}x{} px is not a usable image size (1..=4096)",
+                        size.0, size.1
+                    ),
+                ));
+            }
+        }
+        if !(self.topdown.rate_hz >= 0.0 && self.topdown.rate_hz.is_finite()) {
+            return Err(invalid(
+                "topdown.rate_hz",
+                format!("{} is not a rate >= 0", self.topdown.rate_hz),
+            ));
+        }
+        if self.pairing_tolerance_ms.is_nan() || self.pairing_tolerance_ms < 0.0 {
+            return Err(invalid(
+                "pairing_tolerance_ms",
+                format!("{} is negative", self.pairing_tolerance_ms),
+            ));
+        }
+        let [x, y, z, w] = self.base_from_camera.rotation_xyzw;
+        let norm = (x * x + y * y + z * z + w * w).sqrt();
+        if norm.is_nan() || (norm - 1.0).abs() >= 1e-3 {
+            return Err(invalid(
+                "T_base_camera.rotation_xyzw",
+                format!("quaternion has norm {norm:.4}, expected 1"),
+            ));
+        }
+        let rotation = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+        let base_from_camera = Isometry3::from_parts(
+            Translation3::from(self.base_from_camera.translation_m),
+            rotation,
+        );
+        Ok(Validated {
+            config: self,
+            grid,
+            base_from_camera,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Point3, Vector3};
+
+    #[test]
+    fn shipped_config_is_valid_and_looks_at_the_table() {
+        let v = CameraIngestConfig::embedded().validate().unwrap();
+        assert_eq!(v.config.node.name, "camera_ingest");
+        // The optical axis from the camera hits the table near the workspace centre.
+        let eye = v.base_from_camera * Point3::origin();
+        let axis = v.base_from_camera.rotation * Vector3::z();
+        let t = -eye.z / axis.z;
+        let hit = eye + axis * t;
+        assert!((hit.x - 0.5).abs() < 1e-3 && hit.y.abs() < 1e-3, "{hit}");
+    }
+
+    #[test]
+    fn bad_values_name_their_key() {
+        let text = include_str!("../../../config/camera_ingest.yaml");
+        for (from, to, key) in [
+            ("rate_hz: 1.0", "rate_hz: -1.0", "topdown.rate_hz"),
+            (
+                "rotation_xyzw: [-0.660948",
+                "rotation_xyzw: [-0.9",
+                "T_base_camera.rotation_xyzw",
+            ),
+            ("dims: [6, 6, 6]", "dims: [6, 0, 6]", "workspace"),
+            ("  width_px: 96", "  width_px: 0", "policy_image"),
+        ] {
+            let changed = text.replace(from, to);
+            assert_ne!(changed, text, "{from}");
+            let err = tdp_node::parse_yaml::<CameraIngestConfig>(&changed, "t")
+                .unwrap()
+                .validate()
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(key), "{key}: {err}");
+        }
+        let err = tdp_node::parse_yaml::<CameraIngestConfig>(
+            &text.replace("pairing_tolerance_ms", "pairing_tolerance"),
+            "t",
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("pairing_tolerance"), "{err}");
+    }
+}

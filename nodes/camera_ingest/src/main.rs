@@ -1,0 +1,63 @@
+//! `camera_ingest`: RealSense frames → policy images and the planner's top-down view.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use camera_ingest::config::CameraIngestConfig;
+use clap::Parser;
+
+/// RealSense colour + aligned depth → /tdp/front/image, /tdp/wrist/image (policy size)
+/// and /tdp/topdown/{image,height} for the planner. Runs on the defaults in
+/// config/camera_ingest.yaml (the realsense2_camera topic names) without arguments.
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Args {
+    /// Config file (default: the shipped config/camera_ingest.yaml, embedded).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Check the config and exit.
+    #[arg(long)]
+    check: bool,
+}
+
+fn main() -> ExitCode {
+    let rosout = tdp_node::logging::init();
+    let args = Args::parse();
+    let config = match &args.config {
+        Some(path) => CameraIngestConfig::load(path),
+        None => Ok(CameraIngestConfig::embedded()),
+    };
+    let validated = match config.and_then(CameraIngestConfig::validate) {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if args.check {
+        println!("config ok");
+        return ExitCode::SUCCESS;
+    }
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: tokio runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = runtime.block_on(async {
+        let shutdown = tdp_node::Shutdown::install();
+        camera_ingest::node::run(validated, &rosout, shutdown).await
+    });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,121 @@
+//! The DDS shell around [`Ingest`]: subscriptions in, publications out.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use futures::StreamExt;
+use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
+use tdp_node::logging::RateLimitedLog;
+use tdp_node::{qos, NodeRuntime, Shutdown};
+use tdp_rosbag::QosProfile;
+
+use crate::config::Validated;
+use crate::ingest::{Ingest, IngestError, Output};
+
+pub async fn run(
+    v: Validated,
+    rosout: &tdp_node::logging::RosoutSink,
+    shutdown: Shutdown,
+) -> anyhow::Result<()> {
+    let topics = v.config.topics.clone();
+    let mut node = NodeRuntime::start_with_logging(v.config.node.clone(), Some(rosout))?;
+    // Camera topics: best effort + volatile matches whatever the driver offers.
+    let sensor = |n: &NodeRuntime, t: &str| n.qos_for(t, QosProfile::sensor_data());
+    let color =
+        node.subscription::<Image>(&topics.front_color, sensor(&node, &topics.front_color))?;
+    let depth =
+        node.subscription::<Image>(&topics.front_depth, sensor(&node, &topics.front_depth))?;
+    let info = node.subscription::<CameraInfo>(
+        &topics.front_camera_info,
+        sensor(&node, &topics.front_camera_info),
+    )?;
+    let wrist =
+        node.subscription::<Image>(&topics.wrist_color, sensor(&node, &topics.wrist_color))?;
+    // Policy images stream like camera images; the top-down view is latched so a planner
+    // that starts later still gets the last one.
+    let front_pub =
+        node.publisher::<Image>(&topics.front_image, sensor(&node, &topics.front_image))?;
+    let wrist_pub =
+        node.publisher::<Image>(&topics.wrist_image, sensor(&node, &topics.wrist_image))?;
+    let topdown_pub = node.publisher::<Image>(
+        &topics.topdown_image,
+        node.qos_for(&topics.topdown_image, qos::latched()),
+    )?;
+    let height_pub = node.publisher::<Image>(
+        &topics.topdown_height,
+        node.qos_for(&topics.topdown_height, qos::latched()),
+    )?;
+
+    let mut ingest = Ingest::new(v);
+    let mut logs: HashMap<String, RateLimitedLog> = HashMap::new();
+    let mut report = |e: IngestError| {
+        logs.entry(e.cause())
+            .or_insert_with(|| RateLimitedLog::new(Duration::from_secs(10)))
+            .log(&format!("frame dropped: {e}"))
+    };
+    tracing::info!(
+        "camera_ingest: {} + {} -> {}, {}",
+        topics.front_color,
+        topics.front_depth,
+        topics.front_image,
+        topics.topdown_image
+    );
+    // The streams borrow the subscriptions; they end with this block, before the node closes.
+    {
+        let mut color_stream = std::pin::pin!(color.async_stream());
+        let mut depth_stream = std::pin::pin!(depth.async_stream());
+        let mut info_stream = std::pin::pin!(info.async_stream());
+        let mut wrist_stream = std::pin::pin!(wrist.async_stream());
+        loop {
+            // Each arm does the (short) image work in place; DDS keeps only the newest few
+            // frames, so a slow moment drops stale frames instead of queueing them.
+            let outputs: Result<Vec<Output>, IngestError> = tokio::select! {
+                _ = shutdown.token.cancelled() => break,
+                Some(m) = color_stream.next() => match m {
+                    Ok((msg, _)) => tokio::task::block_in_place(|| ingest.on_front_color(&msg)),
+                    Err(e) => { tracing::warn!("{}: {e:?}", topics.front_color); continue }
+                },
+                Some(m) = depth_stream.next() => match m {
+                    Ok((msg, _)) => tokio::task::block_in_place(|| ingest.on_front_depth(&msg)),
+                    Err(e) => { tracing::warn!("{}: {e:?}", topics.front_depth); continue }
+                },
+                Some(m) = info_stream.next() => match m {
+                    Ok((msg, _)) => ingest.on_camera_info(&msg).map(|_| Vec::new()),
+                    Err(e) => { tracing::warn!("{}: {e:?}", topics.front_camera_info); continue }
+                },
+                Some(m) = wrist_stream.next() => match m {
+                    Ok((msg, _)) => tokio::task::block_in_place(|| ingest.on_wrist_color(&msg)).map(|o| vec![o]),
+                    Err(e) => { tracing::warn!("{}: {e:?}", topics.wrist_color); continue }
+                },
+            };
+            for output in outputs.unwrap_or_else(|e| {
+                report(e);
+                Vec::new()
+            }) {
+                let result = match output {
+                    Output::FrontImage(m) => front_pub.publish(m).map_err(|e| format!("{e:?}")),
+                    Output::WristImage(m) => wrist_pub.publish(m).map_err(|e| format!("{e:?}")),
+                    Output::TopDown { image, height } => topdown_pub
+                        .publish(image)
+                        .map_err(|e| format!("{e:?}"))
+                        .and_then(|_| height_pub.publish(height).map_err(|e| format!("{e:?}"))),
+                };
+                if let Err(e) = result {
+                    tracing::warn!("publish failed: {e}");
+                }
+            }
+        }
+    }
+    drop((
+        color,
+        depth,
+        info,
+        wrist,
+        front_pub,
+        wrist_pub,
+        topdown_pub,
+        height_pub,
+    ));
+    node.close().await;
+    Ok(())
+}
