@@ -13,6 +13,7 @@ pub mod decode;
 pub mod ingest;
 pub mod node;
 pub mod resize;
+pub mod synthetic;
 pub mod topdown;
 
 pub use camera::{CameraError, Intrinsics};

@@ -41,6 +41,8 @@ impl TopDown {
 
 /// Points this far below the table still count (depth noise) [m].
 const BELOW_TABLE_TOLERANCE_M: f64 = 0.02;
+/// The largest splat (half width, top-down pixels) one camera pixel may paint.
+const MAX_SPLAT_HALF_PX: f64 = 4.0;
 /// Observed points lower than this above the table are table [m].
 const TABLE_LEVEL_M: f32 = 0.01;
 
@@ -70,6 +72,8 @@ pub fn top_down(
     let mut heights = vec![f32::NEG_INFINITY; n];
     let mut rgb = RgbImage::new(width_px, height_px);
     let table_z = grid.min_in_base().z;
+    let extent = grid.max_in_base() - grid.min_in_base();
+    let metres_per_px = (extent.x / f64::from(height_px)).min(extent.y / f64::from(width_px));
     let top_z = grid.max_in_base().z;
     for v in 0..depth.height {
         for u in 0..depth.width {
@@ -88,11 +92,22 @@ pub fn top_down(
             {
                 continue;
             }
-            let idx = (pv as u32 * width_px + pu as u32) as usize;
+            // A camera pixel covers about depth / f metres of table; splat it over that
+            // many top-down pixels so a low-resolution camera still paints a solid view.
+            let half = ((f64::from(d) / intrinsics.fx / metres_per_px) * 0.5)
+                .clamp(0.0, MAX_SPLAT_HALF_PX) as i64;
             let h = (p.z - table_z).max(0.0) as f32;
-            if h > heights[idx] {
-                heights[idx] = h;
-                rgb.as_mut()[idx * 3..idx * 3 + 3].copy_from_slice(&color.get_pixel(u, v).0);
+            let c = color.get_pixel(u, v).0;
+            for sv in (pv as i64 - half).max(0)..=(pv as i64 + half).min(i64::from(height_px) - 1) {
+                for su in
+                    (pu as i64 - half).max(0)..=(pu as i64 + half).min(i64::from(width_px) - 1)
+                {
+                    let idx = (sv as u32 * width_px + su as u32) as usize;
+                    if h > heights[idx] {
+                        heights[idx] = h;
+                        rgb.as_mut()[idx * 3..idx * 3 + 3].copy_from_slice(&c);
+                    }
+                }
             }
         }
     }
@@ -188,60 +203,25 @@ mod tests {
     use super::*;
     use nalgebra::{Point3, Vector3};
 
-    const TABLE: [u8; 3] = [180, 150, 110];
+    use crate::synthetic::{render, table_color, SceneBox};
+
     const BOX: [u8; 3] = [220, 30, 30];
 
     /// A front camera 1.3 m in front of the robot, 0.9 m up, looking back at the table;
-    /// a 10 cm box at (0.5, 0). Renders aligned colour + depth by ray casting.
+    /// a 10 cm box at (0.5, 0).
     fn scene() -> (RgbImage, DepthImage, Intrinsics, Isometry3<f64>) {
-        let (w, h) = (320u32, 240u32);
-        let k = Intrinsics::new(300.0, 300.0, 160.0, 120.0, w, h).unwrap();
+        let k = Intrinsics::new(300.0, 300.0, 160.0, 120.0, 320, 240).unwrap();
         let eye = Point3::new(1.3, 0.0, 0.9);
         // Optical frame: z toward the target, y down in the image (world "up" is -y).
         let base_from_camera =
             Isometry3::face_towards(&eye, &Point3::new(0.5, 0.0, 0.0), &-Vector3::z());
-        let (lo, hi) = (Point3::new(0.45, -0.05, 0.0), Point3::new(0.55, 0.05, 0.1));
-        let mut color = RgbImage::new(w, h);
-        let mut depth = vec![f32::NAN; (w * h) as usize];
-        for v in 0..h {
-            for u in 0..w {
-                let dir_cam = Vector3::new(
-                    (f64::from(u) - k.cx) / k.fx,
-                    (f64::from(v) - k.cy) / k.fy,
-                    1.0,
-                );
-                let dir = base_from_camera.rotation * dir_cam;
-                let mut best = (f64::INFINITY, TABLE);
-                if dir.z < 0.0 {
-                    best.0 = -eye.z / dir.z; // the table plane z = 0
-                }
-                // Slab intersection with the box.
-                let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
-                for a in 0..3 {
-                    let (o, d) = (eye[a], dir[a]);
-                    let (ta, tb) = ((lo[a] - o) / d, (hi[a] - o) / d);
-                    t0 = t0.max(ta.min(tb));
-                    t1 = t1.min(ta.max(tb));
-                }
-                if t0 <= t1 && t0 < best.0 {
-                    best = (t0, BOX);
-                }
-                if best.0.is_finite() {
-                    depth[(v * w + u) as usize] = best.0 as f32; // dir_cam.z = 1: t is the optical depth
-                    color.put_pixel(u, v, Rgb(best.1));
-                }
-            }
-        }
-        (
-            color,
-            DepthImage {
-                width: w,
-                height: h,
-                depth_m: depth,
-            },
-            k,
-            base_from_camera,
-        )
+        let b = SceneBox {
+            min_in_base: Point3::new(0.45, -0.05, 0.0),
+            max_in_base: Point3::new(0.55, 0.05, 0.1),
+            color: BOX,
+        };
+        let (color, depth) = render(&k, &base_from_camera, &[b]);
+        (color, depth, k, base_from_camera)
     }
 
     #[test]
@@ -267,9 +247,10 @@ mod tests {
             "{}",
             view.height_at(u, v)
         );
-        // On open table: table, height 0.
+        // On open table: the table's texture, height 0.
         let (u, v) = pixel(0.7, 0.2);
-        assert_eq!(view.rgb.get_pixel(u, v).0, TABLE);
+        let table = [table_color(0.7, 0.2), table_color(0.75, 0.2)];
+        assert!(table.contains(&view.rgb.get_pixel(u, v).0));
         assert!(view.height_at(u, v).abs() < 0.005);
         // Behind the box seen from the camera (x < 0.45): occluded, filled as table.
         let (u, v) = pixel(0.41, 0.0);
@@ -277,10 +258,11 @@ mod tests {
             !view.observed[(v * w + u) as usize],
             "this pixel is in the box's shadow"
         );
-        assert_eq!(
-            view.rgb.get_pixel(u, v).0,
-            TABLE,
-            "shadows are table, not black"
+        let table = [table_color(0.0, 0.0), table_color(0.05, 0.0)];
+        assert!(
+            table.contains(&view.rgb.get_pixel(u, v).0),
+            "shadows are table, not black: {:?}",
+            view.rgb.get_pixel(u, v)
         );
         assert_eq!(view.height_at(u, v), 0.0);
         // The box's footprint is where the box is: its edges within a pixel.

@@ -5,6 +5,7 @@ mod bag_dds;
 mod bench;
 mod bench_dds;
 mod sample;
+mod topdown;
 mod topic;
 
 use std::process::ExitCode;
@@ -30,6 +31,8 @@ enum Command {
     /// Topics on the live ROS graph: list, echo, hz, pub (run inside netns-run here).
     #[command(subcommand)]
     Topic(topic::TopicCommand),
+    /// Render the planner's top-down view and height map of a recorded frame as PNGs.
+    Topdown(topdown::TopDownArgs),
     /// Benchmarks that compare us with a reference implementation on this machine.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -39,6 +42,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Bag(c) => bag::run(c),
         Command::Topic(c) => topic::run(c),
+        Command::Topdown(a) => topdown::run(a),
         Command::Bench(c) => bench::run(c),
     }
 }

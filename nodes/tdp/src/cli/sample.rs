@@ -4,10 +4,13 @@
 use std::f64::consts::PI;
 use std::path::Path;
 
+use camera_ingest::config::CameraIngestConfig;
+use camera_ingest::synthetic::{render, SceneBox};
+use camera_ingest::Intrinsics;
 use nalgebra::Point3;
 use tdp_geometry::{Cell, VoxelGrid};
 use tdp_msgs::builtin_interfaces::msg::{Duration as RosDuration, Time};
-use tdp_msgs::geometry_msgs::msg::TransformStamped;
+use tdp_msgs::geometry_msgs::msg::{Quaternion, TransformStamped, Vector3};
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, SubTask, TaskPlan, VoxelTrajectory};
@@ -18,8 +21,10 @@ use tdp_rosbag::{BagWriter, Durability, QosProfile, WriterOptions};
 /// Fixed start (2025-12-06T05:33:20Z) so the file is byte-for-byte reproducible.
 const START_NS: u64 = 1_765_000_000_000_000_000;
 const JOINTS: usize = 7;
-const WIDTH_PX: u32 = 32;
-const HEIGHT_PX: u32 = 24;
+const WIDTH_PX: u32 = 160;
+const HEIGHT_PX: u32 = 120;
+/// Pinhole intrinsics of the sample camera [px].
+const FOCAL_PX: f64 = 140.0;
 
 fn stamp(ns: u64) -> Time {
     Time {
@@ -85,20 +90,66 @@ pub fn write(path: &Path) -> anyhow::Result<u64> {
     let command =
         bag.add_typed_topic::<JointTrajectory>("/fr3_arm_controller/joint_trajectory", &reliable)?;
 
-    let mut camera_from_base = TransformStamped {
+    // The front camera where camera_ingest's shipped config expects it, looking at a table
+    // with a red and a blue block; colour and depth are ray-cast, so they agree.
+    let base_from_camera = CameraIngestConfig::embedded().validate()?.base_from_camera;
+    let mut camera_pose = TransformStamped {
         header: header(START_NS, "fr3_link0"),
         ..Default::default()
     };
-    camera_from_base.child_frame_id = "camera_color_optical_frame".into();
-    camera_from_base.transform.translation.x = 1.2;
-    camera_from_base.transform.translation.z = 0.8;
+    camera_pose.child_frame_id = "camera_color_optical_frame".into();
+    let (t, q) = (
+        base_from_camera.translation.vector,
+        base_from_camera.rotation.quaternion(),
+    );
+    camera_pose.transform.translation = Vector3 {
+        x: t.x,
+        y: t.y,
+        z: t.z,
+    };
+    camera_pose.transform.rotation = Quaternion {
+        x: q.i,
+        y: q.j,
+        z: q.k,
+        w: q.w,
+    };
     bag.write_message(
         tf_static,
         START_NS,
         &TFMessage {
-            transforms: vec![camera_from_base],
+            transforms: vec![camera_pose],
         },
     )?;
+    let (cx, cy) = (
+        f64::from(WIDTH_PX - 1) / 2.0,
+        f64::from(HEIGHT_PX - 1) / 2.0,
+    );
+    let intrinsics = Intrinsics::new(FOCAL_PX, FOCAL_PX, cx, cy, WIDTH_PX, HEIGHT_PX)?;
+    let blocks = [
+        SceneBox {
+            min_in_base: Point3::new(0.47, 0.07, 0.0),
+            max_in_base: Point3::new(0.53, 0.13, 0.06),
+            color: [200, 30, 30],
+        },
+        SceneBox {
+            min_in_base: Point3::new(0.52, -0.15, 0.0),
+            max_in_base: Point3::new(0.58, -0.09, 0.06),
+            color: [30, 60, 200],
+        },
+    ];
+    let (scene_rgb, scene_depth) = render(&intrinsics, &base_from_camera, &blocks);
+    let depth_mm: Vec<u8> = scene_depth
+        .depth_m
+        .iter()
+        .flat_map(|d| {
+            (if d.is_finite() {
+                (d * 1000.0).round() as u16
+            } else {
+                0
+            })
+            .to_le_bytes()
+        })
+        .collect();
 
     let text = "stack the red block on the blue block";
     bag.write_message(instruction, START_NS, &RosString { data: text.into() })?;
@@ -165,7 +216,6 @@ pub fn write(path: &Path) -> anyhow::Result<u64> {
         if step % 10 != 0 {
             continue;
         }
-        let frame = step / 10;
         let half_width_m = 0.04;
         bag.write_message(
             gripper,
@@ -178,12 +228,7 @@ pub fn write(path: &Path) -> anyhow::Result<u64> {
                 effort: vec![0.0; 2],
             },
         )?;
-        let rgb: Vec<u8> = (0..HEIGHT_PX * WIDTH_PX)
-            .flat_map(|p| {
-                let (x, y) = (p % WIDTH_PX, p / WIDTH_PX);
-                [(x * 8) as u8, (y * 10) as u8, (frame * 25) as u8]
-            })
-            .collect();
+        let rgb = scene_rgb.as_raw().clone();
         let optical = "camera_color_optical_frame";
         bag.write_message(
             color,
@@ -198,9 +243,6 @@ pub fn write(path: &Path) -> anyhow::Result<u64> {
                 data: rgb,
             },
         )?;
-        let depth_mm: Vec<u8> = (0..HEIGHT_PX * WIDTH_PX)
-            .flat_map(|p| (800u16 + (p % WIDTH_PX) as u16).to_le_bytes())
-            .collect();
         bag.write_message(
             depth,
             t_ns,
@@ -211,10 +253,10 @@ pub fn write(path: &Path) -> anyhow::Result<u64> {
                 encoding: "16UC1".into(),
                 is_bigendian: 0,
                 step: WIDTH_PX * 2,
-                data: depth_mm,
+                data: depth_mm.clone(),
             },
         )?;
-        let (fx, fy, cx, cy) = (30.0, 30.0, 16.0, 12.0);
+        let (fx, fy) = (FOCAL_PX, FOCAL_PX);
         bag.write_message(
             info,
             t_ns,
