@@ -21,6 +21,9 @@ pub enum BenchCommand {
     /// processes, RustDDS↔RustDDS and RustDDS↔Cyclone, reliable and best effort (lost
     /// messages, latency p50/p99, CPU%). Run inside netns-run.
     Dds(super::bench_dds::DdsArgs),
+    /// camera_ingest's per-frame cost: 1280x720 colour → policy image, colour + depth →
+    /// top-down view (median, p99).
+    Ingest(super::bench_ingest::IngestArgs),
     /// One side of a `tdp bench dds` run.
     #[command(hide = true)]
     DdsPeer(super::bench_dds::PeerArgs),
@@ -50,6 +53,7 @@ pub fn run(command: BenchCommand) -> anyhow::Result<ExitCode> {
     match command {
         BenchCommand::BagEcho(a) => bag_echo(a),
         BenchCommand::Dds(a) => super::bench_dds::dds(a),
+        BenchCommand::Ingest(a) => super::bench_ingest::run(a),
         BenchCommand::DdsPeer(a) => super::bench_dds::peer(a),
     }
 }

@@ -4,6 +4,7 @@ mod bag;
 mod bag_dds;
 mod bench;
 mod bench_dds;
+mod bench_ingest;
 mod sample;
 mod topdown;
 mod topic;
