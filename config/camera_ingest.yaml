@@ -21,6 +21,13 @@ policy_image:
   width_px: 96
   height_px: 96
 
+# Gaussian noise on the policy images for robustness experiments (sigma on intensities
+# in [0, 1]; the paper uses 0.08, 0.16, 0.32, 0.64). 0 = off. Same seed, same noise.
+noise:
+  front_sigma: 0.0
+  wrist_sigma: 0.0
+  seed: 0
+
 # Colour and depth of one RealSense frameset carry the same stamp; other drivers may
 # need a tolerance [ms].
 pairing_tolerance_ms: 0.0

@@ -37,6 +37,14 @@ pub struct TopDownConfig {
 
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
+pub struct NoiseConfig {
+    pub front_sigma: f32,
+    pub wrist_sigma: f32,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Pose {
     pub translation_m: [f64; 3],
     /// ROS order: x, y, z, w.
@@ -49,6 +57,7 @@ pub struct CameraIngestConfig {
     pub node: NodeSettings,
     pub topics: Topics,
     pub policy_image: Size,
+    pub noise: NoiseConfig,
     pub pairing_tolerance_ms: f64,
     pub topdown: TopDownConfig,
     pub workspace: WorkspaceConfig,
@@ -114,6 +123,17 @@ impl CameraIngestConfig {
                 "topdown.rate_hz",
                 format!("{} is not a rate >= 0", self.topdown.rate_hz),
             ));
+        }
+        for (key, sigma) in [
+            ("noise.front_sigma", self.noise.front_sigma),
+            ("noise.wrist_sigma", self.noise.wrist_sigma),
+        ] {
+            if !(0.0..=10.0).contains(&sigma) {
+                return Err(invalid(
+                    key,
+                    format!("{sigma} is not a noise sigma in [0, 10]"),
+                ));
+            }
         }
         if self.pairing_tolerance_ms.is_nan() || self.pairing_tolerance_ms < 0.0 {
             return Err(invalid(

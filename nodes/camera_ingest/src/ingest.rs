@@ -5,6 +5,7 @@ use image::RgbImage;
 use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
 use tdp_msgs::std_msgs::msg::Header;
+use tdp_vision::GaussianNoise;
 
 use crate::camera::{CameraError, Intrinsics};
 use crate::config::Validated;
@@ -80,6 +81,8 @@ fn rgb_message(header: Header, img: RgbImage) -> Image {
 pub struct Ingest {
     v: Validated,
     resizer: Resizer,
+    front_noise: GaussianNoise,
+    wrist_noise: GaussianNoise,
     intrinsics: Option<Intrinsics>,
     color: Option<(Header, RgbImage)>,
     depth: Option<(Header, DepthImage)>,
@@ -88,9 +91,15 @@ pub struct Ingest {
 
 impl Ingest {
     pub fn new(v: Validated) -> Self {
+        let n = v.config.noise;
+        // Distinct streams per camera from the one seed.
+        let front_noise = GaussianNoise::new(n.front_sigma, n.seed);
+        let wrist_noise = GaussianNoise::new(n.wrist_sigma, n.seed.wrapping_add(1));
         Self {
             v,
             resizer: Resizer::new(),
+            front_noise,
+            wrist_noise,
             intrinsics: None,
             color: None,
             depth: None,
@@ -103,12 +112,17 @@ impl Ingest {
         Ok(())
     }
 
-    fn policy_image(&mut self, header: &Header, img: &RgbImage) -> Image {
+    fn policy_image(&mut self, header: &Header, img: &RgbImage, wrist: bool) -> Image {
         let size = self.v.config.policy_image;
-        rgb_message(
-            header.clone(),
-            resize_center_crop(img, size.width_px, size.height_px, &mut self.resizer),
-        )
+        let mut out = resize_center_crop(img, size.width_px, size.height_px, &mut self.resizer);
+        // Noise goes on the policy-size image, as the training augmentation applies it.
+        if wrist {
+            &mut self.wrist_noise
+        } else {
+            &mut self.front_noise
+        }
+        .apply(&mut out);
+        rgb_message(header.clone(), out)
     }
 
     pub fn on_front_color(&mut self, msg: &Image) -> Result<Vec<Output>, IngestError> {
@@ -116,7 +130,11 @@ impl Ingest {
             topic: "front colour",
             source,
         })?;
-        let mut out = vec![Output::FrontImage(self.policy_image(&msg.header, &img))];
+        let mut out = vec![Output::FrontImage(self.policy_image(
+            &msg.header,
+            &img,
+            false,
+        ))];
         self.color = Some((msg.header.clone(), img));
         out.extend(self.try_top_down()?);
         Ok(out)
@@ -136,7 +154,11 @@ impl Ingest {
             topic: "wrist colour",
             source,
         })?;
-        Ok(Output::WristImage(self.policy_image(&msg.header, &img)))
+        Ok(Output::WristImage(self.policy_image(
+            &msg.header,
+            &img,
+            true,
+        )))
     }
 
     /// A top-down view when a colour and a depth frame of the same stamp are here and
