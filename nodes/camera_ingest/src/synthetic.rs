@@ -7,6 +7,8 @@ use nalgebra::{Isometry3, Point3, Vector3};
 
 use crate::camera::Intrinsics;
 use crate::decode::DepthImage;
+use tdp_msgs::sensor_msgs::msg::Image;
+use tdp_msgs::std_msgs::msg::Header;
 
 /// An axis-aligned box standing on (or above) the table.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,4 +80,41 @@ pub fn render(
             depth_m: depth,
         },
     )
+}
+
+/// The frames as a RealSense driver publishes them: rgb8 colour and 16UC1 aligned depth
+/// (millimetres, 0 = no reading), both with `header`.
+pub fn to_messages(color: &RgbImage, depth: &DepthImage, header: &Header) -> (Image, Image) {
+    let (w, h) = color.dimensions();
+    let color_msg = Image {
+        header: header.clone(),
+        height: h,
+        width: w,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: w * 3,
+        data: color.as_raw().clone(),
+    };
+    let depth_mm = depth
+        .depth_m
+        .iter()
+        .flat_map(|d| {
+            (if d.is_finite() {
+                (d * 1000.0).round() as u16
+            } else {
+                0
+            })
+            .to_le_bytes()
+        })
+        .collect();
+    let depth_msg = Image {
+        header: header.clone(),
+        height: depth.height,
+        width: depth.width,
+        encoding: "16UC1".into(),
+        is_bigendian: 0,
+        step: depth.width * 2,
+        data: depth_mm,
+    };
+    (color_msg, depth_msg)
 }

@@ -6,11 +6,11 @@ use std::time::Instant;
 
 use camera_ingest::config::CameraIngestConfig;
 use camera_ingest::ingest::{Ingest, Output};
-use camera_ingest::synthetic::{render, SceneBox};
+use camera_ingest::synthetic::{render, to_messages, SceneBox};
 use camera_ingest::Intrinsics;
 use clap::Args;
 use nalgebra::Point3;
-use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
+use tdp_msgs::sensor_msgs::msg::CameraInfo;
 use tdp_msgs::std_msgs::msg::Header;
 
 #[derive(Debug, Args)]
@@ -41,36 +41,7 @@ pub fn run(a: IngestArgs) -> anyhow::Result<ExitCode> {
         frame_id: "camera_color_optical_frame".into(),
         ..Default::default()
     };
-    let color_msg = Image {
-        header: header.clone(),
-        height: h,
-        width: w,
-        encoding: "rgb8".into(),
-        is_bigendian: 0,
-        step: w * 3,
-        data: rgb.into_raw(),
-    };
-    let depth_mm: Vec<u8> = depth
-        .depth_m
-        .iter()
-        .flat_map(|d| {
-            (if d.is_finite() {
-                (d * 1000.0).round() as u16
-            } else {
-                0
-            })
-            .to_le_bytes()
-        })
-        .collect();
-    let mut depth_msg = Image {
-        header,
-        height: h,
-        width: w,
-        encoding: "16UC1".into(),
-        is_bigendian: 0,
-        step: w * 2,
-        data: depth_mm,
-    };
+    let (color_msg, mut depth_msg) = to_messages(&rgb, &depth, &header);
     let info = CameraInfo {
         width: w,
         height: h,

@@ -5,7 +5,7 @@ use std::f64::consts::PI;
 use std::path::Path;
 
 use camera_ingest::config::CameraIngestConfig;
-use camera_ingest::synthetic::{render, SceneBox};
+use camera_ingest::synthetic::{render, to_messages, SceneBox};
 use camera_ingest::Intrinsics;
 use nalgebra::Point3;
 use tdp_geometry::{Cell, VoxelGrid};
@@ -138,18 +138,9 @@ pub fn write(path: &Path) -> anyhow::Result<u64> {
         },
     ];
     let (scene_rgb, scene_depth) = render(&intrinsics, &base_from_camera, &blocks);
-    let depth_mm: Vec<u8> = scene_depth
-        .depth_m
-        .iter()
-        .flat_map(|d| {
-            (if d.is_finite() {
-                (d * 1000.0).round() as u16
-            } else {
-                0
-            })
-            .to_le_bytes()
-        })
-        .collect();
+    let optical = "camera_color_optical_frame";
+    let (color_frame, depth_frame) =
+        to_messages(&scene_rgb, &scene_depth, &header(START_NS, optical));
 
     let text = "stack the red block on the blue block";
     bag.write_message(instruction, START_NS, &RosString { data: text.into() })?;
@@ -228,34 +219,16 @@ pub fn write(path: &Path) -> anyhow::Result<u64> {
                 effort: vec![0.0; 2],
             },
         )?;
-        let rgb = scene_rgb.as_raw().clone();
-        let optical = "camera_color_optical_frame";
-        bag.write_message(
-            color,
-            t_ns,
-            &Image {
-                header: header(t_ns, optical),
-                height: HEIGHT_PX,
-                width: WIDTH_PX,
-                encoding: "rgb8".into(),
-                is_bigendian: 0,
-                step: WIDTH_PX * 3,
-                data: rgb,
-            },
-        )?;
-        bag.write_message(
-            depth,
-            t_ns,
-            &Image {
-                header: header(t_ns, optical),
-                height: HEIGHT_PX,
-                width: WIDTH_PX,
-                encoding: "16UC1".into(),
-                is_bigendian: 0,
-                step: WIDTH_PX * 2,
-                data: depth_mm.clone(),
-            },
-        )?;
+        for (channel, frame) in [(color, &color_frame), (depth, &depth_frame)] {
+            bag.write_message(
+                channel,
+                t_ns,
+                &Image {
+                    header: header(t_ns, optical),
+                    ..frame.clone()
+                },
+            )?;
+        }
         let (fx, fy) = (FOCAL_PX, FOCAL_PX);
         bag.write_message(
             info,
