@@ -629,24 +629,10 @@ mod tests {
     use super::*;
 
     fn registry() -> Registry {
-        let mut r = Registry::new();
-        r.insert_text(
-            &TypeName::msg("builtin_interfaces", "Time"),
-            "int32 sec\nuint32 nanosec\n",
-        )
-        .unwrap();
-        r.insert_text(
-            &TypeName::msg("std_msgs", "Header"),
-            "builtin_interfaces/Time stamp\nstring frame_id\n",
-        )
-        .unwrap();
-        r.insert_text(
-            &TypeName::msg("p", "Mixed"),
-            "std_msgs/Header header\nuint8 a\nfloat64 b\nbool[2] flags\nuint8[] data\nint16[<=3] small\nstring[] names\nuint8[4] quad\n",
-        )
-        .unwrap();
-        r.insert_text(&TypeName::msg("p", "Empty"), "").unwrap();
-        r
+        crate::registry::test_registry(&[
+            ("p/Mixed", "std_msgs/Header header\nuint8 a\nfloat64 b\nbool[2] flags\nuint8[] data\nint16[<=3] small\nstring[] names\nuint8[4] quad\n"),
+            ("p/Empty", ""),
+        ])
     }
 
     #[test]

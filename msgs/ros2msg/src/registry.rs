@@ -184,43 +184,47 @@ fn split_sections(schema: &str) -> Vec<String> {
     sections
 }
 
+/// A registry of Time, Header and the given `(pkg/Type, text)` definitions, for tests.
+#[cfg(test)]
+pub(crate) fn test_registry(definitions: &[(&str, &str)]) -> Registry {
+    let base = [
+        ("builtin_interfaces/Time", "int32 sec\nuint32 nanosec\n"),
+        (
+            "std_msgs/Header",
+            "builtin_interfaces/Time stamp\nstring frame_id\n",
+        ),
+    ];
+    let mut r = Registry::new();
+    for (name, text) in base.iter().chain(definitions) {
+        r.insert_text(
+            &TypeName::parse(name).expect("test type names are valid"),
+            text,
+        )
+        .expect("test definitions parse");
+    }
+    r
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn registry() -> Registry {
-        let mut r = Registry::new();
-        r.insert_text(
-            &TypeName::msg("builtin_interfaces", "Time"),
-            "int32 sec\nuint32 nanosec\n",
-        )
-        .unwrap();
-        r.insert_text(
-            &TypeName::msg("std_msgs", "Header"),
-            "builtin_interfaces/Time stamp\nstring frame_id\n",
-        )
-        .unwrap();
-        r.insert_text(
-            &TypeName::msg("geometry_msgs", "Vector3"),
-            "float64 x\nfloat64 y\nfloat64 z\n",
-        )
-        .unwrap();
-        r.insert_text(
-            &TypeName::msg("geometry_msgs", "Quaternion"),
-            "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
-        )
-        .unwrap();
-        r.insert_text(
-            &TypeName::msg("geometry_msgs", "Transform"),
-            "Vector3 translation\nQuaternion rotation\n",
-        )
-        .unwrap();
-        r.insert_text(
-            &TypeName::msg("sensor_msgs", "Odd"),
-            "std_msgs/Header header\ngeometry_msgs/Transform[] t\nbuiltin_interfaces/Time t2\n",
-        )
-        .unwrap();
-        r
+        test_registry(&[
+            ("geometry_msgs/Vector3", "float64 x\nfloat64 y\nfloat64 z\n"),
+            (
+                "geometry_msgs/Quaternion",
+                "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
+            ),
+            (
+                "geometry_msgs/Transform",
+                "Vector3 translation\nQuaternion rotation\n",
+            ),
+            (
+                "sensor_msgs/Odd",
+                "std_msgs/Header header\ngeometry_msgs/Transform[] t\nbuiltin_interfaces/Time t2\n",
+            ),
+        ])
     }
 
     #[test]

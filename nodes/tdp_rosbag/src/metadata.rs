@@ -115,18 +115,6 @@ impl BagLayout {
 }
 
 impl BagMetadata {
-    pub fn read(dir: &Path) -> Result<Self, BagError> {
-        let path = dir.join("metadata.yaml");
-        let text = std::fs::read_to_string(&path).map_err(|source| BagError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        serde_yaml::from_str(&text).map_err(|e| BagError::Invalid {
-            path,
-            message: format!("not a rosbag2 metadata file: {e}"),
-        })
-    }
-
     pub fn write(&self, dir: &Path) -> Result<(), BagError> {
         let path = dir.join("metadata.yaml");
         let text = serde_yaml::to_string(self).map_err(|e| BagError::Invalid {
