@@ -31,4 +31,15 @@ else
   done
   unset _tdp_torch
 fi
+# The twin: MuJoCo's library (mujoco-rs links it from here; binaries get an rpath to it)
+# and the Panda model files, both extracted by setup.sh.
+export TDP_DEPS="${TDP_DEPS:-$TDP_ROOT/.deps}"
+export MUJOCO_DYNAMIC_LINK_DIR="$TDP_DEPS/mujoco-3.17.0/lib"
+case ":${LD_LIBRARY_PATH:-}:" in
+  *":$MUJOCO_DYNAMIC_LINK_DIR:"*) ;;
+  *) export LD_LIBRARY_PATH="$MUJOCO_DYNAMIC_LINK_DIR${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" ;;
+esac
+export TDP_PANDA_MODEL_DIR="${TDP_PANDA_MODEL_DIR:-$TDP_DEPS/robosuite-1.5.2}"
+# Headless rendering through EGL (Mesa's llvmpipe when there is no GPU).
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
 unset _tdp_here

@@ -19,7 +19,8 @@ python="${TDP_PYTHON:-python3}"
 log() { printf '[setup] %s\n' "$*" >&2; }
 
 # --- Debian packages -------------------------------------------------------------------
-apt_packages=(iproute2 util-linux time pkg-config)
+# libegl1/libegl-mesa0/libgl1-mesa-dri: headless OpenGL (Mesa llvmpipe) for the twin's cameras.
+apt_packages=(iproute2 util-linux time pkg-config unzip libegl1 libegl-mesa0 libgl1-mesa-dri)
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
@@ -61,6 +62,31 @@ if [[ ! -f "$stamp" ]] || [[ "$(cat "$stamp")" != "$wanted" ]]; then
   printf '%s' "$wanted" >"$stamp"
 else
   log "Python packages already installed in $venv"
+fi
+
+# --- MuJoCo and the Panda model for the digital twin (franka_sim) ----------------------
+# Only files are taken from the wheels: MuJoCo's shared library (mujoco-rs links it) and
+# robosuite's Panda arm + gripper MJCF and meshes. Nothing of this is committed.
+deps="${TDP_DEPS:-$repo/.deps}"
+mujoco_dir="$deps/mujoco-3.17.0"
+panda_dir="$deps/robosuite-1.5.2"
+if [[ ! -f "$mujoco_dir/lib/libmujoco.so" || ! -f "$panda_dir/robots/panda/robot.xml" ]]; then
+  log "fetching the MuJoCo 3.17.0 and robosuite 1.5.2 wheels (files only)"
+  wheels="$(mktemp -d)"
+  "$venv/bin/python" -m pip download --quiet --no-deps --dest "$wheels" \
+    "mujoco==3.17.0" "robosuite==1.5.2"
+  mkdir -p "$mujoco_dir/lib" "$panda_dir"
+  unzip -q -o -j "$wheels"/mujoco-3.17.0-*.whl 'mujoco/libmujoco.so.3.17.0' -d "$mujoco_dir/lib"
+  ln -sf libmujoco.so.3.17.0 "$mujoco_dir/lib/libmujoco.so"
+  unzip -q -o "$wheels"/robosuite-1.5.2-*.whl \
+    'robosuite/models/assets/robots/panda/*' \
+    'robosuite/models/assets/grippers/panda_gripper.xml' \
+    'robosuite/models/assets/grippers/meshes/panda_gripper/*' -d "$wheels/x"
+  rm -rf "$panda_dir"/robots "$panda_dir"/grippers
+  mv "$wheels/x/robosuite/models/assets/robots" "$wheels/x/robosuite/models/assets/grippers" "$panda_dir/"
+  rm -rf "$wheels"
+else
+  log "MuJoCo and the Panda model already in $deps"
 fi
 
 log "done; now: source $repo/launch_scripts/env.sh"

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use serde::Deserialize;
 use tdp_geometry::{VoxelGrid, WorkspaceConfig};
 use tdp_node::{ConfigError, NodeSettings};
@@ -43,13 +43,8 @@ pub struct NoiseConfig {
     pub seed: u64,
 }
 
-#[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Pose {
-    pub translation_m: [f64; 3],
-    /// ROS order: x, y, z, w.
-    pub rotation_xyzw: [f64; 4],
-}
+/// `T_base_camera`: the one pose-config type.
+pub use tdp_geometry::PoseConfig as Pose;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -141,19 +136,10 @@ impl CameraIngestConfig {
                 format!("{} is negative", self.pairing_tolerance_ms),
             ));
         }
-        let [x, y, z, w] = self.base_from_camera.rotation_xyzw;
-        let norm = (x * x + y * y + z * z + w * w).sqrt();
-        if norm.is_nan() || (norm - 1.0).abs() >= 1e-3 {
-            return Err(invalid(
-                "T_base_camera.rotation_xyzw",
-                format!("quaternion has norm {norm:.4}, expected 1"),
-            ));
-        }
-        let rotation = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-        let base_from_camera = Isometry3::from_parts(
-            Translation3::from(self.base_from_camera.translation_m),
-            rotation,
-        );
+        let base_from_camera = self
+            .base_from_camera
+            .to_isometry()
+            .map_err(|m| invalid("T_base_camera.rotation_xyzw", m))?;
         Ok(Validated {
             config: self,
             grid,

@@ -6,7 +6,9 @@
 //! - [`resize`]: aspect-preserving resize + centre crop to the policy's input size.
 //! - [`camera`]: pinhole intrinsics from CameraInfo and deprojection.
 //! - [`topdown`]: the orthographic top-down view and height map on the voxel grid's box.
+//! - [`bag_frame`]: one front-camera frame (colour, depth, camera_info, pose) from a bag.
 
+pub mod bag_frame;
 pub mod camera;
 pub mod config;
 pub mod decode;

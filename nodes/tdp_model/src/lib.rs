@@ -1,10 +1,54 @@
-//! The Trajectory-conditioned Diffusion Policy network in tch.
+//! The Trajectory-conditioned Diffusion Policy (TDP) and plain Diffusion Policy (DP) in
+//! tch (libtorch), as DESIGN section 3 and `reference/diffusion_policy.md` describe.
 //!
-//! The network itself arrives with its own issue; for now this crate proves that the
-//! libtorch install path (`launch_scripts/setup.sh` + `env.sh`) works from a fresh
-//! machine: it links against libtorch 2.13.0 and runs tensor arithmetic.
+//! - [`config`]: `config/tdp.yaml` ([`TdpConfig`]): every size, the variant, schedules.
+//! - [`net`]: per-camera ResNet-18 (GroupNorm) + spatial softmax encoders, the Conv3d
+//!   voxel-trajectory encoder (TDP only), Chi et al.'s conditional 1-D U-Net with FiLM.
+//!   VarStore paths read like a PyTorch state dict (`noise_pred_net.down_modules.0.0…`).
+//! - [`schedule`]: squaredcos_cap_v2 betas, DDPM and DDIM updates.
+//! - [`normalizer`]: min-max to [-1, 1].
+//! - [`dataset`]: episodes from `tdp_demo` with policy images, cached on disk, windows
+//!   within sub-tasks, batches with random crop and optional image noise.
+//! - [`train()`]: DDPM loss, AdamW, cosine + warm-up, EMA, validation, checkpoints.
+//! - [`checkpoint`]: the run directory (safetensors weights + normaliser + config),
+//!   strict loading that names what does not match.
+//! - [`policy`]: [`Policy`], the deployed EMA network at batch 1: `encode_camera` per
+//!   frame, `set_trajectory` per sub-task, `sample` per chunk.
+//!
+//! ```no_run
+//! use tdp_model::policy::{Camera, ObsFeatures, Policy};
+//! let mut policy = Policy::load("runs/stack1".as_ref(), tch::Device::Cpu)?;
+//! policy.set_trajectory(&[tdp_geometry::Cell { i: 2, j: 3, k: 5 }])?;
+//! let img = vec![0u8; 96 * 96 * 3];
+//! let step = || -> Result<ObsFeatures, tdp_model::policy::PolicyError> {
+//!     Ok(ObsFeatures {
+//!         front: policy.encode_camera(Camera::Front, &img, 96, 96)?,
+//!         wrist: policy.encode_camera(Camera::Wrist, &img, 96, 96)?,
+//!     })
+//! };
+//! let obs = [step()?, step()?];
+//! let state = [0.0f64; 8];
+//! let noise = policy.noise(0);
+//! let chunk = policy.sample(&obs, &[&state, &state], &noise)?;
+//! println!("execute rows {}..{}", chunk.first_executed, chunk.first_executed + chunk.n_executed);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
-use tch::{Device, Kind, Tensor};
+pub mod checkpoint;
+pub mod config;
+pub mod dataset;
+pub mod net;
+pub mod normalizer;
+pub mod plot;
+pub mod policy;
+pub mod schedule;
+pub mod train;
+
+pub use config::{TdpConfig, Variant};
+pub use policy::Policy;
+pub use train::train;
+
+use tch::Device;
 
 /// The device to compute on: CUDA when asked for and available, otherwise CPU.
 pub fn device(prefer_cuda: bool) -> Device {
@@ -12,29 +56,5 @@ pub fn device(prefer_cuda: bool) -> Device {
         Device::Cuda(0)
     } else {
         Device::Cpu
-    }
-}
-
-/// `a @ b` for row-major `f32` matrices, through libtorch.
-pub fn matmul(a: &[f32], b: &[f32], rows: usize, inner: usize, cols: usize) -> Vec<f32> {
-    let a = Tensor::from_slice(a).reshape([rows as i64, inner as i64]);
-    let b = Tensor::from_slice(b).reshape([inner as i64, cols as i64]);
-    let c = a.matmul(&b).to_kind(Kind::Float).flatten(0, -1);
-    Vec::<f32>::try_from(&c).expect("a float tensor converts to Vec<f32>")
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn libtorch_runs_arithmetic() {
-        assert_eq!(tch::manual_seed(0), ());
-        let c = matmul(&[1.0, 2.0, 3.0, 4.0], &[5.0, 6.0, 7.0, 8.0], 2, 2, 2);
-        assert_eq!(c, [19.0, 22.0, 43.0, 50.0]);
-        assert_eq!(device(false), Device::Cpu);
-        let t = Tensor::randn([64, 64], (Kind::Float, Device::Cpu));
-        let identity = Tensor::eye(64, (Kind::Float, Device::Cpu));
-        assert!(t.matmul(&identity).allclose(&t, 1e-6, 1e-6, false));
     }
 }

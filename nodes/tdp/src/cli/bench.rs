@@ -24,6 +24,13 @@ pub enum BenchCommand {
     /// camera_ingest's per-frame cost: 1280x720 colour → policy image, colour + depth →
     /// top-down view (median, p99).
     Ingest(super::bench_ingest::IngestArgs),
+    /// The planner's pre-processing per trajectory request: top-down view, grid
+    /// annotation, PNG encoding (p50, p99; target <= 50 ms).
+    Planner(super::bench_planner::PlannerArgs),
+    /// The policy per chunk (newest frames encoded + voxel trajectory + DDIM), p50/p99,
+    /// and training samples/s: tch next to the PyTorch implementation of the same network
+    /// with the same weights, CPU and thread count.
+    Policy(super::bench_policy::PolicyBenchArgs),
     /// One side of a `tdp bench dds` run.
     #[command(hide = true)]
     DdsPeer(super::bench_dds::PeerArgs),
@@ -54,6 +61,8 @@ pub fn run(command: BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::BagEcho(a) => bag_echo(a),
         BenchCommand::Dds(a) => super::bench_dds::dds(a),
         BenchCommand::Ingest(a) => super::bench_ingest::run(a),
+        BenchCommand::Planner(a) => super::bench_planner::run(a),
+        BenchCommand::Policy(a) => super::bench_policy::run(a),
         BenchCommand::DdsPeer(a) => super::bench_dds::peer(a),
     }
 }

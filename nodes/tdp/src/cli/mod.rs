@@ -5,9 +5,15 @@ mod bag_dds;
 mod bench;
 mod bench_dds;
 mod bench_ingest;
+mod bench_planner;
+mod bench_policy;
+mod dataset;
+mod plan;
 mod sample;
+mod sim;
 mod topdown;
 mod topic;
+mod train;
 
 use std::process::ExitCode;
 
@@ -34,6 +40,17 @@ enum Command {
     Topic(topic::TopicCommand),
     /// Render the planner's top-down view and height map of a recorded frame as PNGs.
     Topdown(topdown::TopDownArgs),
+    /// One planning pass without DDS: instruction + recorded frame -> sub-tasks, voxel
+    /// trajectories and the annotated prompt images (VLM, recorded answers, or oracle).
+    Plan(plan::PlanArgs),
+    /// The MuJoCo digital twin without DDS: record expert demonstrations, montages.
+    #[command(subcommand)]
+    Sim(sim::SimCommand),
+    /// Train the TDP (or DP) policy on demonstration bags; resumable run directories.
+    Train(train::TrainArgs),
+    /// Look at a demonstration dataset: episodes, sub-tasks, voxel paths.
+    #[command(subcommand)]
+    Dataset(dataset::DatasetCommand),
     /// Benchmarks that compare us with a reference implementation on this machine.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -44,6 +61,10 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Bag(c) => bag::run(c),
         Command::Topic(c) => topic::run(c),
         Command::Topdown(a) => topdown::run(a),
+        Command::Plan(a) => plan::run(a),
+        Command::Sim(c) => sim::run(c),
+        Command::Train(a) => train::run(a),
+        Command::Dataset(c) => dataset::run(c),
         Command::Bench(c) => bench::run(c),
     }
 }

@@ -1,0 +1,72 @@
+# franka_sim: the MuJoCo twin of the FR3 + RealSense cell. Every key is shown with its
+# default. On the wire it behaves like franka_ros2 + franka_gripper + two
+# realsense2_camera nodes; ground truth is published under /sim/ only.
+node:
+  name: franka_sim
+  # (the rest of the node section: see config/node.yaml)
+
+# Task and episode: stack1, stack2, stack4, bowl1, bowl2, bowl3; same seed, same scene.
+task: stack1
+seed: 0
+
+physics:
+  # MuJoCo timestep [s]; joint states are published at most once per step.
+  timestep_s: 0.001
+  # Draw robosuite's visual meshes (slow); collision meshes are enough for the policy.
+  visual_meshes: false
+  # 1 = real time; the twin slows down uniformly (and says so) when the CPU can't keep up.
+  real_time_factor: 1.0
+  # Pause the world while waiting for the next JointTrajectory (evaluation): after each
+  # command, run `lockstep_s` of sim time, then wait.
+  lockstep: false
+  lockstep_s: 0.1
+
+rates:
+  # franka_ros2's joint state broadcaster runs at the 1 kHz control rate.
+  joint_states_hz: 1000.0
+  # franka_gripper's shipped YAML.
+  gripper_states_hz: 15.0
+  # RealSense default (both cameras).
+  camera_hz: 30.0
+  # Ground truth (/sim/objects).
+  ground_truth_hz: 10.0
+
+cameras:
+  front:
+    width_px: 128
+    height_px: 128
+    # Vertical field of view [deg] (D435 colour: ~42).
+    fovy_deg: 42.0
+    # Pose of the colour optical frame in fr3_link0 (x, y, z; quaternion x, y, z, w); the
+    # same default as camera_ingest's T_base_camera: 1.3 m in front, 0.9 m up, looking
+    # at (0.5, 0, 0).
+    T_base_camera:
+      translation_m: [1.3, 0.0, 0.9]
+      rotation_xyzw: [-0.660948, -0.660948, 0.251292, 0.251292]
+  wrist:
+    width_px: 128
+    height_px: 128
+    fovy_deg: 70.0
+  # Gaussian noise on the published colour images (sigma on [0, 1]); 0 = off.
+  noise_sigma: 0.0
+  noise_seed: 0
+
+# Robustness variations (Colosseum-style); the defaults are none.
+variations:
+  block_size_m: [0.04, 0.04]
+  random_block_colors: false
+  table_color_jitter: 0.0
+
+# Prefix of the FR3 joint names (e.g. "left_" for left_fr3_joint1).
+joint_prefix: ""
+
+topics:
+  joint_states: /franka/joint_states
+  gripper_joint_states: /franka_gripper/joint_states
+  trajectory: /fr3_arm_controller/joint_trajectory
+  gripper_actions: /franka_gripper
+  front_color: /camera/camera/color/image_raw
+  front_depth: /camera/camera/aligned_depth_to_color/image_raw
+  front_camera_info: /camera/camera/color/camera_info
+  wrist_color: /wrist_camera/camera/color/image_raw
+  wrist_camera_info: /wrist_camera/camera/color/camera_info

@@ -1,0 +1,394 @@
+//! The `franka_sim` node: the twin on DDS, with the real drivers' topics and actions.
+//!
+//! MuJoCo and its GL contexts live on one thread (they are not `Send`); it steps the
+//! cell in real time (or uniformly slower when the CPU can't keep up, publishing sim
+//! time on `/clock`) and hands finished messages to the async side, which owns the DDS
+//! publishers and the trajectory subscription. (The franka_gripper actions are served
+//! in-process by the cell today; their DDS action servers are not wired yet.)
+
+use std::sync::mpsc as std_mpsc;
+use std::time::{Duration, Instant};
+
+use futures::StreamExt;
+use tdp_msgs::geometry_msgs::msg::PoseArray;
+use tdp_msgs::rosgraph_msgs::msg::Clock;
+use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
+use tdp_msgs::std_msgs::msg::String as RosString;
+use tdp_msgs::tdp_msgs::msg::SubTask;
+use tdp_msgs::tf2_msgs::msg::TFMessage;
+use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
+use tdp_node::{NodeRuntime, Shutdown};
+use tdp_rosbag::QosProfile;
+use tokio::sync::mpsc;
+
+use crate::cell::{fr3_joint_names, Cell, CellEvent};
+use crate::config::SimConfig;
+use crate::driver::{self, FRONT_OPTICAL_FRAME, WRIST_OPTICAL_FRAME};
+use crate::sim::Sim;
+use crate::tasks::Episode;
+
+/// What the sim thread hands to DDS.
+enum Outgoing {
+    JointStates(JointState),
+    Gripper(JointState),
+    Front(Image, Option<Image>, CameraInfo),
+    Wrist(Image, CameraInfo),
+    Clock(Clock),
+    Objects(TFMessage),
+    SubTask(SubTask, PoseArray),
+    Result(RosString),
+}
+
+/// What DDS hands to the sim thread.
+enum Incoming {
+    Trajectory(JointTrajectory),
+    Stop,
+}
+
+struct Period {
+    period_s: f64,
+    next_s: f64,
+}
+
+impl Period {
+    fn new(hz: f64) -> Self {
+        Self {
+            period_s: 1.0 / hz,
+            next_s: 0.0,
+        }
+    }
+    fn due(&mut self, now_s: f64) -> bool {
+        if now_s + 1e-9 < self.next_s {
+            return false;
+        }
+        while self.next_s <= now_s + 1e-9 {
+            self.next_s += self.period_s;
+        }
+        true
+    }
+}
+
+/// The sim thread: builds the cell, then steps it forever, paced to real time.
+fn sim_thread(
+    config: SimConfig,
+    incoming: std_mpsc::Receiver<Incoming>,
+    out: mpsc::UnboundedSender<Outgoing>,
+) -> anyhow::Result<()> {
+    let task = config.task_kind()?;
+    let episode = Episode::generate(task, config.seed, &config.variations);
+    let spec = config.scene(&episode);
+    let mut cell = Cell::new(
+        Sim::new(&spec)?,
+        episode,
+        fr3_joint_names(&config.joint_prefix),
+    );
+    tracing::info!("{}: {}", cell.episode.task, cell.episode.instruction);
+    let names = cell.controller.joint_names().to_vec();
+    let dt = config.physics.timestep_s;
+    let rtf = config.physics.real_time_factor;
+    let (mut joints, mut gripper) = (
+        Period::new(config.rates.joint_states_hz),
+        Period::new(config.rates.gripper_states_hz),
+    );
+    let (mut cameras, mut truth) = (
+        Period::new(config.rates.camera_hz),
+        Period::new(config.rates.ground_truth_hz),
+    );
+    let mut clock = Period::new(config.rates.joint_states_hz.min(250.0));
+    let mut announced = usize::MAX;
+    let plan_id = format!("sim-{}-{}", cell.episode.task, cell.episode.seed);
+    let started = Instant::now();
+    let mut report = Instant::now();
+    let (mut report_sim, mut report_wall) = (0.0, 0.0);
+    // Lockstep: the world runs only until this sim time (set by each trajectory).
+    let mut run_until: Option<f64> = config.physics.lockstep.then_some(0.0);
+    let front = config.cameras.front.clone();
+    let wrist = config.cameras.wrist.clone();
+    loop {
+        // Commands first.
+        loop {
+            let msg = match incoming.try_recv() {
+                Ok(m) => m,
+                Err(std_mpsc::TryRecvError::Empty) => break,
+                Err(std_mpsc::TryRecvError::Disconnected) => return Ok(()),
+            };
+            match msg {
+                Incoming::Stop => return Ok(()),
+                Incoming::Trajectory(t) => match cell.command_trajectory(&t) {
+                    Ok(()) => {
+                        if config.physics.lockstep {
+                            run_until = Some(cell.time_s() + config.physics.lockstep_s);
+                        }
+                    }
+                    // ros2_controllers logs and keeps the current trajectory (the robot holds).
+                    Err(e) => tracing::warn!("rejected trajectory: {e}"),
+                },
+            }
+        }
+        if run_until.is_some_and(|t| cell.time_s() >= t) {
+            std::thread::sleep(Duration::from_micros(200));
+            continue;
+        }
+        for e in cell.step() {
+            match e {
+                CellEvent::GripperDone(o) => {
+                    tracing::info!("gripper goal done: success {} {}", o.success, o.error)
+                }
+                CellEvent::SubTaskEnded { index, success } => {
+                    tracing::info!(
+                        "sub-task {index} ended: {}",
+                        if success { "success" } else { "failure" }
+                    );
+                    let data = format!("{{\"subtask\": {index}, \"success\": {success}}}");
+                    let _ = out.send(Outgoing::Result(RosString { data }));
+                }
+            }
+        }
+        let now = cell.time_s();
+        let t_ns = (now * 1e9).round() as u64;
+        if joints.due(now) {
+            let _ = out.send(Outgoing::JointStates(driver::arm_joint_state(
+                &cell.sim, &names, t_ns,
+            )));
+        }
+        if gripper.due(now) {
+            let _ = out.send(Outgoing::Gripper(driver::gripper_joint_state(
+                &cell.sim,
+                &config.joint_prefix,
+                t_ns,
+            )));
+        }
+        if clock.due(now) {
+            let _ = out.send(Outgoing::Clock(Clock {
+                clock: driver::ros_time(t_ns),
+            }));
+        }
+        if cameras.due(now) {
+            let f = cell.sim.render_front()?;
+            let (color, depth) = driver::images(&f, FRONT_OPTICAL_FRAME, t_ns);
+            let info = driver::camera_info(
+                front.width_px,
+                front.height_px,
+                front.fovy_deg,
+                FRONT_OPTICAL_FRAME,
+                t_ns,
+            );
+            let _ = out.send(Outgoing::Front(color, depth, info));
+            let w = cell.sim.render_wrist()?;
+            let (color, _) = driver::images(&w, WRIST_OPTICAL_FRAME, t_ns);
+            let info = driver::camera_info(
+                wrist.width_px,
+                wrist.height_px,
+                wrist.fovy_deg,
+                WRIST_OPTICAL_FRAME,
+                t_ns,
+            );
+            let _ = out.send(Outgoing::Wrist(color, info));
+        }
+        if truth.due(now) {
+            let _ = out.send(Outgoing::Objects(crate::record::object_transforms(
+                &cell, t_ns,
+            )));
+        }
+        let current = cell.progress.current;
+        if current != announced && current < cell.episode.subtasks.len() {
+            announced = current;
+            let spec = cell.episode.subtasks[current].clone();
+            // The path an expert would take from here: the oracle planner's ground truth.
+            let mut expert = crate::expert::Expert::new(0.1);
+            let tcp = tdp_geometry::fr3::base_from_tcp(&cell.sim.arm_positions_rad());
+            expert.plan_subtask(&cell.episode, &spec.goal, &cell.sim.object_states(), &tcp);
+            let poses = expert
+                .planned_path()
+                .iter()
+                .map(|p| tdp_msgs::geometry_msgs::msg::Pose {
+                    position: tdp_msgs::geometry_msgs::msg::Point {
+                        x: p.translation.x,
+                        y: p.translation.y,
+                        z: p.translation.z,
+                    },
+                    orientation: tdp_msgs::geometry_msgs::msg::Quaternion {
+                        x: p.rotation.i,
+                        y: p.rotation.j,
+                        z: p.rotation.k,
+                        w: p.rotation.w,
+                    },
+                })
+                .collect();
+            let sub = SubTask {
+                header: driver::header(t_ns, driver::BASE_FRAME),
+                plan_id: plan_id.clone(),
+                index: current as u32,
+                count: cell.episode.subtasks.len() as u32,
+                description: spec.description.clone(),
+                ends_with_gripper: spec.ends_with.as_str().into(),
+            };
+            let _ = out.send(Outgoing::SubTask(
+                sub,
+                PoseArray {
+                    header: driver::header(t_ns, driver::BASE_FRAME),
+                    poses,
+                },
+            ));
+        }
+        // Pace: sim time may not run ahead of wall time × real-time factor.
+        let wall = started.elapsed().as_secs_f64();
+        let ahead = now / rtf - wall;
+        if ahead > 0.0 && run_until.is_none() {
+            std::thread::sleep(Duration::from_secs_f64(ahead));
+        }
+        if report.elapsed() > Duration::from_secs(10) {
+            let rate = (now - report_sim) / (wall - report_wall).max(1e-9);
+            if rate < 0.95 * rtf && run_until.is_none() {
+                tracing::warn!("running at {rate:.2}x real time (asked for {rtf}x): the CPU can't keep up; sim time on /clock stays correct");
+            }
+            report = Instant::now();
+            (report_sim, report_wall) = (now, wall);
+        }
+        let _ = dt;
+    }
+}
+
+/// Runs the node until SIGINT/SIGTERM.
+pub async fn run(
+    config: SimConfig,
+    rosout: &tdp_node::logging::RosoutSink,
+    shutdown: Shutdown,
+) -> anyhow::Result<()> {
+    let mut rt = NodeRuntime::start_with_logging(config.node.clone(), Some(rosout))?;
+    let t = config.topics.clone();
+    let reliable = QosProfile::ros_default();
+    let latched = tdp_node::qos::latched();
+    let pub_joints =
+        rt.publisher::<JointState>(&t.joint_states, rt.qos_for(&t.joint_states, reliable))?;
+    let pub_gripper = rt.publisher::<JointState>(
+        &t.gripper_joint_states,
+        rt.qos_for(&t.gripper_joint_states, reliable),
+    )?;
+    let pub_front = rt.publisher::<Image>(&t.front_color, rt.qos_for(&t.front_color, reliable))?;
+    let pub_depth = rt.publisher::<Image>(&t.front_depth, rt.qos_for(&t.front_depth, reliable))?;
+    let pub_front_info = rt.publisher::<CameraInfo>(&t.front_camera_info, reliable)?;
+    let pub_wrist = rt.publisher::<Image>(&t.wrist_color, rt.qos_for(&t.wrist_color, reliable))?;
+    let pub_wrist_info = rt.publisher::<CameraInfo>(&t.wrist_camera_info, reliable)?;
+    let pub_tf_static = rt.publisher::<TFMessage>("/tf_static", latched)?;
+    let pub_clock = rt.publisher::<Clock>("/clock", reliable)?;
+    let pub_objects = rt.publisher::<TFMessage>("/sim/objects", reliable)?;
+    let pub_subtask = rt.publisher::<SubTask>("/sim/subtask", latched)?;
+    let pub_path = rt.publisher::<PoseArray>("/sim/expert/path", latched)?;
+    let pub_result = rt.publisher::<RosString>("/sim/subtask_result", reliable)?;
+    let trajectories =
+        rt.subscription::<JointTrajectory>(&t.trajectory, rt.qos_for(&t.trajectory, reliable))?;
+
+    let base_from_front = config
+        .cameras
+        .front
+        .base_from_camera
+        .to_isometry()
+        .map_err(anyhow::Error::msg)?;
+    pub_tf_static
+        .async_publish(driver::static_transforms(&base_from_front, 0))
+        .await
+        .map_err(|e| anyhow::anyhow!("publishing /tf_static: {e:?}"))?;
+
+    let (to_sim, from_dds) = std_mpsc::channel::<Incoming>();
+    let (to_dds, mut from_sim) = mpsc::unbounded_channel::<Outgoing>();
+    let sim_config = config.clone();
+    let sim = std::thread::Builder::new()
+        .name("mujoco".into())
+        .spawn(move || sim_thread(sim_config, from_dds, to_dds))?;
+
+    let traj_tx = to_sim.clone();
+    let traj_task = tokio::spawn(async move {
+        let stream = trajectories.async_stream();
+        futures::pin_mut!(stream);
+        while let Some(item) = stream.next().await {
+            match item {
+                Ok((msg, _info)) => {
+                    if traj_tx.send(Incoming::Trajectory(msg)).is_err() {
+                        break;
+                    }
+                }
+                Err(e) => tracing::warn!("undecodable JointTrajectory dropped: {e:?}"),
+            }
+        }
+    });
+
+    let publish = async {
+        while let Some(m) = from_sim.recv().await {
+            let r = match m {
+                Outgoing::JointStates(j) => pub_joints
+                    .async_publish(j)
+                    .await
+                    .map_err(|e| format!("{e:?}")),
+                Outgoing::Gripper(j) => pub_gripper
+                    .async_publish(j)
+                    .await
+                    .map_err(|e| format!("{e:?}")),
+                Outgoing::Front(c, d, i) => {
+                    let _ = pub_front
+                        .async_publish(c)
+                        .await
+                        .map_err(|e| format!("{e:?}"));
+                    if let Some(d) = d {
+                        let _ = pub_depth
+                            .async_publish(d)
+                            .await
+                            .map_err(|e| format!("{e:?}"));
+                    }
+                    pub_front_info
+                        .async_publish(i)
+                        .await
+                        .map_err(|e| format!("{e:?}"))
+                }
+                Outgoing::Wrist(c, i) => {
+                    let _ = pub_wrist
+                        .async_publish(c)
+                        .await
+                        .map_err(|e| format!("{e:?}"));
+                    pub_wrist_info
+                        .async_publish(i)
+                        .await
+                        .map_err(|e| format!("{e:?}"))
+                }
+                Outgoing::Clock(c) => pub_clock
+                    .async_publish(c)
+                    .await
+                    .map_err(|e| format!("{e:?}")),
+                Outgoing::Objects(o) => pub_objects
+                    .async_publish(o)
+                    .await
+                    .map_err(|e| format!("{e:?}")),
+                Outgoing::SubTask(s, p) => {
+                    let _ = pub_path
+                        .async_publish(p)
+                        .await
+                        .map_err(|e| format!("{e:?}"));
+                    pub_subtask
+                        .async_publish(s)
+                        .await
+                        .map_err(|e| format!("{e:?}"))
+                }
+                Outgoing::Result(r) => pub_result
+                    .async_publish(r)
+                    .await
+                    .map_err(|e| format!("{e:?}")),
+            };
+            if let Err(e) = r {
+                tracing::debug!("publish failed: {e:?}");
+            }
+        }
+    };
+    tokio::select! {
+        _ = shutdown.token.cancelled() => tracing::info!("shutting down"),
+        _ = publish => tracing::error!("the simulation thread stopped"),
+    }
+    let _ = to_sim.send(Incoming::Stop);
+    traj_task.abort();
+    match sim.join() {
+        Ok(Err(e)) => tracing::error!("simulation failed: {e:#}"),
+        Err(_) => tracing::error!("simulation thread panicked"),
+        Ok(Ok(())) => {}
+    }
+    rt.close().await;
+    Ok(())
+}

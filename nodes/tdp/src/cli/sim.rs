@@ -1,0 +1,212 @@
+//! `tdp sim`: the MuJoCo twin without DDS — record expert demonstrations, and a montage
+//! of a recorded episode's camera images for people to look at.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Args, Subcommand};
+use franka_sim::config::SimConfig;
+use franka_sim::tasks::TaskKind;
+use image::{imageops, RgbImage};
+use indicatif::{ProgressBar, ProgressStyle};
+use tdp_msgs::sensor_msgs::msg::Image;
+use tdp_rosbag::BagReader;
+
+#[derive(Debug, Subcommand)]
+pub enum SimCommand {
+    /// Run the scripted expert in the twin and write one rosbag2 MCAP per successful
+    /// episode (the real drivers' topics only), ground truth beside it
+    /// (`episode_NNNN.sim.mcap`), and `summary.yaml` with the expert's success rate.
+    Record(RecordArgs),
+    /// A PNG montage of a recorded episode: front colour, front depth and wrist colour at
+    /// a few moments.
+    Montage(MontageArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// stack1, stack2, stack4, bowl1, bowl2 or bowl3.
+    #[arg(long)]
+    task: String,
+    /// Episodes to run (seeds seed, seed+1, …); failed ones are not kept.
+    #[arg(long, default_value_t = 40)]
+    episodes: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// franka_sim config (cameras, rates, variations); default: config/franka_sim.yaml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Both cameras' size, e.g. 640x480 (realistic) or 128x128 (the policy's; default).
+    #[arg(long, value_parser = parse_size)]
+    camera_size: Option<(u32, u32)>,
+}
+
+#[derive(Debug, Args)]
+pub struct MontageArgs {
+    /// A recorded episode (rosbag2 directory or .mcap).
+    bag: PathBuf,
+    /// PNG to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Moments across the episode.
+    #[arg(long, default_value_t = 4)]
+    frames: usize,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once('x')
+        .ok_or_else(|| format!("{s:?}: expected WIDTHxHEIGHT, e.g. 640x480"))?;
+    let w = w
+        .parse()
+        .map_err(|_| format!("{s:?}: width is not a number"))?;
+    let h = h
+        .parse()
+        .map_err(|_| format!("{s:?}: height is not a number"))?;
+    Ok((w, h))
+}
+
+pub fn run(c: SimCommand) -> anyhow::Result<ExitCode> {
+    match c {
+        SimCommand::Record(a) => record(a),
+        SimCommand::Montage(a) => montage(a),
+    }
+}
+
+fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
+    let mut config = SimConfig::load(a.config.as_deref())?;
+    if let Some((w, h)) = a.camera_size {
+        config.cameras.front.width_px = w;
+        config.cameras.front.height_px = h;
+        config.cameras.wrist.width_px = w;
+        config.cameras.wrist.height_px = h;
+    }
+    let task: TaskKind = a.task.parse().map_err(anyhow::Error::msg)?;
+    let bar = ProgressBar::new(a.episodes as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix} [{bar:30}] {pos}/{len} episodes, {msg} ({elapsed}, eta {eta})",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("recording {task}"));
+    let mut kept = 0;
+    let summary = franka_sim::record::record(&config, task, a.episodes, a.seed, &a.out, |e| {
+        kept += usize::from(e.kept);
+        if let Some(why) = &e.failure {
+            bar.println(format!(
+                "episode {} (seed {}): expert failed: {why}",
+                e.index, e.seed
+            ));
+        }
+        bar.set_message(format!("{kept} kept"));
+        bar.inc(1);
+    })?;
+    bar.finish();
+    println!(
+        "{}: {}/{} episodes kept (expert success {:.0} %), {:.1} s; summary in {}",
+        summary.task,
+        summary.kept,
+        summary.episodes,
+        100.0 * summary.expert_success_rate,
+        summary.wall_duration_s,
+        a.out.join("summary.yaml").display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn to_rgb(img: &Image) -> anyhow::Result<RgbImage> {
+    match img.encoding.as_str() {
+        "rgb8" => {
+            let mut out = RgbImage::new(img.width, img.height);
+            for y in 0..img.height {
+                let row = &img.data[(y * img.step) as usize..][..(img.width * 3) as usize];
+                for x in 0..img.width {
+                    let p = &row[(x * 3) as usize..][..3];
+                    out.put_pixel(x, y, image::Rgb([p[0], p[1], p[2]]));
+                }
+            }
+            Ok(out)
+        }
+        "16UC1" => {
+            // Depth as grey: near = bright, 0.5 m to 2 m.
+            let mut out = RgbImage::new(img.width, img.height);
+            for y in 0..img.height {
+                for x in 0..img.width {
+                    let i = (y * img.step + x * 2) as usize;
+                    let mm = u16::from_le_bytes([img.data[i], img.data[i + 1]]) as f32;
+                    let v = if mm == 0.0 {
+                        0
+                    } else {
+                        (255.0 * (1.0 - ((mm - 500.0) / 1500.0).clamp(0.0, 1.0))) as u8
+                    };
+                    out.put_pixel(x, y, image::Rgb([v, v, v]));
+                }
+            }
+            Ok(out)
+        }
+        other => anyhow::bail!("cannot draw encoding {other}"),
+    }
+}
+
+fn montage(a: MontageArgs) -> anyhow::Result<ExitCode> {
+    let topics = SimConfig::load(None)?.topics;
+    let wanted = [
+        topics.front_color.clone(),
+        topics.front_depth.clone(),
+        topics.wrist_color.clone(),
+    ];
+    let mut frames: Vec<Vec<(u64, Image)>> = vec![Vec::new(); 3];
+    let reader = BagReader::open(&a.bag)?;
+    for m in reader.messages() {
+        let m = m?;
+        if let Some(row) = wanted.iter().position(|t| *t == m.topic.name) {
+            frames[row].push((m.log_time_ns, tdp_msgs::cdr::decode::<Image>(&m.data)?));
+        }
+    }
+    if frames.iter().any(Vec::is_empty) {
+        anyhow::bail!(
+            "{}: needs {} with images",
+            a.bag.display(),
+            wanted.join(", ")
+        );
+    }
+    let n = a.frames.max(1);
+    let tile = 192u32;
+    let mut canvas = RgbImage::from_pixel(tile * n as u32, tile * 3, image::Rgb([255, 255, 255]));
+    for (row, list) in frames.iter().enumerate() {
+        for k in 0..n {
+            let idx = if n == 1 {
+                0
+            } else {
+                k * (list.len() - 1) / (n - 1)
+            };
+            let img = to_rgb(&list[idx].1)?;
+            let img = imageops::resize(&img, tile, tile, imageops::FilterType::Triangle);
+            imageops::replace(
+                &mut canvas,
+                &img,
+                (k as u32 * tile) as i64,
+                (row as u32 * tile) as i64,
+            );
+        }
+    }
+    write_png(&canvas, &a.out)?;
+    println!(
+        "wrote {} (rows: front colour, front depth, wrist colour; {n} moments)",
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn write_png(img: &RgbImage, path: &Path) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    img.save(path)
+        .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
+}

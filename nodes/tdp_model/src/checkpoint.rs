@@ -1,0 +1,280 @@
+//! A run directory: everything needed to resume training or deploy the policy.
+//!
+//! ```text
+//! RUN/config.yaml          the config trained with (as given)
+//! RUN/run.json             variant, architecture (key = value), training progress
+//! RUN/normalizer.json      state and action min-max statistics
+//! RUN/model.safetensors    the trained weights
+//! RUN/ema.safetensors      their EMA (what is evaluated and deployed)
+//! RUN/optimizer.safetensors AdamW moments (resume)
+//! RUN/loss.png             loss curves
+//! ```
+//! Weights load strictly: a missing, extra or differently shaped tensor is an error
+//! naming it; a checkpoint of another architecture or variant is refused naming the
+//! first setting that differs.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::Tensor;
+
+use crate::config::{TdpConfig, Variant};
+use crate::normalizer::Normalizer;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: {message}", path.display())]
+    Format { path: PathBuf, message: String },
+    #[error("{}: {source}", path.display())]
+    Config {
+        path: PathBuf,
+        source: tdp_node::ConfigError,
+    },
+    #[error("{}: checkpoint was trained with {key} = {theirs}, this config has {ours}", run.display())]
+    Mismatch {
+        run: PathBuf,
+        key: String,
+        theirs: String,
+        ours: String,
+    },
+    #[error("{}: weights do not fit the network: {problems}", path.display())]
+    Weights { path: PathBuf, problems: String },
+}
+
+/// Losses recorded so far (for the curve and for resuming).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct History {
+    /// (step, mean training loss since the previous entry)
+    pub train: Vec<(usize, f64)>,
+    /// (step, validation loss with the EMA weights)
+    pub val: Vec<(usize, f64)>,
+}
+
+/// `run.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    pub variant: Variant,
+    pub architecture: BTreeMap<String, String>,
+    /// Optimiser steps done.
+    pub step: usize,
+    /// Steps the run was asked for.
+    pub total_steps: usize,
+    pub history: History,
+    /// Episodes trained on / held out (bag names).
+    pub train_episodes: Vec<String>,
+    pub val_episodes: Vec<String>,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io {
+        path: path.into(),
+        source,
+    }
+}
+
+/// Writes via a temporary file and a rename, so a crash never leaves half a checkpoint.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+pub fn save_json<T: Serialize>(path: &Path, value: &T) -> Result<(), CheckpointError> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| CheckpointError::Format {
+        path: path.into(),
+        message: e.to_string(),
+    })?;
+    write_atomic(path, text.as_bytes())
+}
+
+pub fn load_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, CheckpointError> {
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    serde_json::from_str(&text).map_err(|e| CheckpointError::Format {
+        path: path.into(),
+        message: e.to_string(),
+    })
+}
+
+/// Saves every variable of `vs` (names as in a PyTorch state dict).
+pub fn save_weights(vs: &VarStore, path: &Path) -> Result<(), CheckpointError> {
+    let tmp = path.with_extension("tmp.safetensors");
+    let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    save_tensors(&named, &tmp)?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+pub fn save_tensors(named: &[(String, Tensor)], path: &Path) -> Result<(), CheckpointError> {
+    let cpu: Vec<(String, Tensor)> = named
+        .iter()
+        .map(|(n, t)| (n.clone(), t.to_device(tch::Device::Cpu).contiguous()))
+        .collect();
+    Tensor::write_safetensors(&cpu, path).map_err(|e| CheckpointError::Format {
+        path: path.into(),
+        message: e.to_string(),
+    })
+}
+
+pub fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>, CheckpointError> {
+    if !path.exists() {
+        return Err(CheckpointError::Io {
+            path: path.into(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+        });
+    }
+    Ok(Tensor::read_safetensors(path)
+        .map_err(|e| CheckpointError::Format {
+            path: path.into(),
+            message: e.to_string(),
+        })?
+        .into_iter()
+        .collect())
+}
+
+/// Loads weights into `vs`, refusing missing, extra or mis-shaped tensors.
+pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<(), CheckpointError> {
+    let file = load_tensors(path)?;
+    let vars = vs.variables();
+    let mut names: Vec<&String> = vars.keys().collect();
+    names.sort();
+    let missing: Vec<String> = names
+        .iter()
+        .filter(|n| !file.contains_key(**n))
+        .map(|n| n.to_string())
+        .collect();
+    let mut unexpected: Vec<String> = file
+        .keys()
+        .filter(|k| !vars.contains_key(*k))
+        .cloned()
+        .collect();
+    unexpected.sort();
+    let misshaped: Vec<String> = names
+        .iter()
+        .filter_map(|n| {
+            let t = file.get(*n)?;
+            (t.size() != vars[*n].size()).then(|| {
+                format!(
+                    "{n} ({:?} in the file, {:?} in the network)",
+                    t.size(),
+                    vars[*n].size()
+                )
+            })
+        })
+        .collect();
+    // Each kind with its count and first few names, so every kind of fault shows.
+    let mut problems = Vec::new();
+    for (what, list) in [
+        ("missing", &missing),
+        ("unexpected", &unexpected),
+        ("mis-shaped", &misshaped),
+    ] {
+        if !list.is_empty() {
+            let more = if list.len() > 3 { ", ..." } else { "" };
+            let shown = list[..list.len().min(3)].join(", ");
+            problems.push(format!("{} {what}: {shown}{more}", list.len()));
+        }
+    }
+    if !problems.is_empty() {
+        return Err(CheckpointError::Weights {
+            path: path.into(),
+            problems: problems.join("; "),
+        });
+    }
+    tch::no_grad(|| {
+        for (name, var) in &vars {
+            let mut v = var.shallow_clone();
+            v.copy_(&file[name].to_device(v.device()).to_kind(v.kind()));
+        }
+    });
+    Ok(())
+}
+
+/// Paths of a run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    pub root: PathBuf,
+}
+
+impl RunDir {
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+    pub fn config(&self) -> PathBuf {
+        self.root.join("config.yaml")
+    }
+    pub fn info(&self) -> PathBuf {
+        self.root.join("run.json")
+    }
+    pub fn normalizer(&self) -> PathBuf {
+        self.root.join("normalizer.json")
+    }
+    pub fn model(&self) -> PathBuf {
+        self.root.join("model.safetensors")
+    }
+    pub fn ema(&self) -> PathBuf {
+        self.root.join("ema.safetensors")
+    }
+    pub fn optimizer(&self) -> PathBuf {
+        self.root.join("optimizer.safetensors")
+    }
+    pub fn loss_png(&self) -> PathBuf {
+        self.root.join("loss.png")
+    }
+
+    /// Whether a checkpoint is there to resume from.
+    pub fn has_checkpoint(&self) -> bool {
+        self.info().exists() && self.model().exists()
+    }
+
+    /// The run's config (variant from run.json applied) and its info.
+    pub fn load_config(&self) -> Result<(TdpConfig, RunInfo), CheckpointError> {
+        let path = self.config();
+        let mut cfg = TdpConfig::load(&path).map_err(|source| CheckpointError::Config {
+            path: path.clone(),
+            source,
+        })?;
+        let info: RunInfo = load_json(&self.info())?;
+        cfg.model.variant = info.variant;
+        cfg.validate().map_err(|source| CheckpointError::Config {
+            path: path.clone(),
+            source,
+        })?;
+        check_architecture(&self.root, &info, &cfg)?;
+        Ok((cfg, info))
+    }
+
+    pub fn load_normalizer(&self) -> Result<Normalizer, CheckpointError> {
+        load_json(&self.normalizer())
+    }
+}
+
+/// Refuses `cfg` unless every architecture setting equals the run's.
+pub fn check_architecture(
+    run: &Path,
+    info: &RunInfo,
+    cfg: &TdpConfig,
+) -> Result<(), CheckpointError> {
+    for (key, ours) in cfg.architecture() {
+        let theirs = info
+            .architecture
+            .get(&key)
+            .cloned()
+            .unwrap_or_else(|| "(not recorded)".into());
+        if theirs != ours {
+            return Err(CheckpointError::Mismatch {
+                run: run.into(),
+                key,
+                theirs,
+                ours,
+            });
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,563 @@
+//! The training dataset: episodes from `tdp_demo` (with policy images), cached on disk,
+//! cut into windows that never cross a sub-task, and batched into tensors.
+//!
+//! Cache: `DIR/.tdp_cache/` holds one safetensors file per usable episode (states,
+//! images, sub-tasks, voxel paths) and `index.json` with each bag's size and mtime, the
+//! dataset config it was built with and the reason for every skipped bag. A bag that is
+//! unchanged under the same config is not decoded again.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use rand::rngs::StdRng;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+use tdp_demo::{DemoConfig, GripperEvent, LoadOptions};
+use tdp_geometry::{Cell, VoxelGrid};
+use thiserror::Error;
+
+use crate::checkpoint::{load_json, load_tensors, save_json, save_tensors, CheckpointError};
+use crate::config::TdpConfig;
+use crate::normalizer::{MinMax, Normalizer};
+
+/// One sub-task of a cached episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SubTaskData {
+    pub start: usize,
+    pub end: usize,
+    pub ends_with: GripperEvent,
+    pub voxels: Vec<Cell>,
+}
+
+/// One episode as training uses it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeData {
+    /// The bag's file name (e.g. `episode_0003`).
+    pub name: String,
+    /// Arm joints + gripper width per sample.
+    pub states: Vec<Vec<f64>>,
+    /// Per sample, H x W x 3 rgb8 at the policy image size.
+    pub front: Vec<Vec<u8>>,
+    pub wrist: Vec<Vec<u8>>,
+    pub subtasks: Vec<SubTaskData>,
+}
+
+/// A skipped bag and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Skipped {
+    pub bag: String,
+    pub reason: String,
+    pub message: String,
+}
+
+/// The usable episodes and the skipped bags of a recording folder.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub dir: PathBuf,
+    pub episodes: Vec<EpisodeData>,
+    pub skipped: Vec<Skipped>,
+    pub image_hw: (usize, usize),
+    /// How many episodes came from the cache (not decoded again).
+    pub cached: usize,
+}
+
+#[derive(Debug, Error)]
+pub enum DatasetError {
+    #[error("{}: {source}", dir.display())]
+    Io {
+        dir: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Cache(#[from] CheckpointError),
+    #[error("{}: bad dataset config: {message}", dir.display())]
+    Config { dir: PathBuf, message: String },
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+struct CacheIndex {
+    config: String,
+    entries: BTreeMap<String, CacheEntry>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct CacheEntry {
+    size: u64,
+    mtime_ns: u128,
+    /// None = usable (a `<name>.safetensors` is in the cache).
+    skipped: Option<Skipped>,
+}
+
+/// Size and newest mtime of a bag (file or directory).
+fn fingerprint(bag: &Path) -> std::io::Result<(u64, u128)> {
+    let files: Vec<PathBuf> = if bag.is_dir() {
+        std::fs::read_dir(bag)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .collect()
+    } else {
+        vec![bag.to_path_buf()]
+    };
+    let (mut size, mut mtime) = (0u64, 0u128);
+    for f in files {
+        let m = std::fs::metadata(&f)?;
+        size += m.len();
+        let t = m
+            .modified()?
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        mtime = mtime.max(t);
+    }
+    Ok((size, mtime))
+}
+
+fn bag_name(bag: &Path) -> String {
+    bag.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+impl Dataset {
+    /// The cache folder of a recording folder.
+    pub fn cache_dir(dir: &Path) -> PathBuf {
+        dir.join(".tdp_cache")
+    }
+
+    /// Loads every episode of `dir`, from the cache where it is current.
+    pub fn load(dir: &Path, cfg: &DemoConfig) -> Result<Self, DatasetError> {
+        let grid = cfg.validate().map_err(|e| DatasetError::Config {
+            dir: dir.into(),
+            message: e.to_string(),
+        })?;
+        let ioerr = |source| DatasetError::Io {
+            dir: dir.into(),
+            source,
+        };
+        let cache = Self::cache_dir(dir);
+        std::fs::create_dir_all(&cache).map_err(ioerr)?;
+        let index_path = cache.join("index.json");
+        // The config's every field, as text: any change rebuilds the cache.
+        let config_key = format!("{cfg:?}");
+        let mut index: CacheIndex = load_json(&index_path).unwrap_or_default();
+        if index.config != config_key {
+            index = CacheIndex {
+                config: config_key,
+                entries: BTreeMap::new(),
+            };
+        }
+        let bags = tdp_demo::episode_bags(dir).map_err(ioerr)?;
+        let (mut episodes, mut skipped, mut cached) = (Vec::new(), Vec::new(), 0);
+        let mut entries = BTreeMap::new();
+        for bag in bags {
+            let name = bag_name(&bag);
+            let (size, mtime_ns) = fingerprint(&bag).map_err(ioerr)?;
+            let file = cache.join(format!("{name}.safetensors"));
+            let hit = index
+                .entries
+                .get(&name)
+                .filter(|e| e.size == size && e.mtime_ns == mtime_ns);
+            let entry = match hit {
+                Some(e) if e.skipped.is_some() => e.clone(),
+                Some(e) if file.exists() => match read_episode(&file, &name) {
+                    Ok(ep) => {
+                        cached += 1;
+                        episodes.push(ep);
+                        e.clone()
+                    }
+                    Err(_) => build(
+                        &bag,
+                        &name,
+                        &file,
+                        cfg,
+                        &grid,
+                        size,
+                        mtime_ns,
+                        &mut episodes,
+                    )?,
+                },
+                _ => build(
+                    &bag,
+                    &name,
+                    &file,
+                    cfg,
+                    &grid,
+                    size,
+                    mtime_ns,
+                    &mut episodes,
+                )?,
+            };
+            if let Some(s) = &entry.skipped {
+                skipped.push(s.clone());
+            }
+            entries.insert(name, entry);
+        }
+        index.entries = entries;
+        save_json(&index_path, &index)?;
+        Ok(Self {
+            dir: dir.into(),
+            episodes,
+            skipped,
+            image_hw: (
+                cfg.policy_image.height_px as usize,
+                cfg.policy_image.width_px as usize,
+            ),
+            cached,
+        })
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn build(
+    bag: &Path,
+    name: &str,
+    file: &Path,
+    cfg: &DemoConfig,
+    grid: &VoxelGrid,
+    size: u64,
+    mtime_ns: u128,
+    episodes: &mut Vec<EpisodeData>,
+) -> Result<CacheEntry, DatasetError> {
+    match tdp_demo::load_episode(bag, cfg, grid, LoadOptions { images: true }) {
+        Ok(ep) => {
+            let images = ep.images.as_ref().expect("asked for images");
+            let data = EpisodeData {
+                name: name.into(),
+                states: ep
+                    .samples
+                    .iter()
+                    .map(|s| {
+                        let mut v = s.joints_rad.to_vec();
+                        v.push(s.gripper_width_m);
+                        v
+                    })
+                    .collect(),
+                front: images.front.iter().map(|i| i.as_raw().clone()).collect(),
+                wrist: images.wrist.iter().map(|i| i.as_raw().clone()).collect(),
+                subtasks: ep
+                    .subtasks
+                    .iter()
+                    .map(|s| SubTaskData {
+                        start: s.start,
+                        end: s.end,
+                        ends_with: s.ends_with,
+                        voxels: s.voxels.clone(),
+                    })
+                    .collect(),
+            };
+            write_episode(file, &data, cfg)?;
+            episodes.push(data);
+            Ok(CacheEntry {
+                size,
+                mtime_ns,
+                skipped: None,
+            })
+        }
+        Err(e) => Ok(CacheEntry {
+            size,
+            mtime_ns,
+            skipped: Some(Skipped {
+                bag: name.into(),
+                reason: e.reason().into(),
+                message: e.to_string(),
+            }),
+        }),
+    }
+}
+
+fn write_episode(file: &Path, ep: &EpisodeData, cfg: &DemoConfig) -> Result<(), CheckpointError> {
+    let n = ep.states.len() as i64;
+    let a = ep.states.first().map_or(0, |s| s.len()) as i64;
+    let (h, w) = (
+        i64::from(cfg.policy_image.height_px),
+        i64::from(cfg.policy_image.width_px),
+    );
+    let states: Vec<f64> = ep.states.iter().flatten().copied().collect();
+    let img = |v: &[Vec<u8>]| Tensor::from_slice(&v.concat()).reshape([n, h, w, 3]);
+    let subtasks: Vec<i64> = ep
+        .subtasks
+        .iter()
+        .flat_map(|s| {
+            [
+                s.start as i64,
+                s.end as i64,
+                i64::from(s.ends_with == GripperEvent::Open),
+            ]
+        })
+        .collect();
+    let voxels: Vec<i64> = ep
+        .subtasks
+        .iter()
+        .enumerate()
+        .flat_map(|(i, s)| {
+            s.voxels
+                .iter()
+                .flat_map(move |c| [i as i64, i64::from(c.i), i64::from(c.j), i64::from(c.k)])
+        })
+        .collect();
+    let named = vec![
+        (
+            "state".to_string(),
+            Tensor::from_slice(&states).reshape([n, a]),
+        ),
+        ("front".to_string(), img(&ep.front)),
+        ("wrist".to_string(), img(&ep.wrist)),
+        (
+            "subtasks".to_string(),
+            Tensor::from_slice(&subtasks).reshape([-1, 3]),
+        ),
+        (
+            "voxels".to_string(),
+            Tensor::from_slice(&voxels).reshape([-1, 4]),
+        ),
+    ];
+    let tmp = file.with_extension("tmp");
+    save_tensors(&named, &tmp)?;
+    std::fs::rename(&tmp, file).map_err(|source| CheckpointError::Io {
+        path: file.into(),
+        source,
+    })
+}
+
+fn read_episode(file: &Path, name: &str) -> Result<EpisodeData, CheckpointError> {
+    let t = load_tensors(file)?;
+    let bad = |m: &str| CheckpointError::Format {
+        path: file.into(),
+        message: m.into(),
+    };
+    let get = |k: &str| t.get(k).ok_or_else(|| bad(&format!("no tensor {k}")));
+    let state = get("state")?;
+    let (n, a) = state.size2().map_err(|_| bad("state is not 2-D"))?;
+    let states_flat: Vec<f64> = Vec::try_from(state.flatten(0, -1)).map_err(|_| bad("state"))?;
+    let states = states_flat
+        .chunks(a as usize)
+        .map(<[f64]>::to_vec)
+        .collect();
+    let frames = |k: &str| -> Result<Vec<Vec<u8>>, CheckpointError> {
+        let x = get(k)?;
+        let per = x.numel() / (n.max(1) as usize);
+        let flat: Vec<u8> = Vec::try_from(x.flatten(0, -1)).map_err(|_| bad(k))?;
+        Ok(flat.chunks(per.max(1)).map(<[u8]>::to_vec).collect())
+    };
+    let st: Vec<i64> =
+        Vec::try_from(get("subtasks")?.flatten(0, -1)).map_err(|_| bad("subtasks"))?;
+    let vx: Vec<i64> = Vec::try_from(get("voxels")?.flatten(0, -1)).map_err(|_| bad("voxels"))?;
+    let mut subtasks: Vec<SubTaskData> = st
+        .chunks(3)
+        .map(|s| SubTaskData {
+            start: s[0] as usize,
+            end: s[1] as usize,
+            ends_with: if s[2] == 1 {
+                GripperEvent::Open
+            } else {
+                GripperEvent::Close
+            },
+            voxels: Vec::new(),
+        })
+        .collect();
+    for v in vx.chunks(4) {
+        let st = subtasks
+            .get_mut(v[0] as usize)
+            .ok_or_else(|| bad("voxel of an unknown sub-task"))?;
+        st.voxels.push(Cell {
+            i: v[1] as u32,
+            j: v[2] as u32,
+            k: v[3] as u32,
+        });
+    }
+    Ok(EpisodeData {
+        name: name.into(),
+        states,
+        front: frames("front")?,
+        wrist: frames("wrist")?,
+        subtasks,
+    })
+}
+
+/// A training window: sub-task `subtask` of episode `episode`, starting at sample
+/// `start` relative to the sub-task (negative = padded with its first frame).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Window {
+    pub episode: usize,
+    pub subtask: usize,
+    pub start: i64,
+}
+
+/// Windows of `horizon` samples over the given episodes' sub-tasks, padded by
+/// n_obs_steps - 1 before and n_action_steps - 1 after (as Chi et al.'s sampler).
+pub fn windows(ds: &Dataset, episodes: &[usize], cfg: &TdpConfig) -> Vec<Window> {
+    let m = &cfg.model;
+    let (before, after) = (m.n_obs_steps as i64 - 1, m.n_action_steps as i64 - 1);
+    let mut out = Vec::new();
+    for &e in episodes {
+        for (s, st) in ds.episodes[e].subtasks.iter().enumerate() {
+            let len = (st.end - st.start) as i64;
+            let last = (len - m.horizon as i64 + after).max(-before);
+            for start in -before..=last {
+                out.push(Window {
+                    episode: e,
+                    subtask: s,
+                    start,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The order values of a voxel path on the grid, scaled to [0, 1] (the last cell = 1),
+/// as (M, N, K) in `VoxelGrid::flat_index` order.
+pub fn trajectory_grid(grid: &VoxelGrid, cells: &[Cell]) -> Vec<f32> {
+    let msg = grid.to_message(cells).unwrap_or_default();
+    let top = msg.voxels.iter().copied().max().unwrap_or(0).max(1);
+    let mut out: Vec<f32> = msg
+        .voxels
+        .iter()
+        .map(|v| f32::from(*v) / f32::from(top))
+        .collect();
+    out.resize(grid.cell_count(), 0.0);
+    out
+}
+
+/// Fits the normaliser on the training episodes: states, and actions (= the next state).
+pub fn fit_normalizer(ds: &Dataset, episodes: &[usize]) -> Normalizer {
+    let rows: Vec<&[f64]> = episodes
+        .iter()
+        .flat_map(|e| ds.episodes[*e].states.iter().map(Vec::as_slice))
+        .collect();
+    let state = MinMax::fit(rows.iter().copied());
+    Normalizer {
+        action: state.clone(),
+        state,
+    }
+}
+
+/// A batch on a device: images (B, To, 3, h, w) in [-1, 1] per camera, states
+/// (B, To, A) and actions (B, T, A) normalised, grids (B, 1, M, N, K).
+pub struct Batch {
+    pub front: Tensor,
+    pub wrist: Tensor,
+    pub state: Tensor,
+    pub grid: Tensor,
+    pub action: Tensor,
+}
+
+/// How images are cropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Crop {
+    Random,
+    Centre,
+}
+
+/// Builds batches; keeps its buffers between batches.
+pub struct Batcher<'a> {
+    pub ds: &'a Dataset,
+    pub cfg: &'a TdpConfig,
+    pub grid: VoxelGrid,
+    pub normalizer: &'a Normalizer,
+    pub noise: Option<tdp_vision::GaussianNoise>,
+    grids: Vec<Vec<f32>>,
+}
+
+impl<'a> Batcher<'a> {
+    pub fn new(
+        ds: &'a Dataset,
+        cfg: &'a TdpConfig,
+        normalizer: &'a Normalizer,
+        grid: VoxelGrid,
+    ) -> Self {
+        let sigma = cfg.train.image_noise_sigma;
+        let grids = ds
+            .episodes
+            .iter()
+            .flat_map(|e| e.subtasks.iter().map(|s| trajectory_grid(&grid, &s.voxels)))
+            .collect();
+        Self {
+            ds,
+            cfg,
+            grid,
+            normalizer,
+            noise: (sigma > 0.0).then(|| tdp_vision::GaussianNoise::new(sigma, cfg.train.seed)),
+            grids,
+        }
+    }
+
+    fn grid_of(&self, episode: usize, subtask: usize) -> &[f32] {
+        let before: usize = self.ds.episodes[..episode]
+            .iter()
+            .map(|e| e.subtasks.len())
+            .sum();
+        &self.grids[before + subtask]
+    }
+
+    pub fn batch(&mut self, ws: &[Window], crop: Crop, rng: &mut StdRng, device: Device) -> Batch {
+        let m = &self.cfg.model;
+        let (to, t) = (m.n_obs_steps, m.horizon);
+        let [ch, cw] = m.crop_px.map(|v| v as usize);
+        let (h, w) = self.ds.image_hw;
+        let b = ws.len();
+        let a = self.cfg.action_dim() as usize;
+        let mut images = [
+            Vec::with_capacity(b * to * ch * cw * 3),
+            Vec::with_capacity(b * to * ch * cw * 3),
+        ];
+        let mut states = Vec::with_capacity(b * to * a);
+        let mut actions = Vec::with_capacity(b * t * a);
+        let mut grids = Vec::with_capacity(b * self.grid.cell_count());
+        for win in ws {
+            let ep = &self.ds.episodes[win.episode];
+            let st = &ep.subtasks[win.subtask];
+            let len = (st.end - st.start) as i64;
+            let at = |k: i64| st.start + (win.start + k).clamp(0, len - 1) as usize;
+            for k in 0..to as i64 {
+                let s = at(k);
+                for (cam, frames) in [&ep.front, &ep.wrist].into_iter().enumerate() {
+                    let (y0, x0) = match crop {
+                        Crop::Random => (rng.gen_range(0..=h - ch), rng.gen_range(0..=w - cw)),
+                        Crop::Centre => ((h - ch) / 2, (w - cw) / 2),
+                    };
+                    let start = images[cam].len();
+                    for y in y0..y0 + ch {
+                        let row = &frames[s][(y * w + x0) * 3..(y * w + x0 + cw) * 3];
+                        images[cam].extend_from_slice(row);
+                    }
+                    if let (Some(n), Crop::Random) = (self.noise.as_mut(), crop) {
+                        n.apply(&mut images[cam][start..]);
+                    }
+                }
+                states.extend(self.normalizer.state.normalize_row(&ep.states[s]));
+            }
+            for k in 0..t as i64 {
+                // The action at a step is the next step's state (the target reached),
+                // the sub-task's last state repeating at its end.
+                let s = at(k + 1);
+                actions.extend(self.normalizer.action.normalize_row(&ep.states[s]));
+            }
+            grids.extend_from_slice(self.grid_of(win.episode, win.subtask));
+        }
+        let (bi, toi, chi, cwi) = (b as i64, to as i64, ch as i64, cw as i64);
+        let img = |v: &[u8]| {
+            Tensor::from_slice(v)
+                .reshape([bi, toi, chi, cwi, 3])
+                .permute([0, 1, 4, 2, 3])
+                .to_device(device)
+                .to_kind(Kind::Float)
+                / 127.5
+                - 1.0
+        };
+        let [gm, gn, gk] = self.grid.dims().map(i64::from);
+        Batch {
+            front: img(&images[0]),
+            wrist: img(&images[1]),
+            state: Tensor::from_slice(&states)
+                .reshape([bi, toi, a as i64])
+                .to_device(device),
+            action: Tensor::from_slice(&actions)
+                .reshape([bi, t as i64, a as i64])
+                .to_device(device),
+            grid: Tensor::from_slice(&grids)
+                .reshape([bi, 1, gm, gn, gk])
+                .to_device(device),
+        }
+    }
+}

@@ -1,0 +1,217 @@
+//! End to end on synthetic demonstration bags, tiny config: dataset (and its cache),
+//! training with a falling loss, resuming, the EMA checkpoint loading in the policy's
+//! code path, and checkpoints of another variant or size refused by name.
+
+use std::path::Path;
+
+use tch::Device;
+use tdp_demo::synthetic::{write_demo_bag, SyntheticDemo};
+use tdp_model::checkpoint::{load_weights, CheckpointError, RunDir};
+use tdp_model::dataset::{windows, Dataset};
+use tdp_model::policy::{Camera, ObsFeatures, Policy};
+use tdp_model::train::{train, Event, Length, TrainError};
+use tdp_model::{TdpConfig, Variant};
+
+fn tiny_text() -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tdp_tiny.yaml");
+    std::fs::read_to_string(path).unwrap()
+}
+
+#[test]
+fn train_resume_deploy_and_refuse_mismatches() {
+    let text = tiny_text();
+    let cfg = TdpConfig::parse(&text, "tdp_tiny.yaml").unwrap();
+    cfg.validate().unwrap();
+    let data = tempfile::tempdir().unwrap();
+    for (i, yaw) in [0.0, 0.1, -0.1].iter().enumerate() {
+        let demo = SyntheticDemo {
+            duration_s: 3.0,
+            close_at_s: Some(0.8),
+            open_at_s: Some(1.9),
+            yaw_offset_rad: *yaw,
+            ..Default::default()
+        };
+        write_demo_bag(&data.path().join(format!("episode_{i:04}")), &demo).unwrap();
+    }
+    // A bad one is skipped with its reason, not fatal.
+    let never = SyntheticDemo {
+        close_at_s: None,
+        open_at_s: None,
+        duration_s: 2.0,
+        ..Default::default()
+    };
+    write_demo_bag(&data.path().join("episode_0003"), &never).unwrap();
+
+    let ds = Dataset::load(data.path(), &cfg.dataset).unwrap();
+    assert_eq!(ds.episodes.len(), 3);
+    assert_eq!(ds.cached, 0);
+    assert_eq!(ds.skipped.len(), 1);
+    assert_eq!(ds.skipped[0].reason, "gripper_never_closes");
+    assert_eq!(ds.episodes[0].front[0].len(), 32 * 32 * 3);
+    let again = Dataset::load(data.path(), &cfg.dataset).unwrap();
+    assert_eq!(again.cached, 3, "the second load reads the cache");
+    assert_eq!(again.episodes, ds.episodes);
+    assert!(!windows(&ds, &[0, 1], &cfg).is_empty());
+
+    let run_dir = tempfile::tempdir().unwrap();
+    let run = RunDir::new(run_dir.path().join("run"));
+    let mut losses = Vec::new();
+    let mut vals = 0;
+    let summary = train(
+        &cfg,
+        &text,
+        &ds,
+        &run,
+        Length::Steps(30),
+        Device::Cpu,
+        &mut |e| match e {
+            Event::Step { loss, .. } => losses.push(*loss),
+            Event::Validation { .. } => vals += 1,
+            _ => {}
+        },
+    )
+    .unwrap();
+    assert_eq!(summary.steps, 30);
+    assert_eq!(losses.len(), 30);
+    assert!(
+        vals >= 4,
+        "validation every 10 steps on the held-out episode"
+    );
+    let first: f64 = losses[..8].iter().sum::<f64>() / 8.0;
+    let last: f64 = losses[22..].iter().sum::<f64>() / 8.0;
+    assert!(last < 0.8 * first, "loss falls: {first:.3} -> {last:.3}");
+    for f in [
+        run.model(),
+        run.ema(),
+        run.optimizer(),
+        run.normalizer(),
+        run.config(),
+        run.loss_png(),
+    ] {
+        assert!(f.exists(), "{}", f.display());
+    }
+
+    // Resume: continues from step 30, not from scratch.
+    let mut start = None;
+    train(
+        &cfg,
+        &text,
+        &ds,
+        &run,
+        Length::Steps(33),
+        Device::Cpu,
+        &mut |e| {
+            if let Event::Start { start_step, .. } = e {
+                start = Some(*start_step);
+            }
+        },
+    )
+    .unwrap();
+    assert_eq!(start, Some(30));
+
+    // The EMA checkpoint in the policy's code path.
+    let mut policy = Policy::load(&run.root, Device::Cpu).unwrap();
+    assert!(policy.needs_trajectory());
+    let ep = &ds.episodes[0];
+    policy.set_trajectory(&ep.subtasks[0].voxels).unwrap();
+    let obs: Vec<ObsFeatures> = (0..2)
+        .map(|i| ObsFeatures {
+            front: policy
+                .encode_camera(Camera::Front, &ep.front[i], 32, 32)
+                .unwrap(),
+            wrist: policy
+                .encode_camera(Camera::Wrist, &ep.wrist[i], 32, 32)
+                .unwrap(),
+        })
+        .collect();
+    let states = [ep.states[0].as_slice(), ep.states[1].as_slice()];
+    let noise = policy.noise(0);
+    let chunk = policy.sample(&obs, &states, &noise).unwrap();
+    assert_eq!(chunk.actions.len(), 12);
+    assert_eq!((chunk.first_executed, chunk.n_executed), (1, 8));
+    assert!(chunk.actions.iter().flatten().all(|v| v.is_finite()));
+    let wrong = policy.encode_camera(Camera::Front, &ep.front[0], 16, 16);
+    assert!(wrong.unwrap_err().to_string().contains("trained on 32x32"));
+
+    // Another variant into the same run is refused, naming the setting.
+    let mut dp = cfg.clone();
+    dp.model.variant = Variant::Dp;
+    let err = train(
+        &dp,
+        &text,
+        &ds,
+        &run,
+        Length::Steps(50),
+        Device::Cpu,
+        &mut |_| {},
+    )
+    .unwrap_err();
+    assert!(
+        matches!(&err, TrainError::Checkpoint(CheckpointError::Mismatch { key, .. }) if key == "model.variant"),
+        "{err}"
+    );
+    assert!(err.to_string().contains("model.variant = tdp"), "{err}");
+    let mut bigger = cfg.clone();
+    bigger.model.unet.down_dims = vec![16, 32, 128];
+    let err = train(
+        &bigger,
+        &text,
+        &ds,
+        &run,
+        Length::Steps(50),
+        Device::Cpu,
+        &mut |_| {},
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("model.unet"), "{err}");
+
+    // The weights themselves load strictly: a DP network lacks the trajectory encoder.
+    let mut vs = tch::nn::VarStore::new(Device::Cpu);
+    let _net = tdp_model::net::TdpNet::new(&vs.root(), &dp);
+    let err = load_weights(&mut vs, &run.ema()).unwrap_err();
+    assert!(
+        err.to_string().contains("unexpected: traj_encoder."),
+        "{err}"
+    );
+}
+
+#[test]
+fn training_refuses_zero_usable_episodes() {
+    let text = tiny_text();
+    let cfg = TdpConfig::parse(&text, "tdp_tiny.yaml").unwrap();
+    let data = tempfile::tempdir().unwrap();
+    let short = SyntheticDemo {
+        duration_s: 0.5,
+        ..Default::default()
+    };
+    write_demo_bag(&data.path().join("episode_0000"), &short).unwrap();
+    let ds = Dataset::load(data.path(), &cfg.dataset).unwrap();
+    assert_eq!(ds.skipped[0].reason, "too_short");
+    let run = RunDir::new(data.path().join("run"));
+    let err = train(
+        &cfg,
+        &text,
+        &ds,
+        &run,
+        Length::Steps(1),
+        Device::Cpu,
+        &mut |_| {},
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("no usable episodes"), "{err}");
+}
+
+#[test]
+fn the_shipped_config_is_valid_and_matches_the_dataset_defaults() {
+    let cfg = TdpConfig::embedded();
+    cfg.validate().unwrap();
+    assert_eq!(cfg.dataset, tdp_demo::DemoConfig::default());
+    assert_eq!(cfg.model.horizon, 12);
+    assert_eq!(cfg.model.unet.down_dims, [64, 128, 256]);
+    let bad = tiny_text().replace("horizon: 12", "horizon: 10");
+    let err = TdpConfig::parse(&bad, "t").unwrap().validate().unwrap_err();
+    assert!(err.to_string().contains("model.horizon"), "{err}");
+    let unknown = tiny_text().replace("  horizon: 12", "  horizon: 12\n  horizn: 3");
+    let err = TdpConfig::parse(&unknown, "t").unwrap_err();
+    assert!(err.to_string().contains("horizn"), "{err}");
+}

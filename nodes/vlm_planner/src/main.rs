@@ -1,0 +1,64 @@
+//! `vlm_planner`: instruction -> sub-tasks -> a voxel trajectory per sub-task.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use vlm_planner::config::PlannerConfig;
+
+/// Plans instructions from /tdp/instruction into gripper-delimited sub-tasks and a
+/// voxel trajectory per sub-task (/tdp/plan, /tdp/subtask, /tdp/voxel_trajectory),
+/// advancing on gripper events. Runs on the defaults in config/vlm_planner.yaml without
+/// arguments; the VLM's API key comes from the environment variable vlm.api_key_env names.
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Args {
+    /// Config file (default: the shipped config/vlm_planner.yaml, embedded).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Check the config (and the prompt files it names) and exit.
+    #[arg(long)]
+    check: bool,
+}
+
+fn main() -> ExitCode {
+    let rosout = tdp_node::logging::init();
+    let args = Args::parse();
+    let config = match &args.config {
+        Some(path) => PlannerConfig::load(path),
+        None => Ok(PlannerConfig::embedded()),
+    };
+    let validated = match config.and_then(PlannerConfig::validate) {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if args.check {
+        println!("config ok");
+        return ExitCode::SUCCESS;
+    }
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: tokio runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = runtime.block_on(async {
+        let shutdown = tdp_node::Shutdown::install();
+        vlm_planner::node::run(validated, &rosout, shutdown).await
+    });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

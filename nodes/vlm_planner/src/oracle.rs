@@ -1,0 +1,278 @@
+//! Oracle mode, live: the twin's ground truth (`/sim/subtask`, and the expert's planned
+//! TCP waypoints on `/sim/expert/path`) relayed as the plan, the sub-task and a voxel
+//! trajectory (voxelised with the one grid mapping), all labelled `source: oracle`.
+//! This is what the paper's "TDP" rows are fed.
+
+use futures::StreamExt;
+use nalgebra::Point3;
+use tdp_geometry::{Cell, VoxelGrid};
+use tdp_msgs::builtin_interfaces::msg::Time;
+use tdp_msgs::geometry_msgs::msg::PoseArray;
+use tdp_msgs::std_msgs::msg::{Header, String as RosString};
+use tdp_msgs::tdp_msgs::msg::{SubTask, TaskPlan, VoxelTrajectory};
+use tdp_msgs::visualization_msgs::msg::MarkerArray;
+use tdp_node::{qos, NodeRuntime, Shutdown};
+
+use crate::config::Validated;
+use crate::publish;
+
+/// What the relay publishes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Output {
+    Plan(TaskPlan),
+    SubTask(SubTask),
+    Trajectory(VoxelTrajectory, Vec<Cell>),
+}
+
+/// The relay's logic, without DDS.
+#[derive(Debug, Clone)]
+pub struct OracleRelay {
+    grid: VoxelGrid,
+    base_frame: String,
+    plan: Option<TaskPlan>,
+    current: Option<SubTask>,
+    last_path: Option<PoseArray>,
+}
+
+fn stamp_ns(t: &Time) -> i128 {
+    i128::from(t.sec) * 1_000_000_000 + i128::from(t.nanosec)
+}
+
+impl OracleRelay {
+    pub fn new(grid: VoxelGrid, base_frame: &str) -> Self {
+        Self {
+            grid,
+            base_frame: base_frame.into(),
+            plan: None,
+            current: None,
+            last_path: None,
+        }
+    }
+
+    pub fn on_subtask(&mut self, st: SubTask) -> Vec<Output> {
+        let mut out = Vec::new();
+        let count = st.count.max(st.index + 1) as usize;
+        let same_plan = self
+            .plan
+            .as_ref()
+            .is_some_and(|p| p.plan_id == st.plan_id && p.subtasks.len() == count);
+        if !same_plan {
+            self.plan = Some(TaskPlan {
+                header: st.header.clone(),
+                plan_id: st.plan_id.clone(),
+                instruction: String::new(),
+                subtasks: vec![String::new(); count],
+                source: "oracle".into(),
+            });
+        }
+        let plan = self.plan.as_mut().expect("set above");
+        let slot = &mut plan.subtasks[st.index as usize];
+        if *slot != st.description || !same_plan {
+            *slot = st.description.clone();
+            plan.header = st.header.clone();
+            out.push(Output::Plan(plan.clone()));
+        }
+        out.push(Output::SubTask(st.clone()));
+        let changed = self
+            .current
+            .as_ref()
+            .is_none_or(|c| c.plan_id != st.plan_id || c.index != st.index);
+        self.current = Some(st.clone());
+        // A path stamped at or after the sub-task belongs to it (latched topics arrive in
+        // any order).
+        if let (true, Some(path)) = (changed, self.last_path.clone()) {
+            if stamp_ns(&path.header.stamp) >= stamp_ns(&st.header.stamp) {
+                out.extend(self.trajectory(&path));
+            }
+        }
+        out
+    }
+
+    pub fn on_path(&mut self, path: PoseArray) -> Vec<Output> {
+        self.last_path = Some(path.clone());
+        self.trajectory(&path)
+    }
+
+    fn trajectory(&self, path: &PoseArray) -> Vec<Output> {
+        let Some(st) = &self.current else {
+            return Vec::new();
+        };
+        let points: Vec<Point3<f64>> = path
+            .poses
+            .iter()
+            .map(|p| Point3::new(p.position.x, p.position.y, p.position.z))
+            .filter(|p| p.coords.iter().all(|v| v.is_finite()))
+            .collect();
+        let cells = self.grid.voxelise_path(&points);
+        if cells.is_empty() {
+            return Vec::new();
+        }
+        let Ok(mut msg) = self.grid.to_message(&cells) else {
+            return Vec::new();
+        };
+        msg.header = Header {
+            stamp: path.header.stamp.clone(),
+            frame_id: self.base_frame.clone(),
+        };
+        msg.plan_id = st.plan_id.clone();
+        msg.subtask_index = st.index;
+        msg.source = "oracle".into();
+        vec![Output::Trajectory(msg, cells)]
+    }
+}
+
+pub async fn run(
+    v: Validated,
+    rosout: &tdp_node::logging::RosoutSink,
+    shutdown: Shutdown,
+) -> anyhow::Result<()> {
+    let topics = v.config.topics.clone();
+    let mut node = NodeRuntime::start_with_logging(v.config.node.clone(), Some(rosout))?;
+    let latched = |n: &NodeRuntime, t: &str| n.qos_for(t, qos::latched());
+    let sim_subtask =
+        node.subscription::<SubTask>(&topics.sim_subtask, latched(&node, &topics.sim_subtask))?;
+    let sim_path = node.subscription::<PoseArray>(
+        &topics.sim_expert_path,
+        latched(&node, &topics.sim_expert_path),
+    )?;
+    let plan_pub = node.publisher::<TaskPlan>(&topics.plan, latched(&node, &topics.plan))?;
+    let subtask_pub =
+        node.publisher::<SubTask>(&topics.subtask, latched(&node, &topics.subtask))?;
+    let traj_pub = node.publisher::<VoxelTrajectory>(
+        &topics.voxel_trajectory,
+        latched(&node, &topics.voxel_trajectory),
+    )?;
+    let markers_pub =
+        node.publisher::<MarkerArray>(&topics.markers, latched(&node, &topics.markers))?;
+    let status_pub = node.publisher::<RosString>(&topics.status, latched(&node, &topics.status))?;
+    tracing::info!(
+        "vlm_planner (oracle): {} + {} -> {}",
+        topics.sim_subtask,
+        topics.sim_expert_path,
+        topics.voxel_trajectory
+    );
+    let mut relay = OracleRelay::new(v.grid.clone(), &v.config.base_frame);
+    {
+        let mut st_s = std::pin::pin!(sim_subtask.async_stream());
+        let mut path_s = std::pin::pin!(sim_path.async_stream());
+        loop {
+            let outputs = tokio::select! {
+                _ = shutdown.token.cancelled() => break,
+                Some(m) = st_s.next() => match m {
+                    Ok((msg, _)) => relay.on_subtask(msg),
+                    Err(e) => { tracing::warn!("{}: {e:?}", topics.sim_subtask); continue }
+                },
+                Some(m) = path_s.next() => match m {
+                    Ok((msg, _)) => relay.on_path(msg),
+                    Err(e) => { tracing::warn!("{}: {e:?}", topics.sim_expert_path); continue }
+                },
+            };
+            for o in outputs {
+                let r = match o {
+                    Output::Plan(p) => plan_pub.publish(p).map_err(|e| format!("{e:?}")),
+                    Output::SubTask(s) => {
+                        let text = publish::status_json(
+                            &s.plan_id,
+                            "executing",
+                            Some(s.index as usize),
+                            s.count as usize,
+                            &s.description,
+                        );
+                        let _ = status_pub.publish(RosString { data: text });
+                        subtask_pub.publish(s).map_err(|e| format!("{e:?}"))
+                    }
+                    Output::Trajectory(t, cells) => {
+                        let _ = markers_pub.publish(publish::markers(&v.grid, &cells, &t.header));
+                        traj_pub.publish(t).map_err(|e| format!("{e:?}"))
+                    }
+                };
+                if let Err(e) = r {
+                    tracing::warn!("publish failed: {e}");
+                }
+            }
+        }
+    }
+    drop((
+        sim_subtask,
+        sim_path,
+        plan_pub,
+        subtask_pub,
+        traj_pub,
+        markers_pub,
+        status_pub,
+    ));
+    node.close().await;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tdp_msgs::geometry_msgs::msg::Pose;
+
+    fn subtask(index: u32, description: &str, sec: i32) -> SubTask {
+        SubTask {
+            header: Header {
+                stamp: Time { sec, nanosec: 0 },
+                frame_id: String::new(),
+            },
+            plan_id: "ep7".into(),
+            index,
+            count: 2,
+            description: description.into(),
+            ends_with_gripper: if index == 0 { "close" } else { "open" }.into(),
+        }
+    }
+
+    fn path(sec: i32, points: &[[f64; 3]]) -> PoseArray {
+        PoseArray {
+            header: Header {
+                stamp: Time { sec, nanosec: 0 },
+                frame_id: "fr3_link0".into(),
+            },
+            poses: points
+                .iter()
+                .map(|p| Pose {
+                    position: tdp_msgs::geometry_msgs::msg::Point {
+                        x: p[0],
+                        y: p[1],
+                        z: p[2],
+                    },
+                    ..Pose::default()
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_twins_truth_becomes_an_oracle_plan_and_trajectories() {
+        let v = crate::config::PlannerConfig::embedded().validate().unwrap();
+        let mut relay = OracleRelay::new(v.grid.clone(), "fr3_link0");
+        // A path before any sub-task is kept, and used once its sub-task arrives.
+        assert!(relay
+            .on_path(path(5, &[[0.25, 0.25, 0.3], [0.45, 0.05, 0.05]]))
+            .is_empty());
+        let out = relay.on_subtask(subtask(0, "grasp the cube", 5));
+        assert!(
+            matches!(&out[0], Output::Plan(p) if p.source == "oracle" && p.subtasks == ["grasp the cube", ""])
+        );
+        assert!(matches!(&out[1], Output::SubTask(s) if s.index == 0));
+        let Output::Trajectory(t, cells) = &out[2] else {
+            panic!("{out:?}")
+        };
+        assert_eq!((t.source.as_str(), t.subtask_index), ("oracle", 0));
+        assert_eq!(
+            cells.first(),
+            v.grid.cell_of(&Point3::new(0.25, 0.25, 0.3)).as_ref()
+        );
+        assert_eq!(
+            cells.last(),
+            v.grid.cell_of(&Point3::new(0.45, 0.05, 0.05)).as_ref()
+        );
+        // Next sub-task: the old path (stamped earlier) is not reused; a new one is.
+        let out = relay.on_subtask(subtask(1, "place it", 9));
+        assert_eq!(out.len(), 2, "{out:?}");
+        let out = relay.on_path(path(9, &[[0.45, 0.05, 0.05], [0.65, -0.2, 0.1]]));
+        assert!(matches!(&out[0], Output::Trajectory(t, _) if t.subtask_index == 1));
+    }
+}
