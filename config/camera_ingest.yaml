@@ -10,6 +10,9 @@ topics:
   front_depth: /camera/camera/aligned_depth_to_color/image_raw
   front_camera_info: /camera/camera/color/camera_info
   wrist_color: /wrist_camera/camera/color/image_raw
+  # Static transforms (latched); the front camera's pose comes from here when they chain
+  # fr3_link0 to the colour image's frame_id, else from T_base_camera below.
+  tf_static: /tf_static
   # Outputs.
   front_image: /tdp/front/image
   wrist_image: /tdp/wrist/image
@@ -45,7 +48,8 @@ workspace:
   max_m: [0.8, 0.3, 0.5]
   dims: [6, 6, 6]
 
-# Pose of the front camera's optical frame in the robot base frame (ROS's T_base_camera):
+# Pose of the front camera's optical frame in the robot base frame (ROS's T_base_camera),
+# used while /tf_static does not give it:
 # translation [m] and rotation quaternion x, y, z, w. The default looks from 1.3 m in front
 # of the robot, 0.9 m up, at the table centre (0.5, 0, 0).
 T_base_camera:

@@ -349,4 +349,10 @@ fn generate_struct(code: &mut String, registry: &Registry, spec: &MsgSpec) {
         full_schema
     )
     .unwrap();
+    // ros2-client's marker trait, so these types also serve as action goals and results.
+    writeln!(
+        code,
+        "#[cfg(feature = \"ros2-client\")]\nimpl ros2_client::Message for {name} {{}}"
+    )
+    .unwrap();
 }

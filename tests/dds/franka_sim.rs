@@ -19,6 +19,16 @@ fn bin(name: &str) -> PathBuf {
 
 const DOMAIN: &str = "61";
 
+/// Kills the twin when a test ends, also when it fails half-way.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 fn tdp(args: &[&str]) -> Output {
     Command::new(bin("tdp"))
         .args(args)
@@ -76,12 +86,14 @@ fn a_trajectory_from_another_process_moves_the_arm() {
         Ok("1"),
         "run inside ../shared/tools/netns-run (test.sh does)"
     );
-    let mut sim = Command::new(bin("franka_sim"))
-        .env("ROS_DOMAIN_ID", DOMAIN)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut sim = KillOnDrop(
+        Command::new(bin("franka_sim"))
+            .env("ROS_DOMAIN_ID", DOMAIN)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     let start = joint_positions();
     let ready = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
     for (a, b) in start.iter().zip(ready) {
@@ -135,12 +147,17 @@ fn a_trajectory_from_another_process_moves_the_arm() {
         );
     }
     let _ = Command::new("kill")
-        .args(["-INT", &sim.id().to_string()])
+        .args(["-INT", &sim.0.id().to_string()])
         .status();
-    let status = sim.wait().unwrap();
+    let status = sim.0.wait().unwrap();
     let mut log = String::new();
     use std::io::Read;
-    sim.stderr.take().unwrap().read_to_string(&mut log).unwrap();
+    sim.0
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut log)
+        .unwrap();
     assert!(
         log.contains("rejected trajectory") && log.contains("joint_names"),
         "the rejection is logged: {log}"
@@ -149,4 +166,190 @@ fn a_trajectory_from_another_process_moves_the_arm() {
         status.success() || status.code().is_none(),
         "clean shutdown: {status:?}\n{log}"
     );
+}
+
+/// The arm driven over DDS above a cube and down to it, a `grasp` goal sent to
+/// `/franka_gripper/grasp` as franka_ros2 users send it, then lifted: the result is
+/// success and the cube comes up with the hand (ground truth on `/sim/objects`).
+#[test]
+fn a_grasp_action_over_dds_holds_a_cube() {
+    use franka_sim::expert::{solve_ik, top_down_pose};
+    use franka_sim::tasks::{Episode, TaskKind, Variations};
+    use ros2_client::action::ActionClientQosPolicies;
+    use ros2_client::{ActionTypeName, Name, ServiceMapping};
+    use tdp_msgs::franka_msgs::action::{
+        GraspFeedback, GraspGoal, GraspResult, MoveGoal, MoveResult,
+    };
+    use tdp_msgs::franka_msgs::msg::GraspEpsilon;
+    use tdp_msgs::tf2_msgs::msg::TFMessage;
+    use tdp_msgs::trajectory_msgs::msg::{JointTrajectory, JointTrajectoryPoint};
+
+    assert_eq!(
+        std::env::var("TDP_NETNS").as_deref(),
+        Ok("1"),
+        "run inside ../shared/tools/netns-run (test.sh does)"
+    );
+    let domain = "62";
+    let _sim = KillOnDrop(
+        Command::new(bin("franka_sim"))
+            .args(["--task", "stack1", "--seed", "5"])
+            .env("ROS_DOMAIN_ID", domain)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    // The scene is the seed's: the cube to pick is block1.
+    let episode = Episode::generate(TaskKind::Stack(1), 5, &Variations::default());
+    let cube = episode.objects[1].position_m;
+    let yaw = {
+        let quarter = std::f64::consts::FRAC_PI_2;
+        let y = episode.objects[1].yaw_rad;
+        y - (y / quarter).round() * quarter
+    };
+    let ready = tdp_geometry::fr3::READY_POSE_RAD;
+    let (above, _) = solve_ik(
+        &top_down_pose(nalgebra::Vector3::new(cube[0], cube[1], cube[2] + 0.1), yaw),
+        &ready,
+    );
+    let (at, _) = solve_ik(
+        &top_down_pose(
+            nalgebra::Vector3::new(cube[0], cube[1], cube[2] - 0.005),
+            yaw,
+        ),
+        &above,
+    );
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let mut settings = tdp_node::NodeSettings::named("grasp_test");
+        settings.domain_id = Some(domain.parse().unwrap());
+        settings.rosout = false;
+        let mut rt = tdp_node::NodeRuntime::start(settings).unwrap();
+        let reliable = tdp_rosbag::QosProfile::ros_default();
+        let trajectories = rt
+            .publisher::<JointTrajectory>("/fr3_arm_controller/joint_trajectory", reliable)
+            .unwrap();
+        let objects = rt
+            .subscription::<TFMessage>("/sim/objects", reliable)
+            .unwrap();
+        let qos = tdp_node::qos::to_ros2_client(&reliable);
+        let policies = || ActionClientQosPolicies {
+            goal_service: qos.clone(),
+            result_service: qos.clone(),
+            cancel_service: qos.clone(),
+            feedback_subscription: qos.clone(),
+            status_subscription: tdp_node::qos::to_ros2_client(&tdp_node::qos::latched()),
+        };
+        let grasp = rt
+            .node
+            .create_action_client::<GraspGoal, GraspResult, GraspFeedback>(
+                ServiceMapping::Enhanced,
+                &Name::parse("/franka_gripper/grasp").unwrap(),
+                &ActionTypeName::new("franka_msgs", "Grasp"),
+                policies(),
+            )
+            .unwrap();
+        let moves = rt
+            .node
+            .create_action_client::<MoveGoal, MoveResult, GraspFeedback>(
+                ServiceMapping::Enhanced,
+                &Name::parse("/franka_gripper/move").unwrap(),
+                &ActionTypeName::new("franka_msgs", "Move"),
+                policies(),
+            )
+            .unwrap();
+        let names: Vec<String> = (1..=7).map(|j| format!("fr3_joint{j}")).collect();
+        let point = |q: &[f64; 7], t: i32| JointTrajectoryPoint {
+            positions: q.to_vec(),
+            velocities: vec![0.0; 7],
+            time_from_start: tdp_msgs::builtin_interfaces::msg::Duration { sec: t, nanosec: 0 },
+            ..Default::default()
+        };
+        // Wait for the twin to subscribe, then go above the cube and down to it.
+        rt.wait_for_writers("/sim/objects", Duration::from_secs(30))
+            .await;
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let down = JointTrajectory {
+            joint_names: names.clone(),
+            points: vec![point(&above, 2), point(&at, 4)],
+            ..Default::default()
+        };
+        trajectories.async_publish(down).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(4500)).await;
+
+        // A goal outside the hand's range is aborted with an error result.
+        let (id, response) = tokio::time::timeout(
+            Duration::from_secs(20),
+            moves.async_send_goal(MoveGoal {
+                width: 0.1,
+                speed: 0.1,
+            }),
+        )
+        .await
+        .expect("move goal answered")
+        .unwrap();
+        assert!(response.accepted);
+        let (_, result) =
+            tokio::time::timeout(Duration::from_secs(20), moves.async_request_result(id))
+                .await
+                .unwrap()
+                .unwrap();
+        assert!(
+            !result.success && result.error.contains("outside"),
+            "{result:?}"
+        );
+
+        let goal = GraspGoal {
+            width: 0.04,
+            epsilon: GraspEpsilon {
+                inner: 0.01,
+                outer: 0.01,
+            },
+            speed: 0.1,
+            force: 20.0,
+        };
+        let (id, response) =
+            tokio::time::timeout(Duration::from_secs(20), grasp.async_send_goal(goal))
+                .await
+                .expect("grasp answered")
+                .unwrap();
+        assert!(response.accepted);
+        let (_, result) =
+            tokio::time::timeout(Duration::from_secs(20), grasp.async_request_result(id))
+                .await
+                .unwrap()
+                .unwrap();
+        assert!(result.success, "grasp failed: {}", result.error);
+
+        // Lift: the cube must come up with the hand.
+        let up = JointTrajectory {
+            joint_names: names.clone(),
+            points: vec![point(&above, 2)],
+            ..Default::default()
+        };
+        trajectories.async_publish(up).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(2500)).await;
+        // The reader queues from the start: read for a second and keep the newest pose.
+        let mut z = None;
+        let until = tokio::time::Instant::now() + Duration::from_secs(1);
+        while let Ok(Ok((msg, _))) = tokio::time::timeout_at(until, objects.async_take()).await {
+            z = msg
+                .transforms
+                .iter()
+                .find(|t| t.child_frame_id == "block1")
+                .map(|t| t.transform.translation.z);
+        }
+        let z = z.expect("/sim/objects arrives");
+        assert!(
+            z > cube[2] + 0.07,
+            "the cube stays in the hand when lifting: z = {z}"
+        );
+        drop((trajectories, objects, grasp, moves));
+        rt.close().await;
+    });
 }

@@ -11,7 +11,7 @@ use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{SubTask, TaskPlan, VoxelTrajectory};
 use tdp_rosbag::{BagReader, BagWriter, QosProfile, WriterOptions};
-use vlm_planner::scripted::{planner_script, ScriptedServer};
+use vlm_planner::scripted::{planner_script, request_text, Reply, ScriptedServer};
 
 fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().unwrap();
@@ -34,7 +34,8 @@ const READY: [f64; 7] = [
     std::f64::consts::FRAC_PI_4,
 ];
 
-/// 9 s: instruction at 1 s; the gripper closes at 4 s and opens at 7 s.
+/// 9 s: instruction at 1 s; the gripper closes at 4 s and opens at 7 s; at 8 s an
+/// instruction the server refuses (HTTP 401).
 fn write_input_bag(path: &Path) {
     let mut bag = BagWriter::create(path, &WriterOptions::default()).unwrap();
     let latched = QosProfile {
@@ -131,15 +132,14 @@ fn write_input_bag(path: &Path) {
             },
         )
         .unwrap();
-        if (s - 1.0f64).abs() < 1e-9 {
-            bag.write_message(
-                instruction,
-                at(s),
-                &RosString {
-                    data: "put the red block on the target".into(),
-                },
-            )
-            .unwrap();
+        for (when, text) in [
+            (1.0, "put the red block on the target"),
+            (8.0, "please fail"),
+        ] {
+            if (s - when).abs() < 1e-9 {
+                bag.write_message(instruction, at(s), &RosString { data: text.into() })
+                    .unwrap();
+            }
         }
         s = ((s + 0.02) * 100.0f64).round() / 100.0;
     }
@@ -167,7 +167,14 @@ fn the_node_plans_and_advances_through_sub_tasks_on_gripper_events() {
     let dir = tempfile::tempdir().unwrap();
     let input = dir.path().join("input.mcap");
     write_input_bag(&input);
-    let server = ScriptedServer::start(planner_script).unwrap();
+    let server = ScriptedServer::start(|n, r| {
+        if request_text(r).contains("please fail") {
+            Reply::error(401, "invalid_api_key", "Incorrect API key provided")
+        } else {
+            planner_script(n, r)
+        }
+    })
+    .unwrap();
     let config = dir.path().join("vlm_planner.yaml");
     let text = include_str!("../../config/vlm_planner.yaml")
         .replace("http://localhost:8000/v1", &server.base_url())
@@ -228,11 +235,15 @@ fn the_node_plans_and_advances_through_sub_tasks_on_gripper_events() {
 
     assert_eq!(
         server.received().len(),
-        3,
-        "decomposition + 2 trajectories\n{err}"
+        4,
+        "decomposition + 2 trajectories, then one refused request (401 is not retried)\n{err}"
     );
     let plans: Vec<TaskPlan> = read(&out, "/tdp/plan");
-    assert_eq!(plans.len(), 1, "{err}");
+    assert_eq!(
+        plans.len(),
+        1,
+        "the refused instruction publishes no plan\n{err}"
+    );
     assert_eq!(plans[0].subtasks.len(), 2);
     assert_eq!(plans[0].source, "vlm");
     let subtasks: Vec<SubTask> = read(&out, "/tdp/subtask");
@@ -262,10 +273,18 @@ fn the_node_plans_and_advances_through_sub_tasks_on_gripper_events() {
             v["state"].as_str().unwrap().to_string()
         })
         .collect();
+    // The plan completed; the next instruction failed visibly, and the node stayed up
+    // (it exited cleanly on SIGINT above).
+    let complete = states.iter().position(|s| s == "complete");
+    assert!(complete.is_some(), "{states:?}\n{err}");
     assert_eq!(
         states.last().map(String::as_str),
-        Some("complete"),
-        "{states:?}\n{err}"
+        Some("failed"),
+        "{states:?}"
     );
-    assert!(states.contains(&"executing".to_string()));
+    assert!(states[..complete.unwrap()].contains(&"executing".to_string()));
+    assert!(
+        err.contains("401"),
+        "the failure is logged with its cause: {err}"
+    );
 }

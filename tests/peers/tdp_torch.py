@@ -391,6 +391,7 @@ def bench(dir_):
     times.sort()
     pct = lambda p: times[min(len(times) - 1, int(round(p / 100 * (len(times) - 1))))]
     net.train()
+    torch.set_num_threads(d.get("train_threads", d["threads"]))
     b = d["train_batch"]
     ch, cw = d["crop"]
     batch = {
@@ -418,7 +419,8 @@ def bench(dir_):
                 "p99_ms": pct(99),
                 "mean_ms": sum(times) / len(times),
                 "train_samples_per_s": b * len(step_times) / sum(step_times),
-                "threads": torch.get_num_threads(),
+                "threads": d["threads"],
+                "train_threads": torch.get_num_threads(),
             }
         )
     )

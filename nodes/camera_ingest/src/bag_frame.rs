@@ -4,12 +4,14 @@
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
 use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_rosbag::BagReader;
 
 use crate::config::Topics;
+use crate::ingest::BASE_FRAME;
+use crate::tf::StaticTransforms;
 
 #[derive(Debug, thiserror::Error)]
 pub enum BagFrameError {
@@ -32,7 +34,7 @@ pub struct BagFrame {
     pub color: Image,
     pub depth: Image,
     pub info: CameraInfo,
-    /// `fr3_link0` → `*color_optical*` from `/tf_static`, if recorded.
+    /// `fr3_link0` → the colour image's frame from `/tf_static`, if recorded.
     pub base_from_camera: Option<Isometry3<f64>>,
     /// Log time of the depth message [ns since the epoch].
     pub log_time_ns: u64,
@@ -46,11 +48,8 @@ pub fn front_frame(bag_path: &Path, topics: &Topics, at_s: f64) -> Result<BagFra
         message,
     };
     let bag = BagReader::open(bag_path).map_err(|e| err(e.to_string()))?;
-    let (mut info, mut color, mut tf_pose): (
-        Option<CameraInfo>,
-        Option<Image>,
-        Option<Isometry3<f64>>,
-    ) = (None, None, None);
+    let (mut info, mut color): (Option<CameraInfo>, Option<Image>) = (None, None);
+    let mut static_tf = StaticTransforms::default();
     let mut start_ns = None;
     let mut pair = None;
     for message in bag.messages() {
@@ -58,18 +57,11 @@ pub fn front_frame(bag_path: &Path, topics: &Topics, at_s: f64) -> Result<BagFra
         let t0 = *start_ns.get_or_insert(m.log_time_ns);
         let topic = m.topic.name.as_str();
         let decode_err = |e: String| err(format!("{topic}: {e}"));
-        if topic == "/tf_static" {
+        if topic == topics.tf_static {
             let tf: TFMessage =
                 tdp_msgs::cdr::decode(&m.data).map_err(|e| decode_err(e.to_string()))?;
-            for t in tf.transforms {
-                if t.header.frame_id == "fr3_link0" && t.child_frame_id.contains("color_optical") {
-                    let (tr, q) = (t.transform.translation, t.transform.rotation);
-                    tf_pose = Some(Isometry3::from_parts(
-                        Translation3::new(tr.x, tr.y, tr.z),
-                        UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z)),
-                    ));
-                }
-            }
+            // Unusable edges are left out; the fallback is the configured pose.
+            let _ = static_tf.insert(&tf);
         } else if topic == topics.front_camera_info {
             info = Some(tdp_msgs::cdr::decode(&m.data).map_err(|e| decode_err(e.to_string()))?);
         } else if (m.log_time_ns.saturating_sub(t0)) as f64 * 1e-9 >= at_s {
@@ -103,11 +95,17 @@ pub fn front_frame(bag_path: &Path, topics: &Topics, at_s: f64) -> Result<BagFra
         bag: name.clone(),
         topic: topics.front_camera_info.clone(),
     })?;
+    let frame = if color.header.frame_id.is_empty() {
+        &info.header.frame_id
+    } else {
+        &color.header.frame_id
+    };
+    let base_from_camera = static_tf.lookup(BASE_FRAME, frame);
     Ok(BagFrame {
         color,
         depth,
         info,
-        base_from_camera: tf_pose,
+        base_from_camera,
         log_time_ns,
     })
 }

@@ -14,6 +14,7 @@ pub struct Topics {
     pub front_depth: String,
     pub front_camera_info: String,
     pub wrist_color: String,
+    pub tf_static: String,
     pub front_image: String,
     pub wrist_image: String,
     pub topdown_image: String,

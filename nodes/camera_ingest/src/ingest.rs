@@ -2,16 +2,22 @@
 
 use fast_image_resize::Resizer;
 use image::RgbImage;
+use nalgebra::Isometry3;
 use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
 use tdp_msgs::std_msgs::msg::Header;
+use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_vision::GaussianNoise;
 
 use crate::camera::{CameraError, Intrinsics};
 use crate::config::Validated;
 use crate::decode::{decode_color, decode_depth, DepthImage, FrameError};
 use crate::resize::resize_center_crop;
+use crate::tf::StaticTransforms;
 use crate::topdown::{top_down, TopDownError};
+
+/// The robot base frame: the top-down view's frame and the root of the camera pose.
+pub const BASE_FRAME: &str = "fr3_link0";
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum IngestError {
@@ -26,6 +32,8 @@ pub enum IngestError {
     TopDown(#[from] TopDownError),
     #[error("depth arrived but no camera_info yet; the top-down view waits for it")]
     NoCameraInfo,
+    #[error("{0}")]
+    TfStatic(String),
 }
 
 impl IngestError {
@@ -84,6 +92,12 @@ pub struct Ingest {
     front_noise: GaussianNoise,
     wrist_noise: GaussianNoise,
     intrinsics: Option<Intrinsics>,
+    /// The camera_info's frame, for colour images that leave `frame_id` empty.
+    info_frame: String,
+    static_tf: StaticTransforms,
+    /// Where the last top-down view's camera pose came from, to log each change once.
+    pose_source: Option<String>,
+    notice: Option<String>,
     color: Option<(Header, RgbImage)>,
     depth: Option<(Header, DepthImage)>,
     last_topdown_ns: Option<i128>,
@@ -101,6 +115,10 @@ impl Ingest {
             front_noise,
             wrist_noise,
             intrinsics: None,
+            info_frame: String::new(),
+            static_tf: StaticTransforms::default(),
+            pose_source: None,
+            notice: None,
             color: None,
             depth: None,
             last_topdown_ns: None,
@@ -109,7 +127,41 @@ impl Ingest {
 
     pub fn on_camera_info(&mut self, info: &CameraInfo) -> Result<(), IngestError> {
         self.intrinsics = Some(Intrinsics::from_camera_info(info)?);
+        self.info_frame.clone_from(&info.header.frame_id);
         Ok(())
+    }
+
+    /// Static transforms; the camera pose comes from them once they reach the colour
+    /// image's frame from [`BASE_FRAME`].
+    pub fn on_tf_static(&mut self, msg: &TFMessage) -> Result<(), IngestError> {
+        self.static_tf.insert(msg).map_err(IngestError::TfStatic)
+    }
+
+    /// A line worth logging once: where the camera pose now comes from.
+    pub fn take_notice(&mut self) -> Option<String> {
+        self.notice.take()
+    }
+
+    /// The front camera's pose in the base: from /tf_static when it connects the base to
+    /// `frame`, else the configured `T_base_camera`.
+    pub fn base_from_camera(&mut self, frame: &str) -> Isometry3<f64> {
+        let frame = if frame.is_empty() {
+            self.info_frame.as_str()
+        } else {
+            frame
+        };
+        let (pose, source) = match self.static_tf.lookup(BASE_FRAME, frame) {
+            Some(pose) => (pose, format!("/tf_static ({BASE_FRAME} -> {frame})")),
+            None => (
+                self.v.base_from_camera,
+                format!("config T_base_camera (/tf_static has no {BASE_FRAME} -> {frame:?})"),
+            ),
+        };
+        if self.pose_source.as_ref() != Some(&source) {
+            self.notice = Some(format!("front camera pose from {source}"));
+            self.pose_source = Some(source);
+        }
+        pose
     }
 
     fn policy_image(&mut self, header: &Header, img: &RgbImage, wrist: bool) -> Image {
@@ -164,7 +216,7 @@ impl Ingest {
     /// A top-down view when a colour and a depth frame of the same stamp are here and
     /// one is due.
     fn try_top_down(&mut self) -> Result<Option<Output>, IngestError> {
-        let (Some((ch, color)), Some((dh, depth))) = (&self.color, &self.depth) else {
+        let (Some((ch, _)), Some((dh, _))) = (&self.color, &self.depth) else {
             return Ok(None);
         };
         let t = stamp_ns(&ch.stamp);
@@ -182,12 +234,18 @@ impl Ingest {
             return Ok(None);
         }
         let intrinsics = self.intrinsics.ok_or(IngestError::NoCameraInfo)?;
+        let frame = ch.frame_id.clone();
+        let base_from_camera = self.base_from_camera(&frame);
+        // Re-borrowed: looking up the pose needed `self` mutably.
+        let (Some((ch, color)), Some((_, depth))) = (&self.color, &self.depth) else {
+            return Ok(None);
+        };
         let cfg = self.v.config.topdown;
         let view = top_down(
             color,
             depth,
             &intrinsics,
-            &self.v.base_from_camera,
+            &base_from_camera,
             &self.v.grid,
             cfg.width_px,
             cfg.height_px,
@@ -195,7 +253,7 @@ impl Ingest {
         self.last_topdown_ns = Some(t);
         let header = Header {
             stamp: ch.stamp.clone(),
-            frame_id: "fr3_link0".into(),
+            frame_id: BASE_FRAME.into(),
         };
         let height = Image {
             header: header.clone(),
@@ -210,5 +268,48 @@ impl Ingest {
             image: rgb_message(header, view.rgb),
             height,
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::CameraIngestConfig;
+    use nalgebra::{Point3, Vector3};
+    use tdp_msgs::geometry_msgs::msg::TransformStamped;
+
+    #[test]
+    fn camera_pose_comes_from_tf_static_when_it_reaches_the_colour_frame() {
+        let mut ingest = Ingest::new(CameraIngestConfig::embedded().validate().unwrap());
+        let configured = ingest.v.base_from_camera;
+        let p = Point3::new(0.0, 0.0, 1.0);
+        let frame = "camera_color_optical_frame";
+        assert_eq!(ingest.base_from_camera(frame) * p, configured * p);
+        assert!(ingest
+            .take_notice()
+            .unwrap()
+            .contains("config T_base_camera"));
+        let mut edge = TransformStamped {
+            child_frame_id: frame.into(),
+            ..Default::default()
+        };
+        edge.header.frame_id = BASE_FRAME.into();
+        edge.transform.translation.x = 2.0;
+        edge.transform.rotation.w = 1.0;
+        ingest
+            .on_tf_static(&TFMessage {
+                transforms: vec![edge],
+            })
+            .unwrap();
+        let got = ingest.base_from_camera(frame) * p;
+        assert!((got - Point3::new(2.0, 0.0, 1.0)).norm() < 1e-12, "{got}");
+        assert!(ingest.take_notice().unwrap().contains("/tf_static"));
+        // Same source again: nothing new to say.
+        ingest.base_from_camera(frame);
+        assert!(ingest.take_notice().is_none());
+        // An image without frame_id falls back to camera_info's frame.
+        ingest.info_frame = frame.into();
+        let got = ingest.base_from_camera("") * p;
+        assert!((got.coords - Vector3::new(2.0, 0.0, 1.0)).norm() < 1e-12);
     }
 }

@@ -6,6 +6,7 @@
 //! - [`resize`]: aspect-preserving resize + centre crop to the policy's input size.
 //! - [`camera`]: pinhole intrinsics from CameraInfo and deprojection.
 //! - [`topdown`]: the orthographic top-down view and height map on the voxel grid's box.
+//! - [`tf`]: `/tf_static` edges and the camera pose they chain to.
 //! - [`bag_frame`]: one front-camera frame (colour, depth, camera_info, pose) from a bag.
 
 pub mod bag_frame;
@@ -16,6 +17,7 @@ pub mod ingest;
 pub mod node;
 pub mod resize;
 pub mod synthetic;
+pub mod tf;
 pub mod topdown;
 
 pub use camera::{CameraError, Intrinsics};

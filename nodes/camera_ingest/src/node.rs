@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use futures::StreamExt;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
+use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_node::logging::RateLimitedLog;
 use tdp_node::{qos, NodeRuntime, Shutdown};
 use tdp_rosbag::QosProfile;
@@ -31,6 +32,18 @@ pub async fn run(
     )?;
     let wrist =
         node.subscription::<Image>(&topics.wrist_color, sensor(&node, &topics.wrist_color))?;
+    // Static transforms are latched; each broadcaster sends one message, so keep many (as
+    // tf2 does) rather than the newest one.
+    let tf_static = node.subscription::<TFMessage>(
+        &topics.tf_static,
+        node.qos_for(
+            &topics.tf_static,
+            QosProfile {
+                depth: 100,
+                ..qos::latched()
+            },
+        ),
+    )?;
     // Policy images stream like camera images; the top-down view is latched so a planner
     // that starts later still gets the last one.
     let front_pub =
@@ -66,6 +79,7 @@ pub async fn run(
         let mut depth_stream = std::pin::pin!(depth.async_stream());
         let mut info_stream = std::pin::pin!(info.async_stream());
         let mut wrist_stream = std::pin::pin!(wrist.async_stream());
+        let mut tf_stream = std::pin::pin!(tf_static.async_stream());
         loop {
             // Each arm does the (short) image work in place; DDS keeps only the newest few
             // frames, so a slow moment drops stale frames instead of queueing them.
@@ -87,7 +101,14 @@ pub async fn run(
                     Ok((msg, _)) => tokio::task::block_in_place(|| ingest.on_wrist_color(&msg)).map(|o| vec![o]),
                     Err(e) => { tracing::warn!("{}: {e:?}", topics.wrist_color); continue }
                 },
+                Some(m) = tf_stream.next() => match m {
+                    Ok((msg, _)) => ingest.on_tf_static(&msg).map(|_| Vec::new()),
+                    Err(e) => { tracing::warn!("{}: {e:?}", topics.tf_static); continue }
+                },
             };
+            if let Some(notice) = ingest.take_notice() {
+                tracing::info!("{notice}");
+            }
             for output in outputs.unwrap_or_else(|e| {
                 report(e);
                 Vec::new()
@@ -111,6 +132,7 @@ pub async fn run(
         depth,
         info,
         wrist,
+        tf_static,
         front_pub,
         wrist_pub,
         topdown_pub,

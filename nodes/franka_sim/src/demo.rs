@@ -118,6 +118,7 @@ pub fn run_expert_episode(
         }
         if retreat_until.is_none() && now + 1e-9 >= next_tick_s {
             next_tick_s += control_dt_s;
+            expert.observe(&cell.sim.object_states(), &cell.sim.arm_positions_rad());
             let command = expert.tick(&cell.sim.arm_positions_rad());
             if let Some((q, dq)) = command.arm {
                 cell.command_trajectory(&trajectory_to(&names, &q, &dq, control_dt_s))

@@ -95,6 +95,10 @@ const TCP_SPEED_NEAR_M_S: f64 = 0.08;
 const YAW_SPEED_RAD_S: f64 = 1.5;
 const APPROACH_HEIGHT_M: f64 = 0.10;
 const CARRY_HEIGHT_M: f64 = 0.16;
+/// The place hover: this far above the release pose, re-aimed before the final descent [m].
+const HOVER_M: f64 = 0.03;
+/// Final descent speed onto the stack or into the bowl [m/s].
+const TCP_SPEED_DESCENT_M_S: f64 = 0.04;
 /// Released this far above resting height [m] (a short drop beats pushing on the stack).
 const PLACE_CLEARANCE_M: f64 = 0.012;
 
@@ -108,6 +112,20 @@ pub struct Expert {
     reference: Option<(Vector3<f64>, f64)>,
     q_command: Option<[f64; 7]>,
     waiting_for_gripper: bool,
+    /// The place poses to re-aim from the held block's measured in-hand offset just before
+    /// they start (the block slips a little in the fingers while it is carried).
+    refine: Vec<Refine>,
+}
+
+/// A place pose re-aimed by [`Expert::observe`] when the expert is about to move to it.
+#[derive(Debug, Clone, Copy)]
+struct Refine {
+    action: usize,
+    object: usize,
+    block_target: Vector3<f64>,
+    block_yaw: f64,
+    /// Height of the TCP pose above the block's release pose [m].
+    above_m: f64,
 }
 
 /// The gripper yaw for a cube at `yaw`: a face pair, within ±45° of the ready yaw.
@@ -120,6 +138,22 @@ fn grasp_yaw(yaw: f64) -> f64 {
 fn nearest_face_yaw(face_yaw: f64, near: f64) -> f64 {
     let quarter = std::f64::consts::FRAC_PI_2;
     face_yaw + ((near - face_yaw) / quarter).round() * quarter
+}
+
+/// The TCP pose (position, yaw) that puts a block held as `held` (with the hand at `tcp`)
+/// at `block_target` with yaw `block_yaw`.
+fn tcp_for_block(
+    tcp: &Isometry3<f64>,
+    held: &ObjectState,
+    block_target: Vector3<f64>,
+    block_yaw: f64,
+) -> (Vector3<f64>, f64) {
+    let tcp_yaw = yaw_of(&(tcp.rotation * ready_tcp_rotation().inverse()));
+    let relative_yaw = yaw_of(&held.orientation) - tcp_yaw;
+    let yaw = block_yaw - relative_yaw;
+    let in_hand = tcp.rotation.inverse() * (held.position_m - tcp.translation.vector);
+    let target_rotation = top_down_pose(Vector3::zeros(), yaw).rotation;
+    (block_target - target_rotation * in_hand, yaw)
 }
 
 fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
@@ -136,6 +170,7 @@ impl Expert {
             reference: None,
             q_command: None,
             waiting_for_gripper: false,
+            refine: Vec::new(),
         }
     }
 
@@ -153,6 +188,7 @@ impl Expert {
         };
         let here = tcp.translation.vector;
         let mut actions = Vec::new();
+        self.refine.clear();
         match *goal {
             SubTaskGoal::Grasp { object } => {
                 let p = objects[object].position_m;
@@ -189,6 +225,7 @@ impl Expert {
                 self.place(
                     &mut actions,
                     tcp,
+                    object,
                     &objects[object],
                     Vector3::new(base.x, base.y, z),
                     block_yaw,
@@ -207,7 +244,14 @@ impl Expert {
                     b.z + 0.006 + size_of(object) / 2.0 + 0.02,
                 );
                 let block_yaw = yaw_of(&objects[object].orientation);
-                self.place(&mut actions, tcp, &objects[object], target, block_yaw);
+                self.place(
+                    &mut actions,
+                    tcp,
+                    object,
+                    &objects[object],
+                    target,
+                    block_yaw,
+                );
             }
         }
         self.actions = actions;
@@ -216,21 +260,20 @@ impl Expert {
     }
 
     /// Carry the held block so that its centre ends at `block_target` with yaw
-    /// `block_yaw`, compensating where it actually sits in the hand, then release.
+    /// `block_yaw`, compensating where it actually sits in the hand, then release. The
+    /// hover above the target and the final descent are re-aimed from the block's
+    /// measured in-hand pose just before each starts (see [`Expert::observe`]).
     fn place(
-        &self,
+        &mut self,
         actions: &mut Vec<Action>,
         tcp: &Isometry3<f64>,
+        object: usize,
         held: &ObjectState,
         block_target: Vector3<f64>,
         block_yaw: f64,
     ) {
         let tcp_yaw = yaw_of(&(tcp.rotation * ready_tcp_rotation().inverse()));
-        let relative_yaw = yaw_of(&held.orientation) - tcp_yaw;
-        let yaw = block_yaw - relative_yaw;
-        let in_hand = tcp.rotation.inverse() * (held.position_m - tcp.translation.vector);
-        let target_rotation = top_down_pose(Vector3::zeros(), yaw).rotation;
-        let target = block_target - target_rotation * in_hand;
+        let (target, yaw) = tcp_for_block(tcp, held, block_target, block_yaw);
         let here = tcp.translation.vector;
         let carry = CARRY_HEIGHT_M.max(target.z + APPROACH_HEIGHT_M);
         actions.push(Action::Reach(top_down_pose(
@@ -241,11 +284,41 @@ impl Expert {
             Vector3::new(target.x, target.y, carry),
             yaw,
         )));
-        actions.push(Action::Reach(top_down_pose(target, yaw)));
+        for above_m in [HOVER_M, 0.0] {
+            self.refine.push(Refine {
+                action: actions.len(),
+                object,
+                block_target,
+                block_yaw,
+                above_m,
+            });
+            actions.push(Action::Reach(top_down_pose(
+                target + Vector3::new(0.0, 0.0, above_m),
+                yaw,
+            )));
+        }
         actions.push(Action::Gripper(GripperGoal::Move {
             width_m: MAX_WIDTH_M,
             speed_m_s: 0.1,
         }));
+    }
+
+    /// Ground truth for the privileged expert: when the next action is a place pose still
+    /// to be re-aimed, recomputes it from where the held block sits in the hand now.
+    pub fn observe(&mut self, objects: &[ObjectState], q_measured: &[f64; 7]) {
+        let Some(k) = self.refine.iter().position(|r| r.action == self.next) else {
+            return;
+        };
+        let r = self.refine.remove(k);
+        let Some(held) = objects.get(r.object) else {
+            return;
+        };
+        let tcp = base_from_tcp(q_measured);
+        let (target, yaw) = tcp_for_block(&tcp, held, r.block_target, r.block_yaw);
+        self.actions[r.action] = Action::Reach(top_down_pose(
+            target + Vector3::new(0.0, 0.0, r.above_m),
+            yaw,
+        ));
     }
 
     /// The TCP positions this sub-task will pass through (for `/sim/expert/path`).
@@ -295,7 +368,11 @@ impl Expert {
                 let goal_yaw = yaw_of(&(target.rotation * ready_tcp_rotation().inverse()));
                 let d = goal_p - p;
                 // Slow down for the last few centimetres (contact, placing).
-                let speed = if d.norm() < 0.04 {
+                let last_before_gripper =
+                    matches!(self.actions.get(self.next + 1), Some(Action::Gripper(_)));
+                let speed = if d.norm() < 0.04 && last_before_gripper {
+                    TCP_SPEED_DESCENT_M_S
+                } else if d.norm() < 0.04 {
                     TCP_SPEED_NEAR_M_S
                 } else {
                     TCP_SPEED_M_S

@@ -3,13 +3,17 @@
 //! MuJoCo and its GL contexts live on one thread (they are not `Send`); it steps the
 //! cell in real time (or uniformly slower when the CPU can't keep up, publishing sim
 //! time on `/clock`) and hands finished messages to the async side, which owns the DDS
-//! publishers and the trajectory subscription. (The franka_gripper actions are served
-//! in-process by the cell today; their DDS action servers are not wired yet.)
+//! publishers, the trajectory subscription and the three franka_gripper action servers.
 
 use std::sync::mpsc as std_mpsc;
 use std::time::{Duration, Instant};
 
 use futures::StreamExt;
+use ros2_client::action::{ActionServerQosPolicies, AsyncActionServer, GoalEndStatus};
+use ros2_client::{ActionTypeName, Message, Name, ServiceMapping};
+use tdp_msgs::franka_msgs::action::{
+    GraspFeedback, GraspGoal, GraspResult, HomingGoal, HomingResult, MoveGoal, MoveResult,
+};
 use tdp_msgs::geometry_msgs::msg::PoseArray;
 use tdp_msgs::rosgraph_msgs::msg::Clock;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
@@ -19,11 +23,12 @@ use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_node::{NodeRuntime, Shutdown};
 use tdp_rosbag::QosProfile;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, oneshot};
 
 use crate::cell::{fr3_joint_names, Cell, CellEvent};
 use crate::config::SimConfig;
 use crate::driver::{self, FRONT_OPTICAL_FRAME, WRIST_OPTICAL_FRAME};
+use crate::gripper::{GripperGoal, GripperOutcome};
 use crate::sim::Sim;
 use crate::tasks::Episode;
 
@@ -42,6 +47,7 @@ enum Outgoing {
 /// What DDS hands to the sim thread.
 enum Incoming {
     Trajectory(JointTrajectory),
+    Gripper(GripperGoal, oneshot::Sender<GripperOutcome>),
     Stop,
 }
 
@@ -96,6 +102,7 @@ fn sim_thread(
     );
     let mut clock = Period::new(config.rates.joint_states_hz.min(250.0));
     let mut announced = usize::MAX;
+    let mut waiting: Vec<(u64, oneshot::Sender<GripperOutcome>)> = Vec::new();
     let plan_id = format!("sim-{}-{}", cell.episode.task, cell.episode.seed);
     let started = Instant::now();
     let mut report = Instant::now();
@@ -114,6 +121,13 @@ fn sim_thread(
             };
             match msg {
                 Incoming::Stop => return Ok(()),
+                Incoming::Gripper(goal, reply) => match cell.command_gripper(goal) {
+                    Ok(id) => waiting.push((id, reply)),
+                    Err(outcome) => {
+                        tracing::warn!("gripper goal aborted: {}", outcome.error);
+                        let _ = reply.send(outcome);
+                    }
+                },
                 Incoming::Trajectory(t) => match cell.command_trajectory(&t) {
                     Ok(()) => {
                         if config.physics.lockstep {
@@ -132,7 +146,15 @@ fn sim_thread(
         for e in cell.step() {
             match e {
                 CellEvent::GripperDone(o) => {
-                    tracing::info!("gripper goal done: success {} {}", o.success, o.error)
+                    tracing::info!(
+                        "gripper goal {} done: success {} {}",
+                        o.goal_id,
+                        o.success,
+                        o.error
+                    );
+                    if let Some(i) = waiting.iter().position(|(id, _)| *id == o.goal_id) {
+                        let _ = waiting.swap_remove(i).1.send(o);
+                    }
                 }
                 CellEvent::SubTaskEnded { index, success } => {
                     tracing::info!(
@@ -249,6 +271,91 @@ fn sim_thread(
     }
 }
 
+fn action_qos() -> ActionServerQosPolicies {
+    let reliable = tdp_node::qos::to_ros2_client(&QosProfile::ros_default());
+    let latched = tdp_node::qos::to_ros2_client(&tdp_node::qos::latched());
+    ActionServerQosPolicies {
+        goal_service: reliable.clone(),
+        result_service: reliable.clone(),
+        cancel_service: reliable.clone(),
+        feedback_publisher: reliable,
+        status_publisher: latched,
+    }
+}
+
+/// Serves one franka_gripper action (`<base>/<name>`): every goal is accepted and run on
+/// the twin in order; its result is franka's (`success`, `error`), with the goal
+/// succeeded or aborted accordingly.
+fn serve_gripper_action<G, R>(
+    rt: &mut NodeRuntime,
+    base: &str,
+    name: &'static str,
+    type_name: &str,
+    to_sim: std_mpsc::Sender<Incoming>,
+    convert: fn(&G) -> GripperGoal,
+    result: fn(&GripperOutcome) -> R,
+) -> anyhow::Result<()>
+where
+    G: Message + Clone + Send + Sync + 'static,
+    R: Message + Clone + Send + Sync + 'static,
+{
+    let full = format!("{}/{name}", base.trim_end_matches('/'));
+    let action = Name::parse(&full).map_err(|e| anyhow::anyhow!("action name {full}: {e:?}"))?;
+    let server = rt
+        .node
+        .create_action_server::<G, R, GraspFeedback>(
+            ServiceMapping::Enhanced,
+            &action,
+            &ActionTypeName::new("franka_msgs", type_name),
+            action_qos(),
+        )
+        .map_err(|e| anyhow::anyhow!("creating the {full} action server: {e:?}"))?;
+    let server = AsyncActionServer::new(server);
+    tokio::spawn(async move {
+        loop {
+            let handle = match server.receive_new_goal().await {
+                Ok(h) => h,
+                Err(e) => {
+                    tracing::warn!("{full}: bad goal request: {e:?}");
+                    continue;
+                }
+            };
+            let Some(goal) = server.get_new_goal(handle.clone()) else {
+                continue;
+            };
+            let Ok(accepted) = server.accept_goal(handle).await else {
+                continue;
+            };
+            let Ok(executing) = server.start_executing_goal(accepted).await else {
+                continue;
+            };
+            let (reply, outcome) = oneshot::channel();
+            if to_sim
+                .send(Incoming::Gripper(convert(&goal), reply))
+                .is_err()
+            {
+                break;
+            }
+            let Ok(outcome) = outcome.await else { break };
+            let status = if outcome.success {
+                GoalEndStatus::Succeeded
+            } else {
+                GoalEndStatus::Aborted
+            };
+            if !outcome.success {
+                tracing::warn!("{full}: {}", outcome.error);
+            }
+            if let Err(e) = server
+                .send_result_response(executing, status, result(&outcome))
+                .await
+            {
+                tracing::warn!("{full}: result not delivered: {e:?}");
+            }
+        }
+    });
+    Ok(())
+}
+
 /// Runs the node until SIGINT/SIGTERM.
 pub async fn run(
     config: SimConfig,
@@ -296,6 +403,53 @@ pub async fn run(
     let sim = std::thread::Builder::new()
         .name("mujoco".into())
         .spawn(move || sim_thread(sim_config, from_dds, to_dds))?;
+
+    let base = t.gripper_actions.clone();
+    serve_gripper_action::<GraspGoal, GraspResult>(
+        &mut rt,
+        &base,
+        "grasp",
+        "Grasp",
+        to_sim.clone(),
+        |g| GripperGoal::Grasp {
+            width_m: g.width,
+            epsilon_inner_m: g.epsilon.inner,
+            epsilon_outer_m: g.epsilon.outer,
+            speed_m_s: g.speed,
+            force_n: g.force,
+        },
+        |o| GraspResult {
+            success: o.success,
+            error: o.error.clone(),
+        },
+    )?;
+    serve_gripper_action::<MoveGoal, MoveResult>(
+        &mut rt,
+        &base,
+        "move",
+        "Move",
+        to_sim.clone(),
+        |g| GripperGoal::Move {
+            width_m: g.width,
+            speed_m_s: g.speed,
+        },
+        |o| MoveResult {
+            success: o.success,
+            error: o.error.clone(),
+        },
+    )?;
+    serve_gripper_action::<HomingGoal, HomingResult>(
+        &mut rt,
+        &base,
+        "homing",
+        "Homing",
+        to_sim.clone(),
+        |_| GripperGoal::Homing,
+        |o| HomingResult {
+            success: o.success,
+            error: o.error.clone(),
+        },
+    )?;
 
     let traj_tx = to_sim.clone();
     let traj_task = tokio::spawn(async move {

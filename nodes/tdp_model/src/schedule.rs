@@ -124,5 +124,16 @@ mod tests {
         // One DDIM step straight to the end with the true noise gives x0 exactly.
         s.ddim_step(&mut x, &eps, 50, -1);
         assert!(x.allclose(&x0, 1e-5, 1e-5, false), "{x}");
+        // DDPM's last step (t = 0) is the x0 estimate itself, without noise.
+        let mut x = s.add_noise(&x0, &eps, &Tensor::from_slice(&[0i64]));
+        let z = Tensor::ones_like(&x) * 100.0;
+        s.ddpm_step(&mut x, &eps, 0, &z);
+        assert!(x.allclose(&x0, 1e-4, 1e-4, false), "{x}");
+        // Earlier steps move towards x0 and add sqrt(var) z.
+        let mut x = s.add_noise(&x0, &eps, &Tensor::from_slice(&[50i64]));
+        let before = (&x - &x0).abs().sum(tch::Kind::Float).double_value(&[]);
+        s.ddpm_step(&mut x, &eps, 50, &Tensor::zeros_like(&x0));
+        let after = (&x - &x0).abs().sum(tch::Kind::Float).double_value(&[]);
+        assert!(after < before, "{before} -> {after}");
     }
 }

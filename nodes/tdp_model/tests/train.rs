@@ -73,12 +73,10 @@ fn train_resume_deploy_and_refuse_mismatches() {
     .unwrap();
     assert_eq!(summary.steps, 30);
     assert_eq!(losses.len(), 30);
-    assert!(
-        vals >= 4,
-        "validation every 10 steps on the held-out episode"
-    );
+    assert_eq!(vals, 3, "validation every 10 steps on the held-out episode");
     let first: f64 = losses[..8].iter().sum::<f64>() / 8.0;
     let last: f64 = losses[22..].iter().sum::<f64>() / 8.0;
+    eprintln!("loss {first:.3} -> {last:.3}");
     assert!(last < 0.8 * first, "loss falls: {first:.3} -> {last:.3}");
     for f in [
         run.model(),
@@ -129,6 +127,16 @@ fn train_resume_deploy_and_refuse_mismatches() {
     let chunk = policy.sample(&obs, &states, &noise).unwrap();
     assert_eq!(chunk.actions.len(), 12);
     assert_eq!((chunk.first_executed, chunk.n_executed), (1, 8));
+    assert!(chunk.actions.iter().flatten().all(|v| v.is_finite()));
+    // The same weights sampled with DDPM (all 100 steps).
+    let (mut ddpm_cfg, _) = run.load_config().unwrap();
+    ddpm_cfg.diffusion.sampler = tdp_model::config::Sampler::Ddpm;
+    let mut vs = tch::nn::VarStore::new(Device::Cpu);
+    let net = tdp_model::net::TdpNet::new(&vs.root(), &ddpm_cfg);
+    load_weights(&mut vs, &run.ema()).unwrap();
+    let mut ddpm = Policy::new(ddpm_cfg, vs, net, run.load_normalizer().unwrap()).unwrap();
+    ddpm.set_trajectory(&ep.subtasks[0].voxels).unwrap();
+    let chunk = ddpm.sample(&obs, &states, &noise).unwrap();
     assert!(chunk.actions.iter().flatten().all(|v| v.is_finite()));
     let wrong = policy.encode_camera(Camera::Front, &ep.front[0], 16, 16);
     assert!(wrong.unwrap_err().to_string().contains("trained on 32x32"));

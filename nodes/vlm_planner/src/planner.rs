@@ -20,9 +20,9 @@ use crate::config::{Mode, Prompts, Validated};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlanError {
-    #[error("{0}")]
+    #[error(transparent)]
     Vlm(#[from] VlmError),
-    #[error("{0}")]
+    #[error(transparent)]
     Cache(#[from] CacheError),
     #[error("the {what} answer is not a Chat Completions response: {message}")]
     BadResponse { what: &'static str, message: String },

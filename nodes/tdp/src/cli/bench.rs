@@ -31,6 +31,9 @@ pub enum BenchCommand {
     /// and training samples/s: tch next to the PyTorch implementation of the same network
     /// with the same weights, CPU and thread count.
     Policy(super::bench_policy::PolicyBenchArgs),
+    /// The digital twin: physics steps/s, render ms per camera frame, real-time factor
+    /// with 1 kHz joint states and both cameras at 10 Hz, time to record 40 demos.
+    Sim(super::bench_sim::SimBenchArgs),
     /// One side of a `tdp bench dds` run.
     #[command(hide = true)]
     DdsPeer(super::bench_dds::PeerArgs),
@@ -63,6 +66,7 @@ pub fn run(command: BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Ingest(a) => super::bench_ingest::run(a),
         BenchCommand::Planner(a) => super::bench_planner::run(a),
         BenchCommand::Policy(a) => super::bench_policy::run(a),
+        BenchCommand::Sim(a) => super::bench_sim::run(a),
         BenchCommand::DdsPeer(a) => super::bench_dds::peer(a),
     }
 }

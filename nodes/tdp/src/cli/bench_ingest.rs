@@ -1,8 +1,9 @@
 //! `tdp bench ingest`: camera_ingest's per-frame work on a 1280x720 RealSense-sized
-//! frame pair (ray-cast scene), timed in-process.
+//! frame pair (ray-cast scene), timed in-process; then the same work paced as a 30 Hz
+//! stream, for the CPU it takes and the frames it would drop.
 
 use std::process::ExitCode;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use camera_ingest::config::CameraIngestConfig;
 use camera_ingest::ingest::{Ingest, Output};
@@ -11,13 +12,22 @@ use camera_ingest::Intrinsics;
 use clap::Args;
 use nalgebra::Point3;
 use tdp_msgs::sensor_msgs::msg::CameraInfo;
+use tdp_msgs::sensor_msgs::msg::Image;
 use tdp_msgs::std_msgs::msg::Header;
+
+use super::bench_dds::cpu_seconds;
 
 #[derive(Debug, Args)]
 pub struct IngestArgs {
     /// Timed repetitions of each step.
     #[arg(long, default_value_t = 100)]
     runs: usize,
+    /// Length of the paced stream (CPU% and dropped frames) [s]; 0 skips it.
+    #[arg(long, default_value_t = 5.0)]
+    stream_s: f64,
+    /// Frame rate of the paced stream [Hz].
+    #[arg(long, default_value_t = 30.0)]
+    stream_hz: f64,
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -92,7 +102,65 @@ pub fn run(a: IngestArgs) -> anyhow::Result<ExitCode> {
         percentile(&topdown_ms, 0.5),
         percentile(&topdown_ms, 0.99)
     );
-    let busy = percentile(&policy_ms, 0.5) * 30.0 / 10.0;
-    println!("policy images at 30 Hz keep {busy:.1}% of one core busy");
+    if a.stream_s > 0.0 {
+        stream(&a, &color_msg, &depth_msg, &info)?;
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The node's work on a paced stream, with the shipped config (one top-down view per
+/// second): each pair arrives as CDR bytes at its time, is decoded and ingested. A pair
+/// still waiting when the next one arrives is dropped, as a keep-last-1 subscription
+/// would (stricter than the node's sensor_data QoS, which keeps 5).
+fn stream(a: &IngestArgs, color: &Image, depth: &Image, info: &CameraInfo) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.stream_hz > 0.0 && a.stream_hz.is_finite() && a.stream_s.is_finite(),
+        "--stream-hz must be > 0 and --stream-s finite"
+    );
+    let mut ingest = Ingest::new(CameraIngestConfig::embedded().validate()?);
+    ingest.on_camera_info(info)?;
+    let (color_cdr, depth_cdr) = (tdp_msgs::cdr::encode(color)?, tdp_msgs::cdr::encode(depth)?);
+    let period = Duration::from_secs_f64(1.0 / a.stream_hz);
+    let frames = (a.stream_s * a.stream_hz).round().max(1.0) as u32;
+    let (mut dropped, mut views, mut pair_ms) = (0u32, 0u32, Vec::new());
+    let (start, cpu_start) = (Instant::now(), cpu_seconds());
+    let mut k = 0u32;
+    while k < frames {
+        let arrival = start + period * k;
+        if let Some(wait) = arrival.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        // Pairs that arrived while the last one was being processed: all but the newest
+        // were overwritten.
+        let newest = ((start.elapsed().as_secs_f64() * a.stream_hz) as u32).min(frames - 1);
+        dropped += newest.saturating_sub(k);
+        k = newest;
+        let t = Instant::now();
+        let mut c: Image = tdp_msgs::cdr::decode(&color_cdr)?;
+        let mut d: Image = tdp_msgs::cdr::decode(&depth_cdr)?;
+        // Stamps on the stream's clock, so the top-down view is due once per second.
+        let stamp_ns = u64::from(k) * period.as_nanos() as u64;
+        c.header.stamp.sec = (stamp_ns / 1_000_000_000) as i32;
+        c.header.stamp.nanosec = (stamp_ns % 1_000_000_000) as u32;
+        d.header.stamp = c.header.stamp.clone();
+        ingest.on_front_color(&c)?;
+        let out = ingest.on_front_depth(&d)?;
+        views += out.len() as u32;
+        pair_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        k += 1;
+    }
+    let (wall, cpu) = (start.elapsed().as_secs_f64(), cpu_seconds() - cpu_start);
+    pair_ms.sort_by(f64::total_cmp);
+    println!(
+        "paced stream: {frames} pairs at {:.0} Hz over {wall:.1} s (CDR decode + ingest, shipped \
+         config: {views} top-down views):",
+        a.stream_hz
+    );
+    println!(
+        "  per pair p50 {:.2} ms, max {:.2} ms; CPU {:.1}% of one core; dropped {dropped} of {frames}",
+        percentile(&pair_ms, 0.5),
+        pair_ms[pair_ms.len() - 1],
+        100.0 * cpu / wall
+    );
+    Ok(())
 }

@@ -32,7 +32,8 @@ pub struct PolicyBenchArgs {
     /// Untimed chunks first.
     #[arg(long, default_value_t = 5)]
     warmup: usize,
-    /// libtorch threads for both (default: the config's inference.threads).
+    /// libtorch threads for both implementations, inference and training (default: the
+    /// config's inference.threads and train.threads).
     #[arg(long)]
     threads: Option<usize>,
     /// Windows per training step for the samples/s figure.
@@ -94,7 +95,7 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
     save_json(&dir.path().join("normalizer.json"), &normalizer)?;
 
     println!(
-        "policy: {} variant, {:.1} M parameters, down_dims {:?}, {} DDIM steps, T = {}, {}x{} crop, {} thread(s)",
+        "policy: {} variant, {:.1} M parameters, down_dims {:?}, {} DDIM steps, T = {}, {}x{} crop, {} thread(s) (training: {}, batch {})",
         cfg.model.variant.as_str(),
         params as f64 / 1e6,
         cfg.model.unet.down_dims,
@@ -102,7 +103,9 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
         cfg.model.horizon,
         cfg.model.crop_px[0],
         cfg.model.crop_px[1],
-        threads
+        threads,
+        cfg.train.threads,
+        a.train_batch
     );
     let ours = bench_tch(&cfg, vs, net, normalizer, &a)?;
     let theirs = if a.no_python {
@@ -114,6 +117,7 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
         dims["train_batch"] = a.train_batch.into();
         dims["train_steps_timed"] = a.train_steps.into();
         dims["threads"] = threads.into();
+        dims["train_threads"] = cfg.train.threads.into();
         std::fs::write(dir.path().join("dims.json"), dims.to_string())?;
         Some(bench_torch(&a, dir.path())?)
     };

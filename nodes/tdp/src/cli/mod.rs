@@ -7,6 +7,7 @@ mod bench_dds;
 mod bench_ingest;
 mod bench_planner;
 mod bench_policy;
+mod bench_sim;
 mod dataset;
 mod plan;
 mod sample;

@@ -116,6 +116,14 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
         )
         .expect("a valid template"),
     );
+    // Without a terminal the bar is hidden; its lines then go to stdout.
+    let say = |line: String| {
+        if bar.is_hidden() {
+            println!("{line}");
+        } else {
+            bar.println(line);
+        }
+    };
     let mut last_val = None;
     let summary = train(&cfg, &text, &ds, &run, length, device, &mut |e| match e {
         Event::Start {
@@ -126,7 +134,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
             total_steps,
             parameters,
         } => {
-            bar.println(format!(
+            say(format!(
                 "{} on {:?}: {:.2} M parameters, {train_episodes} train / {val_episodes} validation episodes, {train_windows} windows{}",
                 cfg.model.variant.as_str(),
                 device,
@@ -153,8 +161,13 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
                 "loss {loss:.4}{val}  lr {lr:.2e}  {samples_per_s:.1} samples/s"
             ));
         }
-        Event::Validation { loss, .. } => last_val = Some(*loss),
-        Event::Checkpoint { step } => bar.println(format!("checkpoint at step {step}")),
+        Event::Validation { step, loss } => {
+            last_val = Some(*loss);
+            if bar.is_hidden() {
+                println!("step {step}: validation loss {loss:.4}");
+            }
+        }
+        Event::Checkpoint { step } => say(format!("checkpoint at step {step}")),
     })?;
     bar.finish();
     let h = &summary.history;
