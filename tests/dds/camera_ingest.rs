@@ -1,27 +1,11 @@
 //! camera_ingest between real processes: a bag of RealSense-like topics played in, its
 //! outputs recorded, checked by an independent reader. Runs inside netns-run.
 
-use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let path = exe.parent().and_then(Path::parent).unwrap().join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run `cargo build --workspace` first",
-        path.display()
-    );
-    path
-}
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .canonicalize()
-        .unwrap()
-}
+mod common;
+use common::{bin, repo_root};
 
 #[test]
 fn sample_frames_become_policy_images_and_a_top_down_view() {

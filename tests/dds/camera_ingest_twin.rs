@@ -6,7 +6,7 @@
 //! Runs inside netns-run.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -16,30 +16,15 @@ use tdp_msgs::sensor_msgs::msg::Image;
 use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_rosbag::BagReader;
 
+mod common;
+use common::{bin, repo_root};
+
 const DOMAIN: &str = "33";
 const SEED: u64 = 0;
 const COLOR: &str = "/camera/camera/color/image_raw";
 const WRIST: &str = "/wrist_camera/camera/color/image_raw";
 /// The policy size this test configures (not the shipped 96x96, to see the config used).
 const POLICY: (u32, u32) = (128, 96);
-
-fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let path = exe.parent().and_then(Path::parent).unwrap().join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run `cargo build --workspace` first",
-        path.display()
-    );
-    path
-}
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .canonicalize()
-        .unwrap()
-}
 
 /// Every message of `topics` in a bag: topic → (log time, decoded payload).
 fn read<T: serde::de::DeserializeOwned>(bag: &Path, topic: &str) -> Vec<(u64, T)> {

@@ -2,20 +2,11 @@
 //! a JointTrajectory published by another process moves the arm there, and a bad one is
 //! rejected with the arm holding. Runs inside netns-run.
 
-use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let path = exe.parent().and_then(Path::parent).unwrap().join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run `cargo build --workspace` first",
-        path.display()
-    );
-    path
-}
+mod common;
+use common::bin;
 
 const DOMAIN: &str = "61";
 

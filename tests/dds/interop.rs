@@ -15,19 +15,15 @@ use ros2msg::{dynamic, TypeName, Value};
 use serde_json::{json, Value as Json};
 use tdp_rosbag::{BagWriter, QosProfile, WriterOptions};
 
+mod common;
+use common::repo_root;
+
 fn require_netns() {
     assert_eq!(
         std::env::var("TDP_NETNS").as_deref(),
         Ok("1"),
         "DDS tests must run inside ../shared/tools/netns-run (use launch_scripts/test.sh)"
     );
-}
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .canonicalize()
-        .unwrap()
 }
 
 /// The `tdp` binary next to this test's own executable (target/<profile>/tdp).

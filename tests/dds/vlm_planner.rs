@@ -3,7 +3,7 @@
 //! Completions server; its plan, sub-tasks, trajectories and status are recorded and
 //! checked. Runs inside netns-run.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -13,16 +13,8 @@ use tdp_msgs::tdp_msgs::msg::{SubTask, TaskPlan, VoxelTrajectory};
 use tdp_rosbag::{BagReader, BagWriter, QosProfile, WriterOptions};
 use vlm_planner::scripted::{planner_script, request_text, Reply, ScriptedServer};
 
-fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let path = exe.parent().and_then(Path::parent).unwrap().join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run `cargo build --workspace` first",
-        path.display()
-    );
-    path
-}
+mod common;
+use common::bin;
 
 const READY: [f64; 7] = [
     0.0,

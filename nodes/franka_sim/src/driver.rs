@@ -5,11 +5,15 @@
 
 use nalgebra::Isometry3;
 use tdp_msgs::builtin_interfaces::msg::Time;
-use tdp_msgs::geometry_msgs::msg::{Quaternion, Transform, TransformStamped, Vector3};
+use tdp_msgs::geometry_msgs::msg::{
+    Point, Pose, PoseArray, Quaternion, Transform, TransformStamped, Vector3,
+};
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
-use tdp_msgs::std_msgs::msg::Header;
+use tdp_msgs::std_msgs::msg::{Header, String as RosString};
+use tdp_msgs::tdp_msgs::msg::SubTask;
 use tdp_msgs::tf2_msgs::msg::TFMessage;
 
+use crate::cell::Cell;
 use crate::sim::{Frame, Sim};
 
 pub const BASE_FRAME: &str = "fr3_link0";
@@ -159,6 +163,94 @@ pub fn static_transforms(base_from_front: &Isometry3<f64>, t_ns: u64) -> TFMessa
                 t_ns,
             ),
         ],
+    }
+}
+
+/// Periodic streams at a rate [Hz] on sim time: each `due` at most once per call, and a
+/// physics step longer than the period skips ahead rather than bursting.
+#[derive(Debug, Clone, Copy)]
+pub struct Period {
+    period_s: f64,
+    next_s: f64,
+}
+
+impl Period {
+    pub fn new(hz: f64) -> Self {
+        Self {
+            period_s: 1.0 / hz,
+            next_s: 0.0,
+        }
+    }
+
+    pub fn due(&mut self, now_s: f64) -> bool {
+        if now_s + 1e-9 < self.next_s {
+            return false;
+        }
+        while self.next_s <= now_s + 1e-9 {
+            self.next_s += self.period_s;
+        }
+        true
+    }
+}
+
+fn ros_pose(p: &Isometry3<f64>) -> Pose {
+    Pose {
+        position: Point {
+            x: p.translation.x,
+            y: p.translation.y,
+            z: p.translation.z,
+        },
+        orientation: Quaternion {
+            x: p.rotation.i,
+            y: p.rotation.j,
+            z: p.rotation.k,
+            w: p.rotation.w,
+        },
+    }
+}
+
+/// `/sim/expert/path`: TCP waypoints in the base frame.
+pub fn pose_array(path: &[Isometry3<f64>], t_ns: u64) -> PoseArray {
+    PoseArray {
+        header: header(t_ns, BASE_FRAME),
+        poses: path.iter().map(ros_pose).collect(),
+    }
+}
+
+/// `/sim/objects`: each object's pose in the base frame, child frame = object name.
+pub fn object_transforms(cell: &Cell, t_ns: u64) -> TFMessage {
+    TFMessage {
+        transforms: cell
+            .episode
+            .objects
+            .iter()
+            .zip(cell.sim.object_states())
+            .map(|(o, s)| {
+                let pose = Isometry3::from_parts(s.position_m.into(), s.orientation);
+                transform(BASE_FRAME, &o.name, &pose, t_ns)
+            })
+            .collect(),
+    }
+}
+
+/// `/sim/subtask`: the cell's current sub-task.
+pub fn subtask(cell: &Cell, plan_id: &str, t_ns: u64) -> SubTask {
+    let index = cell.progress.current;
+    let spec = &cell.episode.subtasks[index];
+    SubTask {
+        header: header(t_ns, BASE_FRAME),
+        plan_id: plan_id.into(),
+        index: index as u32,
+        count: cell.episode.subtasks.len() as u32,
+        description: spec.description.clone(),
+        ends_with_gripper: spec.ends_with.as_str().into(),
+    }
+}
+
+/// `/sim/subtask_result`: `{"subtask": i, "success": b}`.
+pub fn subtask_result(index: usize, success: bool) -> RosString {
+    RosString {
+        data: format!("{{\"subtask\": {index}, \"success\": {success}}}"),
     }
 }
 

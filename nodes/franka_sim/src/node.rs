@@ -27,7 +27,7 @@ use tokio::sync::{mpsc, oneshot};
 
 use crate::cell::{fr3_joint_names, Cell, CellEvent};
 use crate::config::SimConfig;
-use crate::driver::{self, FRONT_OPTICAL_FRAME, WRIST_OPTICAL_FRAME};
+use crate::driver::{self, Period, FRONT_OPTICAL_FRAME, WRIST_OPTICAL_FRAME};
 use crate::gripper::{GripperGoal, GripperOutcome};
 use crate::sim::Sim;
 use crate::tasks::Episode;
@@ -51,29 +51,6 @@ enum Incoming {
     Stop,
 }
 
-struct Period {
-    period_s: f64,
-    next_s: f64,
-}
-
-impl Period {
-    fn new(hz: f64) -> Self {
-        Self {
-            period_s: 1.0 / hz,
-            next_s: 0.0,
-        }
-    }
-    fn due(&mut self, now_s: f64) -> bool {
-        if now_s + 1e-9 < self.next_s {
-            return false;
-        }
-        while self.next_s <= now_s + 1e-9 {
-            self.next_s += self.period_s;
-        }
-        true
-    }
-}
-
 /// The sim thread: builds the cell, then steps it forever, paced to real time.
 fn sim_thread(
     config: SimConfig,
@@ -90,7 +67,6 @@ fn sim_thread(
     );
     tracing::info!("{}: {}", cell.episode.task, cell.episode.instruction);
     let names = cell.controller.joint_names().to_vec();
-    let dt = config.physics.timestep_s;
     let rtf = config.physics.real_time_factor;
     let (mut joints, mut gripper) = (
         Period::new(config.rates.joint_states_hz),
@@ -161,8 +137,7 @@ fn sim_thread(
                         "sub-task {index} ended: {}",
                         if success { "success" } else { "failure" }
                     );
-                    let data = format!("{{\"subtask\": {index}, \"success\": {success}}}");
-                    let _ = out.send(Outgoing::Result(RosString { data }));
+                    let _ = out.send(Outgoing::Result(driver::subtask_result(index, success)));
                 }
             }
         }
@@ -208,49 +183,19 @@ fn sim_thread(
             let _ = out.send(Outgoing::Wrist(color, info));
         }
         if truth.due(now) {
-            let _ = out.send(Outgoing::Objects(crate::record::object_transforms(
-                &cell, t_ns,
-            )));
+            let _ = out.send(Outgoing::Objects(driver::object_transforms(&cell, t_ns)));
         }
         let current = cell.progress.current;
         if current != announced && current < cell.episode.subtasks.len() {
             announced = current;
-            let spec = cell.episode.subtasks[current].clone();
             // The path an expert would take from here: the oracle planner's ground truth.
             let mut expert = crate::expert::Expert::new(0.1);
             let tcp = tdp_geometry::fr3::base_from_tcp(&cell.sim.arm_positions_rad());
-            expert.plan_subtask(&cell.episode, &spec.goal, &cell.sim.object_states(), &tcp);
-            let poses = expert
-                .planned_path()
-                .iter()
-                .map(|p| tdp_msgs::geometry_msgs::msg::Pose {
-                    position: tdp_msgs::geometry_msgs::msg::Point {
-                        x: p.translation.x,
-                        y: p.translation.y,
-                        z: p.translation.z,
-                    },
-                    orientation: tdp_msgs::geometry_msgs::msg::Quaternion {
-                        x: p.rotation.i,
-                        y: p.rotation.j,
-                        z: p.rotation.k,
-                        w: p.rotation.w,
-                    },
-                })
-                .collect();
-            let sub = SubTask {
-                header: driver::header(t_ns, driver::BASE_FRAME),
-                plan_id: plan_id.clone(),
-                index: current as u32,
-                count: cell.episode.subtasks.len() as u32,
-                description: spec.description.clone(),
-                ends_with_gripper: spec.ends_with.as_str().into(),
-            };
+            let goal = &cell.episode.subtasks[current].goal;
+            expert.plan_subtask(&cell.episode, goal, &cell.sim.object_states(), &tcp);
             let _ = out.send(Outgoing::SubTask(
-                sub,
-                PoseArray {
-                    header: driver::header(t_ns, driver::BASE_FRAME),
-                    poses,
-                },
+                driver::subtask(&cell, &plan_id, t_ns),
+                driver::pose_array(&expert.planned_path(), t_ns),
             ));
         }
         // Pace: sim time may not run ahead of wall time × real-time factor.
@@ -267,7 +212,6 @@ fn sim_thread(
             report = Instant::now();
             (report_sim, report_wall) = (now, wall);
         }
-        let _ = dt;
     }
 }
 

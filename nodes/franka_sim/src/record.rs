@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
-use tdp_msgs::geometry_msgs::msg::{Point, Pose, PoseArray, Quaternion as RosQuaternion};
+use tdp_msgs::geometry_msgs::msg::PoseArray;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
 use tdp_msgs::std_msgs::msg::String as RosString;
 use tdp_msgs::tdp_msgs::msg::SubTask;
@@ -16,7 +16,7 @@ use tdp_vision::GaussianNoise;
 use crate::cell::{fr3_joint_names, Cell, CellEvent};
 use crate::config::SimConfig;
 use crate::demo::run_expert_episode;
-use crate::driver::{self, FRONT_OPTICAL_FRAME, WRIST_OPTICAL_FRAME};
+use crate::driver::{self, Period, FRONT_OPTICAL_FRAME, WRIST_OPTICAL_FRAME};
 use crate::sim::Sim;
 use crate::tasks::{Episode, TaskKind};
 
@@ -84,57 +84,8 @@ fn open_demo_bag(path: &Path, config: &SimConfig) -> anyhow::Result<(BagWriter, 
     Ok((bag, topics))
 }
 
-/// Periodic streams: next due time per stream [s].
-struct Schedule {
-    period_s: f64,
-    next_s: f64,
-}
-
-impl Schedule {
-    fn new(hz: f64) -> Self {
-        Self {
-            period_s: 1.0 / hz,
-            next_s: 0.0,
-        }
-    }
-
-    fn due(&mut self, now_s: f64) -> bool {
-        if now_s + 1e-9 >= self.next_s {
-            // Catch up without bursts when the physics step exceeds the period.
-            while self.next_s <= now_s + 1e-9 {
-                self.next_s += self.period_s;
-            }
-            true
-        } else {
-            false
-        }
-    }
-}
-
 fn ns(t_s: f64) -> u64 {
     RECORD_EPOCH_NS + (t_s * 1e9).round() as u64
-}
-
-fn pose_array(path: &[nalgebra::Isometry3<f64>], t_ns: u64) -> PoseArray {
-    PoseArray {
-        header: driver::header(t_ns, driver::BASE_FRAME),
-        poses: path
-            .iter()
-            .map(|p| Pose {
-                position: Point {
-                    x: p.translation.x,
-                    y: p.translation.y,
-                    z: p.translation.z,
-                },
-                orientation: RosQuaternion {
-                    x: p.rotation.i,
-                    y: p.rotation.j,
-                    z: p.rotation.k,
-                    w: p.rotation.w,
-                },
-            })
-            .collect(),
-    }
 }
 
 /// Records one episode; returns the outcome and the wall time it took.
@@ -163,10 +114,10 @@ fn record_episode(
         .base_from_camera
         .to_isometry()
         .map_err(anyhow::Error::msg)?;
-    let mut joints = Schedule::new(config.rates.joint_states_hz);
-    let mut gripper = Schedule::new(config.rates.gripper_states_hz);
-    let mut cameras = Schedule::new(config.rates.camera_hz);
-    let mut ground_truth = Schedule::new(config.rates.ground_truth_hz);
+    let mut joints = Period::new(config.rates.joint_states_hz);
+    let mut gripper = Period::new(config.rates.gripper_states_hz);
+    let mut cameras = Period::new(config.rates.camera_hz);
+    let mut ground_truth = Period::new(config.rates.ground_truth_hz);
     let start_s = cell.time_s();
     bag.write_message(
         topics.tf_static,
@@ -175,7 +126,6 @@ fn record_episode(
     )?;
     let mut announced = usize::MAX;
     let plan_id = format!("sim-{}-{}", cell.episode.task, cell.episode.seed);
-    let count = cell.episode.subtasks.len() as u32;
 
     let outcome = run_expert_episode(cell, 0.1, |cell, events, expert| {
         let now = cell.time_s();
@@ -232,32 +182,27 @@ fn record_episode(
             )?;
         }
         if ground_truth.due(now) {
-            truth.write_message(objects_topic, t_ns, &object_transforms(cell, t_ns))?;
+            truth.write_message(objects_topic, t_ns, &driver::object_transforms(cell, t_ns))?;
         }
         let current = cell.progress.current;
         if current != announced && current < cell.episode.subtasks.len() {
             announced = current;
-            let spec = &cell.episode.subtasks[current];
-            truth.write_message(
-                subtask_topic,
-                t_ns,
-                &SubTask {
-                    header: driver::header(t_ns, driver::BASE_FRAME),
-                    plan_id: plan_id.clone(),
-                    index: current as u32,
-                    count,
-                    description: spec.description.clone(),
-                    ends_with_gripper: spec.ends_with.as_str().into(),
-                },
-            )?;
+            truth.write_message(subtask_topic, t_ns, &driver::subtask(cell, &plan_id, t_ns))?;
             if let Some(expert) = expert {
-                truth.write_message(path_topic, t_ns, &pose_array(&expert.planned_path(), t_ns))?;
+                truth.write_message(
+                    path_topic,
+                    t_ns,
+                    &driver::pose_array(&expert.planned_path(), t_ns),
+                )?;
             }
         }
         for e in events {
             if let CellEvent::SubTaskEnded { index, success } = e {
-                let data = format!("{{\"subtask\": {index}, \"success\": {success}}}");
-                truth.write_message(result_topic, t_ns, &RosString { data })?;
+                truth.write_message(
+                    result_topic,
+                    t_ns,
+                    &driver::subtask_result(*index, *success),
+                )?;
             }
         }
         Ok(())
@@ -265,36 +210,6 @@ fn record_episode(
     bag.finish()?;
     truth.finish()?;
     Ok(outcome)
-}
-
-/// `/sim/objects`: each object's pose in the base frame, child frame = object name.
-pub fn object_transforms(cell: &Cell, t_ns: u64) -> TFMessage {
-    use tdp_msgs::geometry_msgs::msg::{Transform, TransformStamped, Vector3};
-    TFMessage {
-        transforms: cell
-            .episode
-            .objects
-            .iter()
-            .zip(cell.sim.object_states())
-            .map(|(o, s)| TransformStamped {
-                header: driver::header(t_ns, driver::BASE_FRAME),
-                child_frame_id: o.name.clone(),
-                transform: Transform {
-                    translation: Vector3 {
-                        x: s.position_m.x,
-                        y: s.position_m.y,
-                        z: s.position_m.z,
-                    },
-                    rotation: RosQuaternion {
-                        x: s.orientation.i,
-                        y: s.orientation.j,
-                        z: s.orientation.k,
-                        w: s.orientation.w,
-                    },
-                },
-            })
-            .collect(),
-    }
 }
 
 /// Records `episodes` expert episodes (seeds `seed`, `seed + 1`, …) into `out`; calls

@@ -17,4 +17,6 @@ pub mod runtime;
 pub use config::{load_yaml, parse_yaml, ConfigError, NodeSettings};
 pub use qos::QosSpec;
 pub use raw::{RawPayload, RawPublisher, RawSubscription};
-pub use runtime::{timestamp_ns, DiscoveredWriter, NodeRuntime, RuntimeError, Shutdown};
+pub use runtime::{
+    run_node_main, timestamp_ns, DiscoveredWriter, NodeRuntime, RuntimeError, Shutdown,
+};
