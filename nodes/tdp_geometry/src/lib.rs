@@ -3,10 +3,12 @@
 //! - [`grid`]: the one mapping between base-frame points, voxel cells (i, j, k), flat
 //!   indices, cell ids the VLM reads ("b3"), and top-down image pixels.
 //! - [`pose`]: rigid transforms as config files write them.
+//! - [`markers`]: RViz/Foxglove markers of voxel paths and polylines.
 //! - [`fr3`]: forward kinematics of the Franka FR3 / Panda (modified DH), flange and TCP.
 
 pub mod fr3;
 pub mod grid;
+pub mod markers;
 pub mod pose;
 
 pub use grid::{Cell, GridError, VoxelGrid, WorkspaceConfig};

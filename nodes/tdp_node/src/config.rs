@@ -51,6 +51,98 @@ pub fn load_yaml<T: DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
     parse_yaml(&text, &path.display().to_string())
 }
 
+/// One layer of configuration: a YAML text and the name errors call it by.
+pub struct Layer<'a> {
+    pub text: std::borrow::Cow<'a, str>,
+    pub source_name: String,
+}
+
+/// Parses `layers` in order, each overriding the ones before key by key (maps merge
+/// recursively, anything else is replaced), into `T`: a file then only holds what differs
+/// from the shipped defaults. Errors name the layer a bad key came from when it is known.
+pub fn parse_yaml_layers<T: DeserializeOwned>(layers: &[Layer]) -> Result<T, ConfigError> {
+    let mut merged = serde_yaml::Value::Null;
+    for layer in layers {
+        let value: serde_yaml::Value =
+            serde_yaml::from_str(&layer.text).map_err(|e| ConfigError::Invalid {
+                source_name: layer.source_name.clone(),
+                key: "(top level)".into(),
+                message: e.to_string(),
+            })?;
+        merge_yaml(&mut merged, value);
+    }
+    let names: Vec<&str> = layers.iter().map(|l| l.source_name.as_str()).collect();
+    serde_path_to_error::deserialize(merged).map_err(|e| {
+        let key = e.path().to_string();
+        ConfigError::Invalid {
+            source_name: names.join(" + "),
+            key: if key == "." {
+                "(top level)".into()
+            } else {
+                key
+            },
+            message: e.into_inner().to_string(),
+        }
+    })
+}
+
+fn merge_yaml(base: &mut serde_yaml::Value, over: serde_yaml::Value) {
+    match (base, over) {
+        (serde_yaml::Value::Mapping(b), serde_yaml::Value::Mapping(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge_yaml(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}
+
+/// ROS-style parameter overrides (`-p safety.watchdog_ms:=200`, the `--ros-args` form) as
+/// one config layer: dotted keys name nested maps, values are YAML scalars or flow lists.
+pub fn overrides_layer(assignments: &[String]) -> Result<Layer<'static>, ConfigError> {
+    let mut root = serde_yaml::Mapping::new();
+    for a in assignments {
+        let (key, value) = a.split_once(":=").ok_or_else(|| ConfigError::Invalid {
+            source_name: "command line".into(),
+            key: a.clone(),
+            message: "expected KEY:=VALUE (e.g. safety.watchdog_ms:=200)".into(),
+        })?;
+        let value: serde_yaml::Value =
+            serde_yaml::from_str(value).map_err(|e| ConfigError::Invalid {
+                source_name: "command line".into(),
+                key: key.into(),
+                message: e.to_string(),
+            })?;
+        let mut map = &mut root;
+        let parts: Vec<&str> = key.split('.').collect();
+        for (i, part) in parts.iter().enumerate() {
+            let k = serde_yaml::Value::String((*part).into());
+            if i + 1 == parts.len() {
+                map.insert(k, value.clone());
+            } else {
+                let entry = map
+                    .entry(k)
+                    .or_insert_with(|| serde_yaml::Value::Mapping(Default::default()));
+                if !entry.is_mapping() {
+                    *entry = serde_yaml::Value::Mapping(Default::default());
+                }
+                map = entry.as_mapping_mut().expect("made a mapping above");
+            }
+        }
+    }
+    Ok(Layer {
+        text: serde_yaml::to_string(&root)
+            .expect("a YAML mapping serialises")
+            .into(),
+        source_name: "command line".into(),
+    })
+}
+
 /// The `node:` section of every node's config.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -241,6 +333,44 @@ mod tests {
             NodeSettings::named("tdp_node"),
             "config/node.yaml drifted from NodeSettings::default()"
         );
+    }
+
+    #[test]
+    fn layers_override_key_by_key_and_name_bad_keys() {
+        #[derive(Debug, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Conf {
+            node: NodeSettings,
+            limits: Vec<f64>,
+            rate: f64,
+        }
+        let layer = |text: &str, name: &str| Layer {
+            text: text.to_string().into(),
+            source_name: name.into(),
+        };
+        let base = layer(
+            "node: {name: a, use_sim_time: false}\nlimits: [1, 2]\nrate: 10",
+            "base",
+        );
+        let file = layer("node: {use_sim_time: true}", "sim.yaml");
+        let cli = overrides_layer(&["rate:=20.5".into(), "limits:=[3, 4, 5]".into()]).unwrap();
+        let c: Conf = parse_yaml_layers(&[base, file, cli]).unwrap();
+        assert_eq!(c.node.name, "a");
+        assert!(c.node.use_sim_time);
+        assert_eq!(c.limits, [3.0, 4.0, 5.0]);
+        assert_eq!(c.rate, 20.5);
+        let bad = overrides_layer(&["node.nmae:=x".into()]).unwrap();
+        let err = parse_yaml_layers::<Conf>(&[
+            layer("node: {name: a}\nlimits: []\nrate: 1", "base"),
+            bad,
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("node.nmae") && err.contains("command line"),
+            "{err}"
+        );
+        assert!(overrides_layer(&["rate=3".into()]).is_err());
     }
 
     #[test]

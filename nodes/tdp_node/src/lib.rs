@@ -14,7 +14,9 @@ pub mod qos;
 pub mod raw;
 pub mod runtime;
 
-pub use config::{load_yaml, parse_yaml, ConfigError, NodeSettings};
+pub use config::{
+    load_yaml, overrides_layer, parse_yaml, parse_yaml_layers, ConfigError, Layer, NodeSettings,
+};
 pub use qos::QosSpec;
 pub use raw::{RawPayload, RawPublisher, RawSubscription};
 pub use runtime::{

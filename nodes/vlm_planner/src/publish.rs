@@ -3,11 +3,10 @@
 use image::RgbImage;
 use serde_json::json;
 use tdp_geometry::{Cell, GridError, VoxelGrid};
-use tdp_msgs::geometry_msgs::msg::{Point, Pose, Quaternion, Vector3};
 use tdp_msgs::sensor_msgs::msg::Image;
-use tdp_msgs::std_msgs::msg::{ColorRGBA, Header};
+use tdp_msgs::std_msgs::msg::Header;
 use tdp_msgs::tdp_msgs::msg::{SubTask, TaskPlan, VoxelTrajectory};
-use tdp_msgs::visualization_msgs::msg::{Marker, MarkerArray};
+use tdp_msgs::visualization_msgs::msg::MarkerArray;
 
 use crate::planner::{Plan, Trajectory};
 
@@ -63,77 +62,10 @@ pub fn rgb_image(img: &RgbImage, header: &Header) -> Image {
     }
 }
 
-/// The path for RViz/Foxglove: a cube per voxel (blue at the start to red at the end)
-/// and a line through the cell centres. Replaces the previous markers (DELETEALL first).
+/// The path for RViz/Foxglove (see [`tdp_geometry::markers::voxel_path`]), replacing
+/// the previous markers.
 pub fn markers(grid: &VoxelGrid, cells: &[Cell], header: &Header) -> MarkerArray {
-    let point = |c: &Cell| {
-        let p = grid.center_of(*c);
-        Point {
-            x: p.x,
-            y: p.y,
-            z: p.z,
-        }
-    };
-    let extent = grid.max_in_base() - grid.min_in_base();
-    let [m, n, k] = grid.dims();
-    let n_cells = cells.len().max(2) - 1;
-    let colour = |s: usize, a: f32| {
-        let t = s as f32 / n_cells as f32;
-        ColorRGBA {
-            r: t,
-            g: 0.3,
-            b: 1.0 - t,
-            a,
-        }
-    };
-    let identity = Pose {
-        position: Point::default(),
-        orientation: Quaternion {
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            w: 1.0,
-        },
-    };
-    let base = Marker {
-        header: header.clone(),
-        ns: "tdp_voxel_trajectory".into(),
-        action: Marker::ADD,
-        pose: identity,
-        ..Marker::default()
-    };
-    let clear = Marker {
-        action: Marker::DELETEALL,
-        ..base.clone()
-    };
-    let cubes = Marker {
-        id: 0,
-        r#type: Marker::CUBE_LIST,
-        scale: Vector3 {
-            x: extent.x / f64::from(m) * 0.9,
-            y: extent.y / f64::from(n) * 0.9,
-            z: extent.z / f64::from(k) * 0.9,
-        },
-        color: colour(0, 0.4),
-        points: cells.iter().map(point).collect(),
-        colors: (0..cells.len()).map(|s| colour(s, 0.4)).collect(),
-        ..base.clone()
-    };
-    let line = Marker {
-        id: 1,
-        r#type: Marker::LINE_STRIP,
-        scale: Vector3 {
-            x: 0.01,
-            ..Vector3::default()
-        },
-        color: colour(0, 1.0),
-        points: cells.iter().map(point).collect(),
-        colors: (0..cells.len()).map(|s| colour(s, 1.0)).collect(),
-        ..base
-    };
-    MarkerArray {
-        markers: vec![clear, cubes, line],
-    }
+    tdp_geometry::markers::voxel_path(grid, cells, header, "tdp_voxel_trajectory")
 }
 
 /// The plan status as one JSON line (on a std_msgs/String topic).
@@ -200,6 +132,9 @@ mod tests {
         assert_eq!((msg.voxels[0], msg.voxels[36]), (1, 2));
         let m = markers(&grid, &cells, &h);
         assert_eq!(m.markers[1].points.len(), 2);
-        assert_eq!(m.markers[0].action, Marker::DELETEALL);
+        assert_eq!(
+            m.markers[0].action,
+            tdp_msgs::visualization_msgs::msg::Marker::DELETEALL
+        );
     }
 }

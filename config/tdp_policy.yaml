@@ -1,0 +1,104 @@
+# tdp_policy on the real robot: observations -> safe JointTrajectory chunks and gripper
+# goals. Every key is shown with its default. The sizes of the network, the control rate
+# (dt) and the voxel grid come from the checkpoint's own config, not from here.
+# config/tdp_policy_sim.yaml is the twin's variant (sim time, enabled at start).
+
+node:
+  name: tdp_policy
+  namespace: /
+  use_sim_time: false
+  rosout: true
+
+# The run directory `tdp train` wrote (config.yaml, normalizer, EMA weights); relative
+# paths are from the working directory. `tdp_policy --checkpoint DIR` overrides it.
+checkpoint: runs/stack1
+
+topics:
+  front_image: /tdp/front/image              # camera_ingest's policy images (rgb8)
+  wrist_image: /tdp/wrist/image
+  arm_joint_states: /franka/joint_states     # 1 kHz, franka_ros2's broadcaster
+  gripper_joint_states: /franka_gripper/joint_states
+  voxel_trajectory: /tdp/voxel_trajectory    # latched, from vlm_planner (TDP only)
+  subtask: /tdp/subtask                      # latched; names what a chunk is conditioned on
+  enable: /tdp/policy/enable                 # std_msgs/Bool, latched: the operator's gate
+  joint_trajectory: /fr3_arm_controller/joint_trajectory
+  action_chunk: /tdp/action_chunk
+  markers: /tdp/policy/markers
+  status: /tdp/policy/status                 # std_msgs/String, one JSON object per second
+
+# franka_gripper's actions (franka_msgs/action/Grasp and Move).
+gripper_actions:
+  grasp: /franka_gripper/grasp
+  move: /franka_gripper/move
+
+joints:
+  # The robot's names of the policy's 7 arm joints, in the policy's order (the order of
+  # the checkpoint's dataset.arm_joints); joint states are mapped by name, so another
+  # order or a prefix (left_fr3_joint1, ...) only needs this list.
+  arm: [fr3_joint1, fr3_joint2, fr3_joint3, fr3_joint4, fr3_joint5, fr3_joint6, fr3_joint7]
+  # Gripper width = the sum of these (each finger is width/2) [m].
+  fingers: [fr3_finger_joint1, fr3_finger_joint2]
+  base_frame: fr3_link0
+
+observation:
+  # An observation step's image/joint state may be this far from its ideal time [ms].
+  image_tolerance_ms: 40.0
+  joint_tolerance_ms: 20.0
+  gripper_tolerance_ms: 150.0
+  # How much of each input stream is kept to build the history [s].
+  history_s: 1.0
+
+safety:
+  # Nothing is sent when the newest image, joint state or gripper state is older than
+  # this (the controller then finishes the last chunk and holds) [ms].
+  watchdog_ms: 300.0
+  # Targets are clamped to these (Franka's conservative FR3 set) [rad].
+  q_min_rad: [-2.3476, -1.5454, -2.4937, -2.7714, -2.5100, 0.7773, -2.7045]
+  q_max_rad: [2.3476, 1.5454, 2.4937, -0.4226, 2.5100, 4.2841, 2.7045]
+  # A chunk whose step from the measured position (or between points) needs more than
+  # this is refused, not clamped [rad/s].
+  dq_max_rad_s: [2.0, 1.0, 1.5, 1.25, 3.0, 1.5, 3.0]
+  # Measured joint states outside the FR3 hardware limits by more than this are bad
+  # input (a wrong joint map, a broken driver) [rad].
+  measured_margin_rad: 0.05
+
+enable:
+  # Whether chunks are sent before anything is published on topics.enable. Off on the
+  # robot: an operator enables with
+  #   ros2 topic pub --once --qos-durability transient_local --qos-reliability reliable \
+  #     /tdp/policy/enable std_msgs/msg/Bool "{data: true}"
+  at_start: false
+
+command:
+  # The next chunk is computed from the first front frame this many control steps after
+  # the last chunk's observation, while the last chunk still runs (executed steps - 1
+  # keeps one point of overlap, so the arm never stops between chunks).
+  replan_after_steps: 7
+  # Points due sooner than this after the chunk is ready are not sent [ms].
+  min_lead_ms: 10.0
+  # Velocity at the last point: zero (what Jazzy's JTC accepts by default) | continue
+  # (the chunk's own velocity; needs allow_nonzero_velocity_at_trajectory_end: true).
+  end_velocity: zero
+  # Blend the new chunk's points that overlap the running one (linear cross-fade), so
+  # the hand-over does not jump.
+  blend_overlap: true
+
+gripper:
+  # The predicted width channel crossing below close_below_m sends a grasp; above
+  # open_above_m a move to open (hysteresis in between) [m].
+  close_below_m: 0.06
+  open_above_m: 0.07
+  grasp:
+    width_m: 0.04
+    # franka_gripper: success when width - inner < measured < width + outer.
+    epsilon_inner_m: 0.04
+    epsilon_outer_m: 0.04
+    speed_m_s: 0.1
+    force_n: 20.0
+  open:
+    width_m: 0.08
+    speed_m_s: 0.1
+
+sampling:
+  # Seed of the diffusion noise (chunk i uses seed + i): runs are reproducible.
+  seed: 0

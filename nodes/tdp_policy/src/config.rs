@@ -1,0 +1,361 @@
+//! `config/tdp_policy.yaml`: every key, its unit and default. A file given with
+//! `--config` (and `-p key:=value` overrides) only needs the keys it changes: it is
+//! layered over the shipped defaults.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use tdp_geometry::fr3::JOINTS;
+use tdp_node::{ConfigError, Layer, NodeSettings};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Topics {
+    pub front_image: String,
+    pub wrist_image: String,
+    pub arm_joint_states: String,
+    pub gripper_joint_states: String,
+    pub voxel_trajectory: String,
+    pub subtask: String,
+    pub enable: String,
+    pub joint_trajectory: String,
+    pub action_chunk: String,
+    pub markers: String,
+    pub status: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GripperActions {
+    pub grasp: String,
+    #[serde(rename = "move")]
+    pub move_: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Joints {
+    pub arm: Vec<String>,
+    pub fingers: Vec<String>,
+    pub base_frame: String,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObservationConfig {
+    pub image_tolerance_ms: f64,
+    pub joint_tolerance_ms: f64,
+    pub gripper_tolerance_ms: f64,
+    pub history_s: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    pub watchdog_ms: f64,
+    pub q_min_rad: Vec<f64>,
+    pub q_max_rad: Vec<f64>,
+    pub dq_max_rad_s: Vec<f64>,
+    pub measured_margin_rad: f64,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnableConfig {
+    pub at_start: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EndVelocity {
+    Zero,
+    Continue,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandConfig {
+    pub replan_after_steps: usize,
+    pub min_lead_ms: f64,
+    pub end_velocity: EndVelocity,
+    pub blend_overlap: bool,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GraspConfig {
+    pub width_m: f64,
+    pub epsilon_inner_m: f64,
+    pub epsilon_outer_m: f64,
+    pub speed_m_s: f64,
+    pub force_n: f64,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OpenConfig {
+    pub width_m: f64,
+    pub speed_m_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GripperConfig {
+    pub close_below_m: f64,
+    pub open_above_m: f64,
+    pub grasp: GraspConfig,
+    pub open: OpenConfig,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplingConfig {
+    pub seed: i64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyNodeConfig {
+    pub node: NodeSettings,
+    pub checkpoint: PathBuf,
+    pub topics: Topics,
+    pub gripper_actions: GripperActions,
+    pub joints: Joints,
+    pub observation: ObservationConfig,
+    pub safety: SafetyConfig,
+    pub enable: EnableConfig,
+    pub command: CommandConfig,
+    pub gripper: GripperConfig,
+    pub sampling: SamplingConfig,
+}
+
+/// Joint limits as fixed-size arrays (validated lengths).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    pub q_min_rad: [f64; JOINTS],
+    pub q_max_rad: [f64; JOINTS],
+    pub dq_max_rad_s: [f64; JOINTS],
+}
+
+/// The validated config the node runs on.
+#[derive(Debug, Clone)]
+pub struct Validated {
+    pub config: PolicyNodeConfig,
+    pub arm_joints: [String; JOINTS],
+    pub limits: Limits,
+}
+
+const DEFAULTS: &str = include_str!("../../../config/tdp_policy.yaml");
+
+fn invalid(key: &str, message: String) -> ConfigError {
+    ConfigError::Invalid {
+        source_name: "tdp_policy config".into(),
+        key: key.into(),
+        message,
+    }
+}
+
+fn joint_array(key: &str, v: &[f64]) -> Result<[f64; JOINTS], ConfigError> {
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(invalid(key, format!("{v:?} has a non-finite value")));
+    }
+    v.try_into().map_err(|_| {
+        invalid(
+            key,
+            format!("{} values given, one per arm joint (7) needed", v.len()),
+        )
+    })
+}
+
+impl PolicyNodeConfig {
+    /// The shipped defaults (`config/tdp_policy.yaml`, embedded).
+    pub fn embedded() -> Self {
+        Self::layered(None, &[]).expect("the shipped config parses (a test checks it)")
+    }
+
+    /// The defaults, then `file`, then `-p key:=value` overrides.
+    pub fn layered(file: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut layers = vec![Layer {
+            text: DEFAULTS.into(),
+            source_name: "config/tdp_policy.yaml (embedded)".into(),
+        }];
+        if let Some(path) = file {
+            let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+                path: path.into(),
+                source,
+            })?;
+            layers.push(Layer {
+                text: text.into(),
+                source_name: path.display().to_string(),
+            });
+        }
+        if !overrides.is_empty() {
+            layers.push(tdp_node::overrides_layer(overrides)?);
+        }
+        tdp_node::parse_yaml_layers(&layers)
+    }
+
+    pub fn validate(self) -> Result<Validated, ConfigError> {
+        let arm_joints: [String; JOINTS] =
+            self.joints
+                .arm
+                .clone()
+                .try_into()
+                .map_err(|v: Vec<String>| {
+                    invalid(
+                        "joints.arm",
+                        format!("{} names given, the FR3 has 7 arm joints", v.len()),
+                    )
+                })?;
+        if self.joints.fingers.is_empty() {
+            return Err(invalid("joints.fingers", "no finger joints named".into()));
+        }
+        let s = &self.safety;
+        let limits = Limits {
+            q_min_rad: joint_array("safety.q_min_rad", &s.q_min_rad)?,
+            q_max_rad: joint_array("safety.q_max_rad", &s.q_max_rad)?,
+            dq_max_rad_s: joint_array("safety.dq_max_rad_s", &s.dq_max_rad_s)?,
+        };
+        for j in 0..JOINTS {
+            if limits.q_min_rad[j] >= limits.q_max_rad[j] {
+                return Err(invalid(
+                    "safety.q_min_rad",
+                    format!(
+                        "joint {}: min {} is not below max {}",
+                        j + 1,
+                        limits.q_min_rad[j],
+                        limits.q_max_rad[j]
+                    ),
+                ));
+            }
+            if limits.dq_max_rad_s[j] <= 0.0 {
+                return Err(invalid(
+                    "safety.dq_max_rad_s",
+                    format!("joint {}: {} is not > 0", j + 1, limits.dq_max_rad_s[j]),
+                ));
+            }
+        }
+        let positive = [
+            ("safety.watchdog_ms", s.watchdog_ms),
+            (
+                "observation.image_tolerance_ms",
+                self.observation.image_tolerance_ms,
+            ),
+            (
+                "observation.joint_tolerance_ms",
+                self.observation.joint_tolerance_ms,
+            ),
+            (
+                "observation.gripper_tolerance_ms",
+                self.observation.gripper_tolerance_ms,
+            ),
+            ("observation.history_s", self.observation.history_s),
+            ("gripper.grasp.speed_m_s", self.gripper.grasp.speed_m_s),
+            ("gripper.grasp.force_n", self.gripper.grasp.force_n),
+            ("gripper.open.speed_m_s", self.gripper.open.speed_m_s),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(key, format!("{v} is not > 0")));
+            }
+        }
+        let non_negative = [
+            ("safety.measured_margin_rad", s.measured_margin_rad),
+            ("command.min_lead_ms", self.command.min_lead_ms),
+            (
+                "gripper.grasp.epsilon_inner_m",
+                self.gripper.grasp.epsilon_inner_m,
+            ),
+            (
+                "gripper.grasp.epsilon_outer_m",
+                self.gripper.grasp.epsilon_outer_m,
+            ),
+        ];
+        for (key, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(key, format!("{v} is not >= 0")));
+            }
+        }
+        let g = &self.gripper;
+        for (key, w) in [
+            ("gripper.grasp.width_m", g.grasp.width_m),
+            ("gripper.open.width_m", g.open.width_m),
+        ] {
+            if !(0.0..=0.08).contains(&w) {
+                return Err(invalid(
+                    key,
+                    format!("{w} m is outside the hand's 0 to 0.08 m"),
+                ));
+            }
+        }
+        if g.close_below_m.partial_cmp(&g.open_above_m) != Some(std::cmp::Ordering::Less) {
+            return Err(invalid(
+                "gripper.close_below_m",
+                format!(
+                    "{} must be below open_above_m {} (hysteresis)",
+                    g.close_below_m, g.open_above_m
+                ),
+            ));
+        }
+        if self.command.replan_after_steps == 0 {
+            return Err(invalid(
+                "command.replan_after_steps",
+                "must be at least 1".into(),
+            ));
+        }
+        Ok(Validated {
+            config: self,
+            arm_joints,
+            limits,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_configs_parse_and_validate() {
+        let robot = PolicyNodeConfig::embedded().validate().unwrap();
+        assert!(
+            !robot.config.enable.at_start,
+            "the robot config must start disabled"
+        );
+        assert_eq!(robot.limits.dq_max_rad_s[1], 1.0);
+        let sim_path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/tdp_policy_sim.yaml");
+        let sim = PolicyNodeConfig::layered(Some(&sim_path), &[])
+            .unwrap()
+            .validate()
+            .unwrap();
+        assert!(sim.config.enable.at_start && sim.config.node.use_sim_time);
+        // What the sim file does not set stays the robot's.
+        assert_eq!(sim.limits, robot.limits);
+    }
+
+    #[test]
+    fn bad_values_name_the_key() {
+        for (set, key) in [
+            ("safety.q_min_rad:=[0, 0]", "safety.q_min_rad"),
+            (
+                "safety.dq_max_rad_s:=[1, 1, 1, 1, 1, 1, -1]",
+                "safety.dq_max_rad_s",
+            ),
+            ("gripper.close_below_m:=0.075", "gripper.close_below_m"),
+            ("gripper.open.width_m:=0.1", "gripper.open.width_m"),
+            ("joints.arm:=[a, b]", "joints.arm"),
+            ("safety.watchdog_ms:=0", "safety.watchdog_ms"),
+        ] {
+            let err = PolicyNodeConfig::layered(None, &[set.into()])
+                .and_then(PolicyNodeConfig::validate)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(key), "{set}: {err}");
+        }
+        let err = PolicyNodeConfig::layered(None, &["command.end_velocity:=fast".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("command.end_velocity"), "{err}");
+    }
+}

@@ -1,0 +1,825 @@
+//! The policy loop without DDS: messages in, messages to publish out. The node runs it
+//! on its own thread; tests drive it directly with a manual clock.
+//!
+//! Timing (DESIGN "Timing on the robot"): a chunk is computed when a front frame
+//! arrives at or after the planned observation time (replan_after_steps control steps
+//! after the last chunk's observation), while the last chunk still executes. The
+//! observation steps are aligned to that newest frame: step k uses the frames and joint
+//! states nearest to `t - (n_obs - 1 - k) dt`. Each camera frame that can be part of
+//! the next observation is encoded when it arrives, so only the newest frames' encoders
+//! and the sampling are on the critical path.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use camera_ingest::decode_color;
+use serde_json::json;
+use tch::Tensor;
+use tdp_geometry::fr3::{self, JOINTS};
+use tdp_geometry::{markers, Cell, VoxelGrid};
+use tdp_model::policy::{Camera, ObsFeatures, Policy};
+use tdp_msgs::sensor_msgs::msg::{Image, JointState};
+use tdp_msgs::std_msgs::msg::{ColorRGBA, Header};
+use tdp_msgs::tdp_msgs::msg::{ActionChunk, SubTask, VoxelTrajectory};
+use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
+use tdp_msgs::visualization_msgs::msg::MarkerArray;
+
+use crate::command::{self, ChunkTiming, Refusal, Seam, Sent};
+use crate::config::Validated;
+use crate::gripper::{GripperCommander, GripperGoal, Hand};
+use crate::inputs::{self, stamp_ns, time_of_ns, History, InputError, JointMap};
+
+/// What the loop consumes.
+#[derive(Debug, Clone)]
+pub enum Input {
+    ArmState(JointState),
+    GripperState(JointState),
+    Image(Camera, Image),
+    Trajectory(VoxelTrajectory),
+    SubTask(SubTask),
+    Enable(bool),
+    /// A gripper goal's answer: `Ok` with franka_gripper's result, `Err` when it could not
+    /// be sent or answered.
+    GripperDone {
+        goal: GripperGoal,
+        result: Result<(bool, String), String>,
+    },
+}
+
+/// What the loop wants published or sent.
+#[derive(Debug, Clone)]
+pub enum Output {
+    Trajectory(JointTrajectory),
+    Chunk(ActionChunk),
+    Markers(MarkerArray),
+    Gripper(GripperGoal),
+    /// One JSON object (std_msgs/String on the status topic).
+    Status(String),
+}
+
+/// The ROS clock (system or sim time) in nanoseconds.
+pub type Clock = Box<dyn Fn() -> i64 + Send>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    #[error("the checkpoint's {what} is {got}, this node needs {want}")]
+    Mismatch {
+        what: &'static str,
+        got: String,
+        want: String,
+    },
+    #[error("the checkpoint's config: {0}")]
+    Config(String),
+}
+
+struct Frame {
+    rgb: Vec<u8>,
+    features: Option<Tensor>,
+    /// When the frame reached us (wall clock), for the arrival → chunk latency.
+    arrived: Instant,
+}
+
+/// Counts and latest values for the status topic.
+#[derive(Debug, Default, Clone)]
+pub struct Stats {
+    pub chunks_computed: u64,
+    pub chunks_sent: u64,
+    pub refusals: BTreeMap<&'static str, u64>,
+    pub input_errors: BTreeMap<&'static str, u64>,
+    pub last_refusal: Option<String>,
+    pub clamped_targets: u64,
+    pub gripper_goals: u64,
+    pub gripper_failures: u64,
+    /// Newest frame's arrival → chunk ready [ms].
+    pub latency_ms: Vec<f64>,
+    /// Seams of the sent chunks.
+    pub seams: Vec<Seam>,
+}
+
+/// Per-observation-step inputs found in the histories.
+struct Step {
+    front: i64,
+    wrist: i64,
+    state: [f64; JOINTS + 1],
+}
+
+pub struct Engine {
+    v: Validated,
+    policy: Policy,
+    clock: Clock,
+    dt_ns: i64,
+    n_obs: usize,
+    image_size: (u32, u32),
+    grid: VoxelGrid,
+    arm_map: JointMap,
+    finger_map: JointMap,
+    arm: History<[f64; JOINTS]>,
+    gripper: History<f64>,
+    frames: [History<Frame>; 2],
+    /// Inputs whose newest message was bad: no command until a good one comes.
+    bad_inputs: BTreeMap<&'static str, String>,
+    enabled: bool,
+    trajectory: Option<(VoxelTrajectory, Vec<Cell>)>,
+    subtask: Option<SubTask>,
+    next_obs_ns: Option<i64>,
+    previous: Option<Sent>,
+    hand: GripperCommander,
+    trouble: Option<&'static str>,
+    stale_flagged: bool,
+    chunk_index: i64,
+    last_status_ns: Option<i64>,
+    pub stats: Stats,
+}
+
+impl Engine {
+    pub fn new(v: Validated, policy: Policy, clock: Clock) -> Result<Self, EngineError> {
+        let cfg = &policy.cfg;
+        if cfg.dataset.arm_joints.len() != JOINTS || cfg.action_dim() != JOINTS as i64 + 1 {
+            return Err(EngineError::Mismatch {
+                what: "action size",
+                got: format!("{} arm joints + gripper", cfg.dataset.arm_joints.len()),
+                want: "7 arm joints + gripper".into(),
+            });
+        }
+        let grid = cfg
+            .dataset
+            .validate()
+            .map_err(|e| EngineError::Config(e.to_string()))?;
+        let dt_ns = (1e9 / cfg.dataset.control_rate_hz).round() as i64;
+        let keep_ns = (v.config.observation.history_s * 1e9) as i64;
+        let image = cfg.dataset.policy_image;
+        let n_obs = cfg.model.n_obs_steps;
+        let enabled = v.config.enable.at_start;
+        Ok(Self {
+            arm_map: JointMap::new(&v.arm_joints),
+            finger_map: JointMap::new(&v.config.joints.fingers),
+            hand: GripperCommander::new(v.config.gripper),
+            v,
+            policy,
+            clock,
+            dt_ns,
+            n_obs,
+            image_size: (image.width_px, image.height_px),
+            grid,
+            arm: History::new(keep_ns),
+            gripper: History::new(keep_ns),
+            frames: [History::new(keep_ns), History::new(keep_ns)],
+            bad_inputs: BTreeMap::new(),
+            enabled,
+            trajectory: None,
+            subtask: None,
+            next_obs_ns: None,
+            previous: None,
+            trouble: None,
+            stale_flagged: false,
+            chunk_index: 0,
+            last_status_ns: None,
+            stats: Stats::default(),
+        })
+    }
+
+    pub fn enabled(&self) -> bool {
+        self.enabled
+    }
+
+    pub fn needs_trajectory(&self) -> bool {
+        self.policy.needs_trajectory()
+    }
+
+    pub fn dt_ns(&self) -> i64 {
+        self.dt_ns
+    }
+
+    pub fn handle(&mut self, input: Input) -> Vec<Output> {
+        match input {
+            Input::ArmState(msg) => {
+                let r = self.on_arm(&msg);
+                self.input_result("arm joint state", r);
+                Vec::new()
+            }
+            Input::GripperState(msg) => {
+                let r = self.on_gripper(&msg);
+                self.input_result("gripper joint state", r);
+                Vec::new()
+            }
+            Input::Image(camera, msg) => self.on_image(camera, &msg),
+            Input::Trajectory(msg) => self.on_trajectory(msg),
+            Input::SubTask(msg) => {
+                self.subtask = Some(msg);
+                Vec::new()
+            }
+            Input::Enable(on) => {
+                if on != self.enabled {
+                    tracing::info!("policy output {}", if on { "enabled" } else { "disabled" });
+                }
+                self.enabled = on;
+                if !on {
+                    self.hand.cancel_scheduled();
+                }
+                vec![Output::Status(self.status_json(self.now()))]
+            }
+            Input::GripperDone { goal, result } => {
+                self.hand.on_done();
+                let what = match goal {
+                    GripperGoal::Grasp { .. } => "grasp",
+                    GripperGoal::Move { .. } => "move",
+                };
+                match result {
+                    Ok((true, _)) => tracing::info!("gripper {what} succeeded"),
+                    Ok((false, error)) => {
+                        self.stats.gripper_failures += 1;
+                        tracing::warn!("gripper {what} failed: {error}");
+                    }
+                    Err(e) => {
+                        self.stats.gripper_failures += 1;
+                        tracing::warn!("gripper {what}: {e}");
+                    }
+                }
+                Vec::new()
+            }
+        }
+    }
+
+    /// Timers: due gripper goals, the image watchdog, the status once a second.
+    pub fn tick(&mut self) -> Vec<Output> {
+        let now = self.now();
+        let mut out = Vec::new();
+        if self.hand.scheduled().is_some() {
+            match self.gate(now) {
+                Ok(()) => {
+                    if let Some(goal) = self.hand.due_goal(now) {
+                        self.stats.gripper_goals += 1;
+                        out.push(Output::Gripper(goal));
+                    }
+                }
+                Err(r) => {
+                    self.hand.cancel_scheduled();
+                    self.refuse(r);
+                }
+            }
+        }
+        // No frames at all means no trigger: the watchdog still has to notice.
+        let newest_front = self.frames[0].newest().map(|(s, _)| *s);
+        let limit_ns = (self.v.config.safety.watchdog_ms * 1e6) as i64;
+        if let Some(s) = newest_front {
+            if now - s > limit_ns && !self.stale_flagged {
+                self.stale_flagged = true;
+                self.refuse(Refusal::Stale {
+                    what: "image",
+                    age_ms: (now - s) as f64 * 1e-6,
+                    limit_ms: self.v.config.safety.watchdog_ms,
+                });
+            }
+        }
+        if self
+            .last_status_ns
+            .is_none_or(|t| now - t >= 1_000_000_000 || now < t)
+        {
+            self.last_status_ns = Some(now);
+            out.push(Output::Status(self.status_json(now)));
+        }
+        out
+    }
+
+    fn now(&self) -> i64 {
+        (self.clock)()
+    }
+
+    fn input_result(&mut self, what: &'static str, r: Result<(), InputError>) {
+        match r {
+            Ok(()) => {
+                if self.bad_inputs.remove(what).is_some() {
+                    tracing::info!("{what}: good again");
+                }
+            }
+            Err(e) => {
+                *self.stats.input_errors.entry(what).or_default() += 1;
+                let msg = e.to_string();
+                if self.bad_inputs.get(what) != Some(&msg) {
+                    tracing::error!("{what} refused: {msg}");
+                }
+                self.bad_inputs.insert(what, msg);
+            }
+        }
+    }
+
+    fn on_arm(&mut self, msg: &JointState) -> Result<(), InputError> {
+        let stamp = stamp_ns(&msg.header.stamp);
+        if stamp == 0 {
+            return Err(InputError::NoStamp {
+                what: "arm joint state",
+            });
+        }
+        let q = inputs::arm_positions(
+            &mut self.arm_map,
+            msg,
+            self.v.config.safety.measured_margin_rad,
+        )?;
+        self.arm.push(stamp, q);
+        Ok(())
+    }
+
+    fn on_gripper(&mut self, msg: &JointState) -> Result<(), InputError> {
+        let stamp = stamp_ns(&msg.header.stamp);
+        if stamp == 0 {
+            return Err(InputError::NoStamp {
+                what: "gripper joint state",
+            });
+        }
+        let w = inputs::gripper_width(&mut self.finger_map, msg)?;
+        self.hand.on_measured(w);
+        self.gripper.push(stamp, w);
+        Ok(())
+    }
+
+    fn on_image(&mut self, camera: Camera, msg: &Image) -> Vec<Output> {
+        let arrived = Instant::now();
+        let what = match camera {
+            Camera::Front => "front image",
+            Camera::Wrist => "wrist image",
+        };
+        let stamp = stamp_ns(&msg.header.stamp);
+        let (w, h) = self.image_size;
+        let decoded = if stamp == 0 {
+            Err(format!("{what} stamp is zero"))
+        } else if (msg.width, msg.height) != (w, h) {
+            Err(format!(
+                "{what} is {}x{}, the checkpoint was trained on {w}x{h} (camera_ingest's policy_image)",
+                msg.width, msg.height
+            ))
+        } else {
+            decode_color(msg).map_err(|e| format!("{what}: {e}"))
+        };
+        let rgb = match decoded {
+            Ok(img) => {
+                if self.bad_inputs.remove(what).is_some() {
+                    tracing::info!("{what}: good again");
+                }
+                img.into_raw()
+            }
+            Err(e) => {
+                *self.stats.input_errors.entry(what).or_default() += 1;
+                if self.bad_inputs.get(what) != Some(&e) {
+                    tracing::error!("{e}");
+                }
+                self.bad_inputs.insert(what, e);
+                return Vec::new();
+            }
+        };
+        let cam = camera as usize;
+        self.frames[cam].push(
+            stamp,
+            Frame {
+                rgb,
+                features: None,
+                arrived,
+            },
+        );
+        if camera == Camera::Front {
+            self.stale_flagged = false;
+        }
+        let horizon_ns = self.dt_ns * (self.n_obs as i64 - 1) + self.image_tolerance_ns();
+        if self.next_obs_ns.is_some_and(|n| stamp >= n - horizon_ns) {
+            // Part of the next observation: encode now, off the critical path.
+            if let Err(e) = self.encode(camera, stamp) {
+                tracing::error!("encoding the {what}: {e}");
+            }
+        }
+        if camera == Camera::Front && self.next_obs_ns.is_none_or(|n| stamp >= n) {
+            return self.chunk(stamp);
+        }
+        Vec::new()
+    }
+
+    fn image_tolerance_ns(&self) -> i64 {
+        (self.v.config.observation.image_tolerance_ms * 1e6) as i64
+    }
+
+    fn encode(&mut self, camera: Camera, stamp: i64) -> Result<(), String> {
+        let (w, h) = self.image_size;
+        let Some(frame) = self.frames[camera as usize].get_mut(stamp) else {
+            return Err("frame no longer in the history".into());
+        };
+        if frame.features.is_none() {
+            let f = self
+                .policy
+                .encode_camera(camera, &frame.rgb, w, h)
+                .map_err(|e| e.to_string())?;
+            frame.features = Some(f);
+        }
+        Ok(())
+    }
+
+    fn on_trajectory(&mut self, msg: VoxelTrajectory) -> Vec<Output> {
+        if !self.policy.needs_trajectory() {
+            tracing::debug!("voxel trajectory ignored: plain DP checkpoint");
+            return Vec::new();
+        }
+        let result = VoxelGrid::from_message(&msg)
+            .map_err(|e| e.to_string())
+            .and_then(|(grid, cells)| {
+                if grid.dims() != self.grid.dims() {
+                    return Err(format!(
+                        "dims {:?}, the checkpoint's grid is {:?}",
+                        grid.dims(),
+                        self.grid.dims()
+                    ));
+                }
+                let (a, b) = (
+                    grid.min_in_base() - self.grid.min_in_base(),
+                    grid.max_in_base() - self.grid.max_in_base(),
+                );
+                if a.norm() > 1e-3 || b.norm() > 1e-3 {
+                    return Err(format!(
+                        "workspace {:?}..{:?} differs from the checkpoint's {:?}..{:?}",
+                        grid.min_in_base(),
+                        grid.max_in_base(),
+                        self.grid.min_in_base(),
+                        self.grid.max_in_base()
+                    ));
+                }
+                if cells.is_empty() {
+                    return Err("no voxels on the path".into());
+                }
+                self.policy
+                    .set_trajectory(&cells)
+                    .map_err(|e| e.to_string())?;
+                Ok(cells)
+            });
+        match result {
+            Ok(cells) => {
+                tracing::info!(
+                    "voxel trajectory for {}/{}: {} voxels",
+                    msg.plan_id,
+                    msg.subtask_index,
+                    cells.len()
+                );
+                self.bad_inputs.remove("voxel trajectory");
+                self.trajectory = Some((msg, cells));
+            }
+            Err(e) => {
+                // The old path belongs to another sub-task: drop it rather than follow it.
+                tracing::error!(
+                    "voxel trajectory refused ({e}); no commands until a valid one arrives"
+                );
+                *self
+                    .stats
+                    .input_errors
+                    .entry("voxel trajectory")
+                    .or_default() += 1;
+                self.bad_inputs.insert("voxel trajectory", e);
+                self.trajectory = None;
+                self.policy.clear_trajectory();
+            }
+        }
+        Vec::new()
+    }
+
+    /// Safety checks that need no inference: enabled, fresh and good inputs.
+    fn gate(&self, now: i64) -> Result<(), Refusal> {
+        if let Some((what, e)) = self.bad_inputs.iter().next() {
+            return Err(Refusal::BadInput(format!("{what}: {e}")));
+        }
+        self.fresh(now)?;
+        if !self.enabled {
+            return Err(Refusal::Disabled);
+        }
+        Ok(())
+    }
+
+    fn fresh(&self, now: i64) -> Result<(), Refusal> {
+        let limit_ms = self.v.config.safety.watchdog_ms;
+        let newest = [
+            ("image", self.frames[0].newest().map(|x| x.0)),
+            ("wrist image", self.frames[1].newest().map(|x| x.0)),
+            ("joint state", self.arm.newest().map(|x| x.0)),
+            ("gripper state", self.gripper.newest().map(|x| x.0)),
+        ];
+        for (what, stamp) in newest {
+            let age_ms = stamp.map_or(f64::INFINITY, |s| (now - s) as f64 * 1e-6);
+            if age_ms > limit_ms {
+                return Err(Refusal::Stale {
+                    what,
+                    age_ms,
+                    limit_ms,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn steps(&self, t: i64) -> Result<Vec<Step>, Refusal> {
+        let obs = &self.v.config.observation;
+        let tol = |ms: f64| (ms * 1e6) as i64;
+        (0..self.n_obs)
+            .map(|k| {
+                let back = (self.n_obs - 1 - k) as i64 * self.dt_ns;
+                let at = t - back;
+                let missing = |what| Refusal::NoObservation {
+                    what,
+                    at_ms: back as f64 * 1e-6,
+                };
+                let front = self.frames[0]
+                    .nearest(at, tol(obs.image_tolerance_ms))
+                    .ok_or(missing("front image"))?;
+                let wrist = self.frames[1]
+                    .nearest(at, tol(obs.image_tolerance_ms))
+                    .ok_or(missing("wrist image"))?;
+                let arm = self
+                    .arm
+                    .nearest(at, tol(obs.joint_tolerance_ms))
+                    .ok_or(missing("arm joint state"))?;
+                let width = self
+                    .gripper
+                    .nearest(at, tol(obs.gripper_tolerance_ms))
+                    .ok_or(missing("gripper state"))?;
+                let mut state = [0.0; JOINTS + 1];
+                state[..JOINTS].copy_from_slice(&arm.1);
+                state[JOINTS] = width.1;
+                Ok(Step {
+                    front: front.0,
+                    wrist: wrist.0,
+                    state,
+                })
+            })
+            .collect()
+    }
+
+    /// One chunk for the observation ending at front frame `t`.
+    fn chunk(&mut self, t: i64) -> Vec<Output> {
+        let mut out = Vec::new();
+        let replan_ns = self.v.config.command.replan_after_steps as i64 * self.dt_ns;
+        // A frame a little early still counts as the planned one (camera jitter).
+        let slack_ns = self.image_tolerance_ns() / 4;
+        let now = self.now();
+        let prepared = self.gate(now).or_else(|r| match r {
+            // Disabled: still compute, as a preview on the chunk and marker topics.
+            Refusal::Disabled => Ok(()),
+            r => Err(r),
+        });
+        let steps = prepared.and_then(|()| {
+            if self.policy.needs_trajectory() && self.trajectory.is_none() {
+                return Err(Refusal::NoTrajectory);
+            }
+            self.steps(t)
+        });
+        let steps = match steps {
+            Ok(s) => s,
+            Err(r) => {
+                // Try again at the next control step.
+                self.next_obs_ns = Some(t + self.dt_ns - slack_ns);
+                self.refuse(r);
+                return out;
+            }
+        };
+        let arrived = self.frames[0]
+            .nearest(t, 0)
+            .map(|(_, f)| f.arrived)
+            .unwrap_or_else(Instant::now);
+        let sampled = self.sample(&steps);
+        let latency_ms = arrived.elapsed().as_secs_f64() * 1e3;
+        self.next_obs_ns = Some(t + replan_ns - slack_ns);
+        let rows = match sampled {
+            Ok(rows) => rows,
+            Err(r) => {
+                self.refuse(r);
+                return out;
+            }
+        };
+        self.stats.chunks_computed += 1;
+        self.stats.latency_ms.push(latency_ms);
+        let timing = ChunkTiming {
+            obs_stamp_ns: t,
+            dt_ns: self.dt_ns,
+            n_obs_steps: self.n_obs,
+            first_executed: self.policy.cfg.model.n_obs_steps - 1,
+            n_executed: self.policy.cfg.model.n_action_steps,
+        };
+        out.push(Output::Chunk(self.action_chunk(&rows, t, latency_ms)));
+        out.push(Output::Markers(self.markers(&rows, &timing, t)));
+
+        let now = self.now();
+        let result = self.gate(now).and_then(|()| {
+            let measured = self.arm.newest().map(|x| x.1).ok_or(Refusal::Stale {
+                what: "joint state",
+                age_ms: f64::INFINITY,
+                limit_ms: self.v.config.safety.watchdog_ms,
+            })?;
+            command::build(
+                &rows,
+                &timing,
+                now,
+                &measured,
+                self.previous.as_ref(),
+                &self.v.arm_joints,
+                &self.v.config.command,
+                &self.v.limits,
+            )
+        });
+        match result {
+            Ok(cmd) => {
+                if let Some(kind) = self.trouble.take() {
+                    tracing::info!("sending chunks again (after {kind})");
+                }
+                self.stats.chunks_sent += 1;
+                self.stats.clamped_targets += cmd.clamped as u64;
+                if let Some(seam) = cmd.seam {
+                    self.stats.seams.push(seam);
+                }
+                let widths: Vec<(i64, f64)> = (timing.first_executed
+                    ..timing.first_executed + timing.n_executed)
+                    .filter(|&r| r < rows.len())
+                    .map(|r| (timing.due_ns(r), rows[r][JOINTS]))
+                    .collect();
+                self.hand.on_chunk(&widths, self.dt_ns);
+                self.previous = Some(cmd.sent);
+                out.push(Output::Trajectory(cmd.trajectory));
+                out.extend(self.tick_gripper_now(now));
+            }
+            Err(r) => self.refuse(r),
+        }
+        out
+    }
+
+    fn tick_gripper_now(&mut self, now: i64) -> Option<Output> {
+        let goal = self.hand.due_goal(now)?;
+        self.stats.gripper_goals += 1;
+        Some(Output::Gripper(goal))
+    }
+
+    fn sample(&mut self, steps: &[Step]) -> Result<Vec<Vec<f64>>, Refusal> {
+        for s in steps {
+            self.encode(Camera::Front, s.front)
+                .map_err(Refusal::Inference)?;
+            self.encode(Camera::Wrist, s.wrist)
+                .map_err(Refusal::Inference)?;
+        }
+        let features = |cam: usize, stamp: i64| -> Result<Tensor, Refusal> {
+            self.frames[cam]
+                .nearest(stamp, 0)
+                .and_then(|(_, f)| f.features.as_ref().map(Tensor::shallow_clone))
+                .ok_or_else(|| Refusal::Inference("encoded frame missing".into()))
+        };
+        let obs = steps
+            .iter()
+            .map(|s| {
+                Ok(ObsFeatures {
+                    front: features(0, s.front)?,
+                    wrist: features(1, s.wrist)?,
+                })
+            })
+            .collect::<Result<Vec<_>, Refusal>>()?;
+        let states: Vec<&[f64]> = steps.iter().map(|s| &s.state[..]).collect();
+        let noise = self
+            .policy
+            .noise(self.v.config.sampling.seed + self.chunk_index);
+        self.chunk_index += 1;
+        let chunk = self
+            .policy
+            .sample(&obs, &states, &noise)
+            .map_err(|e| Refusal::Inference(e.to_string()))?;
+        Ok(chunk.actions)
+    }
+
+    fn refuse(&mut self, r: Refusal) {
+        let kind = r.kind();
+        *self.stats.refusals.entry(kind).or_default() += 1;
+        let text = r.to_string();
+        // Once per episode of trouble, and "disabled" is the operator's choice, not trouble.
+        if self.trouble != Some(kind) {
+            if kind == "disabled" {
+                tracing::info!("not sending: {text}");
+            } else {
+                tracing::warn!("not sending: {text}");
+            }
+            self.trouble = Some(kind);
+        }
+        self.stats.last_refusal = Some(text);
+    }
+
+    fn conditioned_on(&self) -> String {
+        if !self.policy.needs_trajectory() {
+            return "none".into();
+        }
+        match &self.trajectory {
+            Some((t, _)) => format!("{}/{}", t.plan_id, t.subtask_index),
+            None => "none".into(),
+        }
+    }
+
+    fn header(&self, t: i64) -> Header {
+        Header {
+            stamp: time_of_ns(t),
+            frame_id: self.v.config.joints.base_frame.clone(),
+        }
+    }
+
+    fn action_chunk(&self, rows: &[Vec<f64>], t: i64, latency_ms: f64) -> ActionChunk {
+        ActionChunk {
+            header: self.header(t),
+            joint_names: self.v.arm_joints.to_vec(),
+            horizon: rows.len() as u32,
+            executed: self.policy.cfg.model.n_action_steps as u32,
+            dt: self.dt_ns as f64 * 1e-9,
+            positions: rows.iter().flatten().copied().collect(),
+            inference_ms: latency_ms,
+            conditioned_on: self.conditioned_on(),
+        }
+    }
+
+    /// The predicted TCP path (all rows, grey; the executed ones, orange) and the voxel
+    /// trajectory it follows.
+    fn markers(&self, rows: &[Vec<f64>], timing: &ChunkTiming, t: i64) -> MarkerArray {
+        let header = self.header(t);
+        let tcp = |r: &Vec<f64>| {
+            let q: [f64; JOINTS] = r[..JOINTS]
+                .try_into()
+                .expect("rows have 7 joints + gripper");
+            fr3::base_from_tcp(&q).translation.vector.into()
+        };
+        let all: Vec<_> = rows.iter().map(tcp).collect();
+        let executed: Vec<_> = all
+            .iter()
+            .skip(timing.first_executed)
+            .take(timing.n_executed)
+            .copied()
+            .collect();
+        let mut m = match &self.trajectory {
+            Some((_, cells)) => {
+                markers::voxel_path(&self.grid, cells, &header, "tdp_policy/voxel_trajectory")
+            }
+            None => MarkerArray::default(),
+        };
+        let grey = ColorRGBA {
+            r: 0.6,
+            g: 0.6,
+            b: 0.6,
+            a: 0.8,
+        };
+        let orange = ColorRGBA {
+            r: 1.0,
+            g: 0.5,
+            b: 0.0,
+            a: 1.0,
+        };
+        m.markers.extend(markers::polyline(
+            &all,
+            &header,
+            "tdp_policy/predicted_tcp",
+            0,
+            grey,
+        ));
+        m.markers.extend(markers::polyline(
+            &executed,
+            &header,
+            "tdp_policy/executed_tcp",
+            0,
+            orange,
+        ));
+        m
+    }
+
+    fn status_json(&self, now: i64) -> String {
+        let state = if !self.enabled {
+            "disabled"
+        } else if self.trouble.is_some() {
+            "refusing"
+        } else if self.stats.chunks_sent == 0 {
+            "waiting"
+        } else {
+            "running"
+        };
+        let median = |v: &[f64]| {
+            let mut s: Vec<f64> = v.iter().rev().take(100).copied().collect();
+            s.sort_by(f64::total_cmp);
+            s.get(s.len() / 2).copied()
+        };
+        let seam = self.stats.seams.last();
+        json!({
+            "stamp_ns": now,
+            "state": state,
+            "enabled": self.enabled,
+            "trouble": self.trouble,
+            "last_refusal": self.stats.last_refusal,
+            "chunks_computed": self.stats.chunks_computed,
+            "chunks_sent": self.stats.chunks_sent,
+            "refusals": self.stats.refusals,
+            "input_errors": self.stats.input_errors,
+            "clamped_targets": self.stats.clamped_targets,
+            "latency_ms_median": median(&self.stats.latency_ms),
+            "seam_position_rad": seam.map(|s| s.position_rad),
+            "seam_velocity_rad_s": seam.map(|s| s.velocity_rad_s),
+            "conditioned_on": self.conditioned_on(),
+            "subtask": self.subtask.as_ref().map(|s| format!("{}/{}: {}", s.plan_id, s.index, s.description)),
+            "gripper": match (self.hand.in_flight(), self.hand.commanded()) {
+                (true, _) => "goal running",
+                (false, Some(Hand::Open)) => "open",
+                (false, Some(Hand::Closed)) => "closed",
+                (false, None) => "unknown",
+            },
+            "gripper_goals": self.stats.gripper_goals,
+            "gripper_failures": self.stats.gripper_failures,
+        })
+        .to_string()
+    }
+}

@@ -1,0 +1,288 @@
+//! Inputs as the policy needs them: joint states mapped by name into the policy's order
+//! and checked, and stamped histories to build observation steps from.
+
+use std::collections::VecDeque;
+
+use tdp_geometry::fr3::JOINTS;
+use tdp_msgs::builtin_interfaces::msg::Time;
+use tdp_msgs::sensor_msgs::msg::JointState;
+
+/// FR3 hardware position limits [rad]: a measured state outside them (by more than the
+/// configured margin) is a wrong joint map or a broken driver, not a pose.
+pub const FR3_Q_MIN_RAD: [f64; JOINTS] =
+    [-2.9007, -1.8361, -2.9007, -3.0770, -2.8763, 0.4398, -3.0508];
+pub const FR3_Q_MAX_RAD: [f64; JOINTS] = [2.9007, 1.8361, 2.9007, -0.1169, 2.8763, 4.6216, 3.0508];
+/// The hand's width range [m] (each finger 0 to 0.04).
+pub const GRIPPER_MAX_WIDTH_M: f64 = 0.08;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InputError {
+    #[error("joint state has no joint '{0}' (names: {1:?}); set joints.arm / joints.fingers")]
+    MissingJoint(String, Vec<String>),
+    #[error("joint state has {names} names but {positions} positions")]
+    Lengths { names: usize, positions: usize },
+    #[error("joint '{0}' position {1} is not finite")]
+    NonFinite(String, f64),
+    #[error("joint '{name}' at {value:.4} rad is outside the FR3's range [{min}, {max}]")]
+    OutOfRange {
+        name: String,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    #[error("gripper width {0:.4} m is outside 0 to 0.08 m")]
+    GripperWidth(f64),
+    #[error("{what} stamp is zero (the driver sends no time)")]
+    NoStamp { what: &'static str },
+}
+
+pub fn stamp_ns(t: &Time) -> i64 {
+    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
+}
+
+pub fn time_of_ns(ns: i64) -> Time {
+    Time {
+        sec: ns.div_euclid(1_000_000_000) as i32,
+        nanosec: ns.rem_euclid(1_000_000_000) as u32,
+    }
+}
+
+/// Maps a JointState by name: the indices of our joints in the message's order, cached
+/// while the message's name list stays the same (drivers send the same list each time).
+#[derive(Debug, Clone)]
+pub struct JointMap {
+    names: Vec<String>,
+    cached_for: Vec<String>,
+    indices: Vec<usize>,
+}
+
+impl JointMap {
+    pub fn new(names: &[String]) -> Self {
+        Self {
+            names: names.to_vec(),
+            cached_for: Vec::new(),
+            indices: Vec::new(),
+        }
+    }
+
+    /// Positions of our joints, in our order.
+    pub fn positions(&mut self, msg: &JointState) -> Result<Vec<f64>, InputError> {
+        if msg.name.len() != msg.position.len() {
+            return Err(InputError::Lengths {
+                names: msg.name.len(),
+                positions: msg.position.len(),
+            });
+        }
+        if self.cached_for != msg.name {
+            let mut indices = Vec::with_capacity(self.names.len());
+            for n in &self.names {
+                let i = msg
+                    .name
+                    .iter()
+                    .position(|m| m == n)
+                    .ok_or_else(|| InputError::MissingJoint(n.clone(), msg.name.clone()))?;
+                indices.push(i);
+            }
+            self.indices = indices;
+            self.cached_for = msg.name.clone();
+        }
+        self.indices
+            .iter()
+            .zip(&self.names)
+            .map(|(&i, n)| {
+                let v = msg.position[i];
+                if v.is_finite() {
+                    Ok(v)
+                } else {
+                    Err(InputError::NonFinite(n.clone(), v))
+                }
+            })
+            .collect()
+    }
+}
+
+/// The arm's 7 positions, checked against the FR3 hardware range (+ margin).
+pub fn arm_positions(
+    map: &mut JointMap,
+    msg: &JointState,
+    margin_rad: f64,
+) -> Result<[f64; JOINTS], InputError> {
+    let v = map.positions(msg)?;
+    let mut q = [0.0; JOINTS];
+    for (j, (value, name)) in v.iter().zip(&map.names).enumerate() {
+        let (min, max) = (FR3_Q_MIN_RAD[j] - margin_rad, FR3_Q_MAX_RAD[j] + margin_rad);
+        if !(min..=max).contains(value) {
+            return Err(InputError::OutOfRange {
+                name: name.clone(),
+                value: *value,
+                min,
+                max,
+            });
+        }
+        q[j] = *value;
+    }
+    Ok(q)
+}
+
+/// The gripper width: the sum of the finger positions (each is width/2).
+pub fn gripper_width(map: &mut JointMap, msg: &JointState) -> Result<f64, InputError> {
+    let w: f64 = map.positions(msg)?.iter().sum();
+    if !(-0.002..=GRIPPER_MAX_WIDTH_M + 0.002).contains(&w) {
+        return Err(InputError::GripperWidth(w));
+    }
+    Ok(w.clamp(0.0, GRIPPER_MAX_WIDTH_M))
+}
+
+/// A stream's recent values by stamp, oldest first, at most `keep_ns` behind the newest.
+#[derive(Debug, Clone)]
+pub struct History<T> {
+    items: VecDeque<(i64, T)>,
+    keep_ns: i64,
+}
+
+impl<T> History<T> {
+    pub fn new(keep_ns: i64) -> Self {
+        Self {
+            items: VecDeque::new(),
+            keep_ns,
+        }
+    }
+
+    /// Adds a value. A stamp more than `keep_ns` before the newest means the source's
+    /// clock jumped back (a replayed bag, a restarted twin): the history starts over.
+    /// Slightly older stamps are inserted in order.
+    pub fn push(&mut self, stamp_ns: i64, value: T) {
+        if let Some(&(newest, _)) = self.items.back() {
+            if stamp_ns < newest - self.keep_ns {
+                self.items.clear();
+            }
+        }
+        let at = self.items.partition_point(|(s, _)| *s <= stamp_ns);
+        self.items.insert(at, (stamp_ns, value));
+        let newest = self.items.back().map(|(s, _)| *s).unwrap_or(stamp_ns);
+        while self
+            .items
+            .front()
+            .is_some_and(|(s, _)| *s < newest - self.keep_ns)
+        {
+            self.items.pop_front();
+        }
+    }
+
+    pub fn newest(&self) -> Option<&(i64, T)> {
+        self.items.back()
+    }
+
+    /// The value stamped nearest to `stamp_ns`, if within `tolerance_ns`.
+    pub fn nearest(&self, stamp_ns: i64, tolerance_ns: i64) -> Option<&(i64, T)> {
+        let at = self.items.partition_point(|(s, _)| *s < stamp_ns);
+        [at.checked_sub(1), Some(at)]
+            .into_iter()
+            .flatten()
+            .filter_map(|i| self.items.get(i))
+            .min_by_key(|(s, _)| (s - stamp_ns).abs())
+            .filter(|(s, _)| (s - stamp_ns).abs() <= tolerance_ns)
+    }
+
+    pub fn get_mut(&mut self, stamp_ns: i64) -> Option<&mut T> {
+        self.items
+            .iter_mut()
+            .find(|(s, _)| *s == stamp_ns)
+            .map(|(_, v)| v)
+    }
+
+    pub fn clear(&mut self) {
+        self.items.clear();
+    }
+
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(names: &[&str], pos: &[f64]) -> JointState {
+        JointState {
+            name: names.iter().map(|s| s.to_string()).collect(),
+            position: pos.to_vec(),
+            ..Default::default()
+        }
+    }
+
+    fn fr3(prefix: &str) -> Vec<String> {
+        (1..=7).map(|j| format!("{prefix}fr3_joint{j}")).collect()
+    }
+
+    #[test]
+    fn joints_are_mapped_by_name_in_any_order_and_with_a_prefix() {
+        let ready = tdp_geometry::fr3::READY_POSE_RAD;
+        let names = fr3("left_");
+        let mut map = JointMap::new(&names);
+        // Reversed order, plus a joint we don't use.
+        let mut msg_names: Vec<&str> = names.iter().rev().map(String::as_str).collect();
+        msg_names.push("left_fr3_finger_joint1");
+        let mut pos: Vec<f64> = ready.iter().rev().copied().collect();
+        pos.push(0.04);
+        let q = arm_positions(&mut map, &state(&msg_names, &pos), 0.05).unwrap();
+        assert_eq!(q, ready);
+        let err = arm_positions(&mut JointMap::new(&fr3("")), &state(&msg_names, &pos), 0.05)
+            .unwrap_err();
+        assert!(
+            matches!(err, InputError::MissingJoint(ref n, _) if n == "fr3_joint1"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn nan_out_of_range_and_ragged_states_are_refused() {
+        let names = fr3("");
+        let n: Vec<&str> = names.iter().map(String::as_str).collect();
+        let mut map = JointMap::new(&names);
+        let mut q = tdp_geometry::fr3::READY_POSE_RAD.to_vec();
+        q[2] = f64::NAN;
+        assert!(matches!(
+            arm_positions(&mut map, &state(&n, &q), 0.05),
+            Err(InputError::NonFinite(..))
+        ));
+        q[2] = 3.5;
+        assert!(matches!(
+            arm_positions(&mut map, &state(&n, &q), 0.05),
+            Err(InputError::OutOfRange { .. })
+        ));
+        assert!(matches!(
+            arm_positions(&mut map, &state(&n, &q[..3]), 0.05),
+            Err(InputError::Lengths { .. })
+        ));
+        let fingers: Vec<String> = vec!["f1".into(), "f2".into()];
+        let mut fmap = JointMap::new(&fingers);
+        assert!(
+            (gripper_width(&mut fmap, &state(&["f1", "f2"], &[0.02, 0.02])).unwrap() - 0.04).abs()
+                < 1e-12
+        );
+        assert!(gripper_width(&mut fmap, &state(&["f1", "f2"], &[0.2, 0.2])).is_err());
+    }
+
+    #[test]
+    fn history_finds_the_nearest_within_tolerance_and_restarts_when_time_jumps_back() {
+        let mut h = History::new(1_000);
+        for s in [100, 200, 300, 250] {
+            h.push(s, s);
+        }
+        assert_eq!(h.nearest(240, 20).map(|x| x.1), Some(250));
+        assert_eq!(h.nearest(160, 20), None);
+        assert_eq!(h.newest().map(|x| x.0), Some(300));
+        h.push(2_000, 2_000);
+        assert_eq!(h.len(), 1, "older than keep_ns behind the newest: dropped");
+        h.push(10, 10);
+        assert_eq!(h.len(), 1, "a clock jump back starts over");
+        assert_eq!(time_of_ns(-1).nanosec, 999_999_999);
+        assert_eq!(stamp_ns(&time_of_ns(1_234_567_890_123)), 1_234_567_890_123);
+    }
+}

@@ -1,0 +1,383 @@
+//! The DDS shell around [`Engine`]: subscriptions feed the engine's thread, its outputs
+//! are published here, gripper goals go to franka_gripper's actions one at a time.
+//!
+//! The engine (and the network) live on a thread of their own, so inference never
+//! stalls DDS; messages that arrive while a chunk is sampled wait in its queue.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicI64, Ordering};
+use std::sync::{mpsc, Arc};
+use std::time::Duration;
+
+use futures::StreamExt;
+use ros2_client::action::{ActionClient, ActionClientQosPolicies};
+use ros2_client::{ActionTypeName, Name, ServiceMapping};
+use tdp_model::policy::{Camera, Policy};
+use tdp_msgs::franka_msgs::action::{GraspFeedback, GraspGoal, GraspResult, MoveGoal, MoveResult};
+use tdp_msgs::franka_msgs::msg::GraspEpsilon;
+use tdp_msgs::rosgraph_msgs::msg::Clock as ClockMsg;
+use tdp_msgs::sensor_msgs::msg::{Image, JointState};
+use tdp_msgs::std_msgs::msg::{Bool, String as RosString};
+use tdp_msgs::tdp_msgs::msg::{ActionChunk, SubTask, VoxelTrajectory};
+use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
+use tdp_msgs::visualization_msgs::msg::MarkerArray;
+use tdp_node::{qos, NodeRuntime, Shutdown};
+use tdp_rosbag::QosProfile;
+use tokio::sync::mpsc as tmpsc;
+
+use crate::config::Validated;
+use crate::engine::{Clock, Engine, Input, Output};
+use crate::gripper::GripperGoal;
+use crate::inputs::stamp_ns;
+
+/// How often the engine thread runs its timers, and retries a missing checkpoint.
+const TICK: Duration = Duration::from_millis(5);
+const CHECKPOINT_RETRY: Duration = Duration::from_secs(5);
+
+fn system_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+/// The engine's thread: loads the checkpoint (retrying until it can), then runs inputs
+/// and timers. Until the checkpoint loads, inputs are dropped and the status says why.
+fn engine_thread(
+    v: Validated,
+    checkpoint: PathBuf,
+    clock: Arc<dyn Fn() -> i64 + Send + Sync>,
+    inputs: mpsc::Receiver<Input>,
+    outputs: tmpsc::UnboundedSender<Output>,
+) {
+    let mut engine: Option<Engine> = None;
+    let mut last_error = String::new();
+    let mut next_try = std::time::Instant::now();
+    loop {
+        if engine.is_none() && std::time::Instant::now() >= next_try {
+            next_try = std::time::Instant::now() + CHECKPOINT_RETRY;
+            let c = clock.clone();
+            let loaded = Policy::load(&checkpoint, tch::Device::Cpu)
+                .map_err(|e| e.to_string())
+                .and_then(|p| {
+                    let clock: Clock = Box::new(move || c());
+                    Engine::new(v.clone(), p, clock).map_err(|e| e.to_string())
+                });
+            match loaded {
+                Ok(e) => {
+                    tracing::info!(
+                        "checkpoint {} loaded ({}; control at {} ms)",
+                        checkpoint.display(),
+                        if e.needs_trajectory() { "TDP" } else { "DP" },
+                        e.dt_ns() / 1_000_000
+                    );
+                    engine = Some(e);
+                }
+                Err(e) => {
+                    let message = format!(
+                        "cannot load the checkpoint {}: {e} (set `checkpoint:` or --checkpoint to a `tdp train` run directory; retrying every {} s)",
+                        checkpoint.display(),
+                        CHECKPOINT_RETRY.as_secs()
+                    );
+                    if message != last_error {
+                        tracing::error!("{message}");
+                        last_error = message.clone();
+                    }
+                    let status = serde_json::json!({
+                        "stamp_ns": clock(),
+                        "state": "no_checkpoint",
+                        "enabled": false,
+                        "last_refusal": message,
+                    });
+                    if outputs.send(Output::Status(status.to_string())).is_err() {
+                        return;
+                    }
+                }
+            }
+        }
+        let received = inputs.recv_timeout(TICK);
+        let produced = match (&mut engine, received) {
+            (_, Err(mpsc::RecvTimeoutError::Disconnected)) => return,
+            (Some(e), Ok(input)) => {
+                let mut out = e.handle(input);
+                out.extend(e.tick());
+                out
+            }
+            (Some(e), Err(mpsc::RecvTimeoutError::Timeout)) => e.tick(),
+            (None, _) => Vec::new(),
+        };
+        for o in produced {
+            if outputs.send(o).is_err() {
+                return;
+            }
+        }
+    }
+}
+
+type Grasp = ActionClient<GraspGoal, GraspResult, GraspFeedback>;
+type Move = ActionClient<MoveGoal, MoveResult, GraspFeedback>;
+
+/// Sends one goal and waits for its result (franka_gripper never preempts, so the
+/// engine sends the next only after this answers).
+async fn run_goal(
+    grasp: &Grasp,
+    moves: &Move,
+    goal: GripperGoal,
+) -> Result<(bool, String), String> {
+    const ANSWER: Duration = Duration::from_secs(5);
+    const RESULT: Duration = Duration::from_secs(30);
+    let timeout = |what: &str| format!("no {what} from franka_gripper");
+    match goal {
+        GripperGoal::Grasp {
+            width_m,
+            epsilon_inner_m,
+            epsilon_outer_m,
+            speed_m_s,
+            force_n,
+        } => {
+            let g = GraspGoal {
+                width: width_m,
+                epsilon: GraspEpsilon {
+                    inner: epsilon_inner_m,
+                    outer: epsilon_outer_m,
+                },
+                speed: speed_m_s,
+                force: force_n,
+            };
+            let (id, response) = tokio::time::timeout(ANSWER, grasp.async_send_goal(g))
+                .await
+                .map_err(|_| timeout("answer to the grasp goal"))?
+                .map_err(|e| format!("grasp goal: {e:?}"))?;
+            if !response.accepted {
+                return Err("grasp goal rejected".into());
+            }
+            let (_, r) = tokio::time::timeout(RESULT, grasp.async_request_result(id))
+                .await
+                .map_err(|_| timeout("grasp result"))?
+                .map_err(|e| format!("grasp result: {e:?}"))?;
+            Ok((r.success, r.error))
+        }
+        GripperGoal::Move { width_m, speed_m_s } => {
+            let g = MoveGoal {
+                width: width_m,
+                speed: speed_m_s,
+            };
+            let (id, response) = tokio::time::timeout(ANSWER, moves.async_send_goal(g))
+                .await
+                .map_err(|_| timeout("answer to the move goal"))?
+                .map_err(|e| format!("move goal: {e:?}"))?;
+            if !response.accepted {
+                return Err("move goal rejected".into());
+            }
+            let (_, r) = tokio::time::timeout(RESULT, moves.async_request_result(id))
+                .await
+                .map_err(|_| timeout("move result"))?
+                .map_err(|e| format!("move result: {e:?}"))?;
+            Ok((r.success, r.error))
+        }
+    }
+}
+
+pub async fn run(
+    v: Validated,
+    rosout: &tdp_node::logging::RosoutSink,
+    shutdown: Shutdown,
+) -> anyhow::Result<()> {
+    let topics = v.config.topics.clone();
+    let mut node = NodeRuntime::start_with_logging(v.config.node.clone(), Some(rosout))?;
+    let sensor = |n: &NodeRuntime, t: &str| n.qos_for(t, QosProfile::sensor_data());
+    let latched = |n: &NodeRuntime, t: &str| n.qos_for(t, qos::latched());
+    let reliable = |n: &NodeRuntime, t: &str| n.qos_for(t, QosProfile::ros_default());
+    let front =
+        node.subscription::<Image>(&topics.front_image, sensor(&node, &topics.front_image))?;
+    let wrist =
+        node.subscription::<Image>(&topics.wrist_image, sensor(&node, &topics.wrist_image))?;
+    let arm = node.subscription::<JointState>(
+        &topics.arm_joint_states,
+        sensor(&node, &topics.arm_joint_states),
+    )?;
+    let fingers = node.subscription::<JointState>(
+        &topics.gripper_joint_states,
+        sensor(&node, &topics.gripper_joint_states),
+    )?;
+    let trajectory = node.subscription::<VoxelTrajectory>(
+        &topics.voxel_trajectory,
+        latched(&node, &topics.voxel_trajectory),
+    )?;
+    let subtask = node.subscription::<SubTask>(&topics.subtask, latched(&node, &topics.subtask))?;
+    let enable = node.subscription::<Bool>(&topics.enable, latched(&node, &topics.enable))?;
+    let clock_sub = node.subscription::<ClockMsg>("/clock", QosProfile::sensor_data())?;
+    let trajectory_pub = node.publisher::<JointTrajectory>(
+        &topics.joint_trajectory,
+        reliable(&node, &topics.joint_trajectory),
+    )?;
+    let chunk_pub =
+        node.publisher::<ActionChunk>(&topics.action_chunk, reliable(&node, &topics.action_chunk))?;
+    let markers_pub =
+        node.publisher::<MarkerArray>(&topics.markers, reliable(&node, &topics.markers))?;
+    let status_pub = node.publisher::<RosString>(&topics.status, latched(&node, &topics.status))?;
+
+    let action_qos = tdp_node::qos::to_ros2_client(&QosProfile::ros_default());
+    let policies = || ActionClientQosPolicies {
+        goal_service: action_qos.clone(),
+        result_service: action_qos.clone(),
+        cancel_service: action_qos.clone(),
+        feedback_subscription: action_qos.clone(),
+        status_subscription: tdp_node::qos::to_ros2_client(&qos::latched()),
+    };
+    let action_name = |topic: &str| {
+        let resolved = v.config.node.resolve_topic(topic);
+        Name::parse(&resolved)
+            .map_err(|e| anyhow::anyhow!("'{resolved}' is not an action name: {e:?}"))
+    };
+    let grasp: Grasp = node
+        .node
+        .create_action_client(
+            ServiceMapping::Enhanced,
+            &action_name(&v.config.gripper_actions.grasp)?,
+            &ActionTypeName::new("franka_msgs", "Grasp"),
+            policies(),
+        )
+        .map_err(|e| anyhow::anyhow!("grasp action client: {e:?}"))?;
+    let moves: Move = node
+        .node
+        .create_action_client(
+            ServiceMapping::Enhanced,
+            &action_name(&v.config.gripper_actions.move_)?,
+            &ActionTypeName::new("franka_msgs", "Move"),
+            policies(),
+        )
+        .map_err(|e| anyhow::anyhow!("move action client: {e:?}"))?;
+
+    // The ROS clock for the engine: /clock when use_sim_time, else the system clock.
+    let sim_ns = Arc::new(AtomicI64::new(0));
+    let clock: Arc<dyn Fn() -> i64 + Send + Sync> = if v.config.node.use_sim_time {
+        let s = sim_ns.clone();
+        Arc::new(move || s.load(Ordering::Relaxed))
+    } else {
+        Arc::new(system_ns)
+    };
+    let (in_tx, in_rx) = mpsc::channel::<Input>();
+    let (out_tx, mut out_rx) = tmpsc::unbounded_channel::<Output>();
+    let checkpoint = v.config.checkpoint.clone();
+    let engine = {
+        let v = v.clone();
+        std::thread::Builder::new()
+            .name("tdp_policy engine".into())
+            .spawn(move || engine_thread(v, checkpoint, clock, in_rx, out_tx))?
+    };
+    tracing::info!(
+        "tdp_policy: {} + {} + {} -> {} (output {} at start)",
+        topics.front_image,
+        topics.wrist_image,
+        topics.arm_joint_states,
+        topics.joint_trajectory,
+        if v.config.enable.at_start {
+            "enabled"
+        } else {
+            "disabled"
+        }
+    );
+
+    // The streams and the gripper task borrow what they use; they end with this block.
+    {
+        // Gripper goals, one at a time, answered back into the engine.
+        let (goal_tx, mut goal_rx) = tmpsc::unbounded_channel::<GripperGoal>();
+        let gripper_task = {
+            let in_tx = in_tx.clone();
+            async move {
+                while let Some(goal) = goal_rx.recv().await {
+                    let result = run_goal(&grasp, &moves, goal).await;
+                    if in_tx.send(Input::GripperDone { goal, result }).is_err() {
+                        break;
+                    }
+                }
+            }
+        };
+        let mut gripper_task = std::pin::pin!(gripper_task);
+        let mut front_s = std::pin::pin!(front.async_stream());
+        let mut wrist_s = std::pin::pin!(wrist.async_stream());
+        let mut arm_s = std::pin::pin!(arm.async_stream());
+        let mut fingers_s = std::pin::pin!(fingers.async_stream());
+        let mut trajectory_s = std::pin::pin!(trajectory.async_stream());
+        let mut subtask_s = std::pin::pin!(subtask.async_stream());
+        let mut enable_s = std::pin::pin!(enable.async_stream());
+        let mut clock_s = std::pin::pin!(clock_sub.async_stream());
+        let warn = |topic: &str, e: &dyn std::fmt::Debug| tracing::warn!("{topic}: {e:?}");
+        loop {
+            let input = tokio::select! {
+                _ = shutdown.token.cancelled() => break,
+                _ = &mut gripper_task => break,
+                Some(m) = clock_s.next() => {
+                    if let Ok((c, _)) = m {
+                        sim_ns.store(stamp_ns(&c.clock), Ordering::Relaxed);
+                    }
+                    continue;
+                }
+                Some(m) = front_s.next() => match m {
+                    Ok((msg, _)) => Input::Image(Camera::Front, msg),
+                    Err(e) => { warn(&topics.front_image, &e); continue }
+                },
+                Some(m) = wrist_s.next() => match m {
+                    Ok((msg, _)) => Input::Image(Camera::Wrist, msg),
+                    Err(e) => { warn(&topics.wrist_image, &e); continue }
+                },
+                Some(m) = arm_s.next() => match m {
+                    Ok((msg, _)) => Input::ArmState(msg),
+                    Err(e) => { warn(&topics.arm_joint_states, &e); continue }
+                },
+                Some(m) = fingers_s.next() => match m {
+                    Ok((msg, _)) => Input::GripperState(msg),
+                    Err(e) => { warn(&topics.gripper_joint_states, &e); continue }
+                },
+                Some(m) = trajectory_s.next() => match m {
+                    Ok((msg, _)) => Input::Trajectory(msg),
+                    Err(e) => { warn(&topics.voxel_trajectory, &e); continue }
+                },
+                Some(m) = subtask_s.next() => match m {
+                    Ok((msg, _)) => Input::SubTask(msg),
+                    Err(e) => { warn(&topics.subtask, &e); continue }
+                },
+                Some(m) = enable_s.next() => match m {
+                    Ok((msg, _)) => Input::Enable(msg.data),
+                    Err(e) => { warn(&topics.enable, &e); continue }
+                },
+                Some(o) = out_rx.recv() => {
+                    let r = match o {
+                        Output::Trajectory(m) => trajectory_pub.publish(m).map_err(|e| format!("{e:?}")),
+                        Output::Chunk(m) => chunk_pub.publish(m).map_err(|e| format!("{e:?}")),
+                        Output::Markers(m) => markers_pub.publish(m).map_err(|e| format!("{e:?}")),
+                        Output::Status(s) => status_pub.publish(RosString { data: s }).map_err(|e| format!("{e:?}")),
+                        Output::Gripper(g) => goal_tx.send(g).map_err(|e| e.to_string()),
+                    };
+                    if let Err(e) = r {
+                        tracing::warn!("publish failed: {e}");
+                    }
+                    continue;
+                }
+            };
+            if in_tx.send(input).is_err() {
+                tracing::error!("the engine thread stopped");
+                break;
+            }
+        }
+    }
+    drop(in_tx);
+    let _ = tokio::task::spawn_blocking(move || engine.join()).await;
+    drop((
+        front,
+        wrist,
+        arm,
+        fingers,
+        trajectory,
+        subtask,
+        enable,
+        clock_sub,
+        trajectory_pub,
+        chunk_pub,
+        markers_pub,
+        status_pub,
+    ));
+    node.close().await;
+    Ok(())
+}
