@@ -278,3 +278,58 @@ pub fn check_architecture(
     }
     Ok(())
 }
+
+/// Writes an untrained run that always commands `hold` (joints + gripper width): the
+/// network runs in full at `cfg`'s size with random weights, but the action normaliser's
+/// range is the single row `hold`, so every chunk maps onto it. For bring-up and latency
+/// measurements of the deployed pipeline without a trained model — never for control.
+pub fn write_hold_run(
+    run: &RunDir,
+    config_text: &str,
+    hold: &[f64],
+    seed: i64,
+) -> Result<(), CheckpointError> {
+    let cfg = TdpConfig::parse(config_text, "hold run config").map_err(|source| {
+        CheckpointError::Config {
+            path: run.config(),
+            source,
+        }
+    })?;
+    std::fs::create_dir_all(&run.root).map_err(io(&run.root))?;
+    std::fs::write(run.config(), config_text).map_err(io(&run.config()))?;
+    tch::manual_seed(seed);
+    let vs = VarStore::new(tch::Device::Cpu);
+    let _net = crate::net::TdpNet::new(&vs.root(), &cfg);
+    save_weights(&vs, &run.model())?;
+    save_weights(&vs, &run.ema())?;
+    // A range of ±1 µ(rad|m) around `hold`: any output in [-1, 1] lands on it.
+    let half = 1e-6;
+    let mm = crate::normalizer::MinMax {
+        scale: hold.iter().map(|_| (1.0 / half) as f32).collect(),
+        offset: hold
+            .iter()
+            .map(|h| (-1.0 - (h - half) / half) as f32)
+            .collect(),
+        min: hold.iter().map(|h| (h - half) as f32).collect(),
+        max: hold.iter().map(|h| (h + half) as f32).collect(),
+    };
+    save_json(
+        &run.normalizer(),
+        &Normalizer {
+            state: mm.clone(),
+            action: mm,
+        },
+    )?;
+    save_json(
+        &run.info(),
+        &RunInfo {
+            variant: cfg.model.variant,
+            architecture: cfg.architecture().into_iter().collect(),
+            step: 0,
+            total_steps: 0,
+            history: History::default(),
+            train_episodes: Vec::new(),
+            val_episodes: Vec::new(),
+        },
+    )
+}

@@ -122,6 +122,94 @@ impl Sent {
     }
 }
 
+impl Sent {
+    /// The points of a received JointTrajectory (absolute due times from its stamp);
+    /// `None` for an empty or malformed one.
+    pub fn from_trajectory(t: &JointTrajectory) -> Option<Self> {
+        let stamp = crate::inputs::stamp_ns(&t.header.stamp);
+        let mut sent = Sent {
+            due_ns: Vec::new(),
+            positions: Vec::new(),
+            velocities: Vec::new(),
+        };
+        for p in &t.points {
+            let d = &p.time_from_start;
+            sent.due_ns
+                .push(stamp + i64::from(d.sec) * 1_000_000_000 + i64::from(d.nanosec));
+            sent.positions.push(p.positions.as_slice().try_into().ok()?);
+            sent.velocities
+                .push(p.velocities.as_slice().try_into().unwrap_or([0.0; JOINTS]));
+        }
+        (!sent.due_ns.is_empty()).then_some(sent)
+    }
+}
+
+/// Checks a JointTrajectory as the controller got it against the safety rules, from the
+/// outside (a recorded bag, a benchmark): 7 named joints, finite values, targets inside
+/// the limits, strictly increasing times after `received_ns`, and no step faster than
+/// the velocity limits, from `measured` (the arm when it was received) to the first
+/// point and between points. Returns every violation found.
+pub fn audit(
+    t: &JointTrajectory,
+    received_ns: i64,
+    measured: Option<&[f64; JOINTS]>,
+    limits: &Limits,
+) -> Vec<String> {
+    let mut bad = Vec::new();
+    if t.joint_names.len() != JOINTS {
+        bad.push(format!("{} joints named", t.joint_names.len()));
+    }
+    let Some(sent) = Sent::from_trajectory(t) else {
+        bad.push("no points, or a point without 7 positions".into());
+        return bad;
+    };
+    // 1 ms of slack for stamps rounded by the transport.
+    if sent.due_ns[0] <= received_ns - 1_000_000 {
+        bad.push(format!(
+            "first point due {:.1} ms before the message arrived",
+            (received_ns - sent.due_ns[0]) as f64 * 1e-6
+        ));
+    }
+    let mut from = measured.copied();
+    let mut from_ns = received_ns;
+    for (i, (p, due)) in sent.positions.iter().zip(&sent.due_ns).enumerate() {
+        if i > 0 && *due <= sent.due_ns[i - 1] {
+            bad.push(format!("point {i}: time_from_start does not increase"));
+        }
+        for j in 0..JOINTS {
+            let (q, v) = (p[j], sent.velocities[i][j]);
+            if !q.is_finite() || !v.is_finite() {
+                bad.push(format!("point {i} joint {}: not finite", j + 1));
+            } else if q < limits.q_min_rad[j] - 1e-9 || q > limits.q_max_rad[j] + 1e-9 {
+                bad.push(format!(
+                    "point {i} joint {}: {q:.4} rad outside the limits",
+                    j + 1
+                ));
+            } else if v.abs() > limits.dq_max_rad_s[j] + 1e-9 {
+                bad.push(format!(
+                    "point {i} joint {}: velocity {v:.3} rad/s over the limit",
+                    j + 1
+                ));
+            }
+            if let Some(f) = &from {
+                let span = (*due - from_ns).max(1) as f64 * 1e-9;
+                let speed = (q - f[j]).abs() / span;
+                // 2 % slack: the arm moved on a little between sending and receiving.
+                if speed > limits.dq_max_rad_s[j] * 1.02 {
+                    bad.push(format!(
+                        "point {i} joint {}: {speed:.2} rad/s needed, limit {}",
+                        j + 1,
+                        limits.dq_max_rad_s[j]
+                    ));
+                }
+            }
+        }
+        from = Some(*p);
+        from_ns = *due;
+    }
+    bad
+}
+
 /// How much the new chunk's first point differs from what the running trajectory asks
 /// for at the same time: max over joints.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -378,8 +378,7 @@ impl Engine {
         if camera == Camera::Front {
             self.stale_flagged = false;
         }
-        let horizon_ns = self.dt_ns * (self.n_obs as i64 - 1) + self.image_tolerance_ns();
-        if self.next_obs_ns.is_some_and(|n| stamp >= n - horizon_ns) {
+        if self.may_be_observed(camera, stamp) {
             // Part of the next observation: encode now, off the critical path.
             if let Err(e) = self.encode(camera, stamp) {
                 tracing::error!("encoding the {what}: {e}");
@@ -389,6 +388,25 @@ impl Engine {
             return self.chunk(stamp);
         }
         Vec::new()
+    }
+
+    /// Whether a frame can be one of the next chunk's observation steps other than the
+    /// newest front frame (which triggers the chunk and is encoded then): only those are
+    /// encoded on arrival, so a waiting or refusing policy spends no CPU on frames.
+    fn may_be_observed(&self, camera: Camera, stamp: i64) -> bool {
+        let Some(next) = self.next_obs_ns else {
+            return false;
+        };
+        let now = self.now();
+        if now - stamp > (self.v.config.safety.watchdog_ms * 1e6) as i64
+            || self.gate_inputs(now).is_err()
+        {
+            return false;
+        }
+        let tol = self.image_tolerance_ns();
+        let older_steps =
+            (1..self.n_obs as i64).any(|k| (stamp - (next - k * self.dt_ns)).abs() <= tol);
+        older_steps || (camera == Camera::Wrist && stamp >= next - tol)
     }
 
     fn image_tolerance_ns(&self) -> i64 {
@@ -477,14 +495,19 @@ impl Engine {
 
     /// Safety checks that need no inference: enabled, fresh and good inputs.
     fn gate(&self, now: i64) -> Result<(), Refusal> {
-        if let Some((what, e)) = self.bad_inputs.iter().next() {
-            return Err(Refusal::BadInput(format!("{what}: {e}")));
-        }
-        self.fresh(now)?;
+        self.gate_inputs(now)?;
         if !self.enabled {
             return Err(Refusal::Disabled);
         }
         Ok(())
+    }
+
+    /// Fresh and good inputs.
+    fn gate_inputs(&self, now: i64) -> Result<(), Refusal> {
+        if let Some((what, e)) = self.bad_inputs.iter().next() {
+            return Err(Refusal::BadInput(format!("{what}: {e}")));
+        }
+        self.fresh(now)
     }
 
     fn fresh(&self, now: i64) -> Result<(), Refusal> {

@@ -8,6 +8,7 @@
 //! - [`gripper`]: the predicted width channel → grasp / move goals, one at a time.
 //! - [`engine`]: the whole loop without DDS (inputs in, outputs out), driven by tests.
 //! - [`node`]: the DDS shell.
+//! - [`synthetic`]: stand-in robot inputs for benchmarks and tests.
 
 pub mod command;
 pub mod config;
@@ -15,6 +16,7 @@ pub mod engine;
 pub mod gripper;
 pub mod inputs;
 pub mod node;
+pub mod synthetic;
 
 pub use config::{PolicyNodeConfig, Validated};
 pub use engine::{Engine, Input, Output};

@@ -15,7 +15,6 @@ use ros2_client::{ActionTypeName, Name, ServiceMapping};
 use tdp_model::policy::{Camera, Policy};
 use tdp_msgs::franka_msgs::action::{GraspFeedback, GraspGoal, GraspResult, MoveGoal, MoveResult};
 use tdp_msgs::franka_msgs::msg::GraspEpsilon;
-use tdp_msgs::rosgraph_msgs::msg::Clock as ClockMsg;
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{Bool, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, SubTask, VoxelTrajectory};
@@ -28,7 +27,6 @@ use tokio::sync::mpsc as tmpsc;
 use crate::config::Validated;
 use crate::engine::{Clock, Engine, Input, Output};
 use crate::gripper::GripperGoal;
-use crate::inputs::stamp_ns;
 
 /// How often the engine thread runs its timers, and retries a missing checkpoint.
 const TICK: Duration = Duration::from_millis(5);
@@ -206,7 +204,6 @@ pub async fn run(
     )?;
     let subtask = node.subscription::<SubTask>(&topics.subtask, latched(&node, &topics.subtask))?;
     let enable = node.subscription::<Bool>(&topics.enable, latched(&node, &topics.enable))?;
-    let clock_sub = node.subscription::<ClockMsg>("/clock", QosProfile::sensor_data())?;
     let trajectory_pub = node.publisher::<JointTrajectory>(
         &topics.joint_trajectory,
         reliable(&node, &topics.joint_trajectory),
@@ -302,16 +299,17 @@ pub async fn run(
         let mut trajectory_s = std::pin::pin!(trajectory.async_stream());
         let mut subtask_s = std::pin::pin!(subtask.async_stream());
         let mut enable_s = std::pin::pin!(enable.async_stream());
-        let mut clock_s = std::pin::pin!(clock_sub.async_stream());
+        // Sim time: ros2-client's spinner follows /clock; the engine reads a copy.
+        let mut clock_tick = tokio::time::interval(Duration::from_millis(1));
+        clock_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let use_sim_time = v.config.node.use_sim_time;
         let warn = |topic: &str, e: &dyn std::fmt::Debug| tracing::warn!("{topic}: {e:?}");
         loop {
             let input = tokio::select! {
                 _ = shutdown.token.cancelled() => break,
                 _ = &mut gripper_task => break,
-                Some(m) = clock_s.next() => {
-                    if let Ok((c, _)) = m {
-                        sim_ns.store(stamp_ns(&c.clock), Ordering::Relaxed);
-                    }
+                _ = clock_tick.tick(), if use_sim_time => {
+                    sim_ns.store(node.node.time_now().to_nanos(), Ordering::Relaxed);
                     continue;
                 }
                 Some(m) = front_s.next() => match m {
@@ -372,7 +370,6 @@ pub async fn run(
         trajectory,
         subtask,
         enable,
-        clock_sub,
         trajectory_pub,
         chunk_pub,
         markers_pub,

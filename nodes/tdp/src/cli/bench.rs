@@ -31,6 +31,11 @@ pub enum BenchCommand {
     /// and training samples/s: tch next to the PyTorch implementation of the same network
     /// with the same weights, CPU and thread count.
     Policy(super::bench_policy::PolicyBenchArgs),
+    /// The deployed tdp_policy node over loopback DDS: observation stamp → JointTrajectory
+    /// latency (p50/p99), the node's frame arrival → chunk time, and the seam between
+    /// chunks, with every trajectory audited against the safety rules. Run inside
+    /// netns-run.
+    PolicyNode(super::bench_policy_node::PolicyNodeBenchArgs),
     /// The digital twin: physics steps/s, render ms per camera frame, real-time factor
     /// with 1 kHz joint states and both cameras at 10 Hz, time to record 40 demos.
     Sim(super::bench_sim::SimBenchArgs),
@@ -67,6 +72,7 @@ pub fn run(command: BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Planner(a) => super::bench_planner::run(a),
         BenchCommand::Policy(a) => super::bench_policy::run(a),
         BenchCommand::Sim(a) => super::bench_sim::run(a),
+        BenchCommand::PolicyNode(a) => super::bench_policy_node::run(a),
         BenchCommand::DdsPeer(a) => super::bench_dds::peer(a),
     }
 }

@@ -1,0 +1,359 @@
+//! The policy loop without DDS: a real (tiny, random) network, inputs at the robot's
+//! rates on a manual clock, and the safety rules checked on what comes out.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicI64, Ordering};
+use std::sync::Arc;
+
+use tch::nn::VarStore;
+use tch::Device;
+use tdp_geometry::fr3::READY_POSE_RAD;
+use tdp_model::net::TdpNet;
+use tdp_model::normalizer::{MinMax, Normalizer};
+use tdp_model::policy::{Camera, Policy};
+use tdp_model::{TdpConfig, Variant};
+use tdp_msgs::sensor_msgs::msg::JointState;
+use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
+use tdp_policy::engine::{Engine, Input, Output};
+use tdp_policy::synthetic::SyntheticRobot;
+use tdp_policy::PolicyNodeConfig;
+
+const MS: i64 = 1_000_000;
+
+fn tiny(variant: Variant) -> TdpConfig {
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../tdp_model/tests/fixtures/tdp_tiny.yaml");
+    let mut cfg = TdpConfig::load(&path).unwrap();
+    cfg.model.variant = variant;
+    cfg.inference.threads = 1;
+    cfg
+}
+
+/// A random network whose actions stay within ±0.01 rad of the ready pose (the
+/// normaliser's range), so its chunks are safe to send from there.
+fn policy(variant: Variant) -> Policy {
+    let cfg = tiny(variant);
+    tch::manual_seed(3);
+    let vs = VarStore::new(Device::Cpu);
+    let net = TdpNet::new(&vs.root(), &cfg);
+    let rows: Vec<Vec<f64>> = [-0.01, 0.01]
+        .iter()
+        .map(|d| {
+            let mut r: Vec<f64> = READY_POSE_RAD.iter().map(|q| q + d).collect();
+            r.push(0.04 + d * 4.0);
+            r
+        })
+        .collect();
+    let mm = MinMax::fit(rows.iter().map(|r| r.as_slice()));
+    let normalizer = Normalizer {
+        state: mm.clone(),
+        action: mm,
+    };
+    Policy::new(cfg, vs, net, normalizer).unwrap()
+}
+
+struct Rig {
+    engine: Engine,
+    robot: SyntheticRobot,
+    clock: Arc<AtomicI64>,
+    out: Vec<Output>,
+}
+
+/// The synthetic robot's arm state at `q`.
+fn arm(robot: &SyntheticRobot, t: i64, q: [f64; 7]) -> JointState {
+    let mut m = robot.arm_state(t);
+    m.position = q.to_vec();
+    m
+}
+
+impl Rig {
+    fn new(variant: Variant, overrides: &[&str]) -> Self {
+        let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        let v = PolicyNodeConfig::layered(None, &overrides)
+            .unwrap()
+            .validate()
+            .unwrap();
+        let clock = Arc::new(AtomicI64::new(0));
+        let c = clock.clone();
+        let engine = Engine::new(
+            v,
+            policy(variant),
+            Box::new(move || c.load(Ordering::Relaxed)),
+        )
+        .unwrap();
+        Self {
+            engine,
+            robot: SyntheticRobot::new(32),
+            clock,
+            out: Vec::new(),
+        }
+    }
+
+    fn feed(&mut self, input: Input) {
+        let o = self.engine.handle(input);
+        self.out.extend(o);
+    }
+
+    /// Runs the robot's streams from `from` to `to` ms: arm at 1 kHz (every 10 ms here,
+    /// enough for the tolerances), gripper at 15 Hz, both cameras at 30 Hz.
+    fn run(&mut self, from_ms: i64, to_ms: i64, cameras: bool, q: impl Fn(i64) -> [f64; 7]) {
+        for t_ms in from_ms..to_ms {
+            let t = t_ms * MS;
+            self.clock.store(t, Ordering::Relaxed);
+            if t_ms % 10 == 0 {
+                let m = arm(&self.robot, t, q(t_ms));
+                self.feed(Input::ArmState(m));
+            }
+            if t_ms % 66 == 0 {
+                let m = self.robot.gripper_state(t);
+                self.feed(Input::GripperState(m));
+            }
+            if cameras && t_ms % 33 == 0 {
+                let (w, f) = (self.robot.image(t), self.robot.image(t));
+                self.feed(Input::Image(Camera::Wrist, w));
+                self.feed(Input::Image(Camera::Front, f));
+            }
+            let o = self.engine.tick();
+            self.out.extend(o);
+        }
+    }
+
+    fn trajectories(&self) -> Vec<&JointTrajectory> {
+        self.out
+            .iter()
+            .filter_map(|o| match o {
+                Output::Trajectory(t) => Some(t),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn take(&mut self) -> Vec<Output> {
+        std::mem::take(&mut self.out)
+    }
+}
+
+fn ready(_: i64) -> [f64; 7] {
+    READY_POSE_RAD
+}
+
+/// Every rule DESIGN names, checked on a sent trajectory against the state it left from.
+fn assert_safe(t: &JointTrajectory, limits: &tdp_policy::config::Limits) {
+    assert_eq!(t.joint_names.len(), 7);
+    assert!(!t.points.is_empty());
+    let mut last = 0.0;
+    for p in &t.points {
+        let s = f64::from(p.time_from_start.sec) + f64::from(p.time_from_start.nanosec) * 1e-9;
+        assert!(s > last, "time_from_start must strictly increase");
+        last = s;
+        assert_eq!(p.positions.len(), 7);
+        assert_eq!(p.velocities.len(), 7);
+        for j in 0..7 {
+            assert!(p.positions[j].is_finite() && p.velocities[j].is_finite());
+            assert!(p.positions[j] >= limits.q_min_rad[j] && p.positions[j] <= limits.q_max_rad[j]);
+            assert!(p.velocities[j].abs() <= limits.dq_max_rad_s[j]);
+        }
+    }
+    assert_eq!(
+        t.points.last().unwrap().velocities,
+        vec![0.0; 7],
+        "zero end velocity"
+    );
+}
+
+#[test]
+fn chunks_go_out_at_the_replan_rate_and_obey_the_rules() {
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
+    rig.run(0, 2_000, true, ready);
+    let limits = PolicyNodeConfig::embedded().validate().unwrap().limits;
+    let sent = rig.trajectories();
+    // Observation history needs 0.1 s, then one chunk per 0.7 s: at ~0.13, 0.83, 1.55 s.
+    assert_eq!(sent.len(), 3, "{:?}", rig.engine.stats);
+    for t in &sent {
+        assert_safe(t, &limits);
+        assert_eq!(
+            t.points.len(),
+            8,
+            "all 8 executed points are still ahead (no inference delay on the manual clock)"
+        );
+    }
+    let stamps: Vec<i64> = sent
+        .iter()
+        .map(|t| i64::from(t.header.stamp.sec) * 1_000_000_000 + i64::from(t.header.stamp.nanosec))
+        .collect();
+    let gap = (stamps[2] - stamps[1]) as f64 * 1e-9;
+    assert!((0.66..=0.73).contains(&gap), "replan every 7 steps: {gap}");
+    let chunks = rig
+        .out
+        .iter()
+        .filter_map(|o| match o {
+            Output::Chunk(c) => Some(c),
+            _ => None,
+        })
+        .collect::<Vec<_>>();
+    assert_eq!(chunks.len(), 3);
+    assert_eq!((chunks[0].horizon, chunks[0].executed), (12, 8));
+    assert_eq!(chunks[0].positions.len(), 12 * 8);
+    assert_eq!(chunks[0].conditioned_on, "none");
+    assert!(rig
+        .out
+        .iter()
+        .any(|o| matches!(o, Output::Markers(m) if m.markers.len() == 4)));
+    // The second and third chunks overlap the running one by one point: a seam is measured.
+    assert_eq!(rig.engine.stats.seams.len(), 2);
+}
+
+#[test]
+fn stale_camera_stops_commands_and_they_resume_by_themselves() {
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
+    rig.run(0, 1_000, true, ready);
+    let before = rig.trajectories().len();
+    assert!(before >= 2);
+    rig.take();
+    // The cameras stop for 1.5 s: nothing is sent, the watchdog counts it.
+    rig.run(1_000, 2_500, false, ready);
+    assert!(rig.trajectories().is_empty());
+    assert!(rig
+        .engine
+        .stats
+        .refusals
+        .get("stale_image")
+        .is_some_and(|n| *n >= 1));
+    let status = rig
+        .out
+        .iter()
+        .rev()
+        .find_map(|o| match o {
+            Output::Status(s) => Some(s.clone()),
+            _ => None,
+        })
+        .unwrap();
+    assert!(status.contains("\"state\":\"refusing\""), "{status}");
+    rig.take();
+    rig.run(2_500, 3_000, true, ready);
+    assert!(
+        !rig.trajectories().is_empty(),
+        "recovers when frames come back"
+    );
+}
+
+#[test]
+fn a_nan_joint_state_sends_nothing_until_a_good_one() {
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
+    let mut bad = READY_POSE_RAD;
+    bad[3] = f64::NAN;
+    // From 0.5 s on, the driver reports NaN for joint 4.
+    rig.run(0, 500, true, ready);
+    rig.take();
+    rig.run(500, 1_500, true, move |t| {
+        if t >= 500 {
+            bad
+        } else {
+            READY_POSE_RAD
+        }
+    });
+    assert!(rig.trajectories().is_empty());
+    assert!(rig.engine.stats.input_errors["arm joint state"] > 0);
+    assert!(rig
+        .engine
+        .stats
+        .refusals
+        .get("bad_input")
+        .is_some_and(|n| *n > 0));
+    rig.run(1_500, 2_500, true, ready);
+    assert!(!rig.trajectories().is_empty());
+}
+
+#[test]
+fn disabled_previews_chunks_but_sends_nothing() {
+    let mut rig = Rig::new(Variant::Dp, &[]);
+    rig.run(0, 1_000, true, ready);
+    assert!(rig.trajectories().is_empty());
+    assert!(
+        rig.out.iter().any(|o| matches!(o, Output::Chunk(_))),
+        "the preview still runs"
+    );
+    assert!(rig.engine.stats.refusals["disabled"] > 0);
+    rig.feed(Input::Enable(true));
+    rig.run(1_000, 2_000, true, ready);
+    assert!(!rig.trajectories().is_empty());
+}
+
+#[test]
+fn bad_images_and_trajectories_are_refused_with_reasons() {
+    // TDP: nothing without a trajectory.
+    let mut rig = Rig::new(Variant::Tdp, &["enable.at_start:=true"]);
+    rig.run(0, 500, true, ready);
+    assert!(rig.trajectories().is_empty());
+    assert!(rig.engine.stats.refusals["no_trajectory"] > 0);
+    // A trajectory of the wrong dims is refused, a good one accepted.
+    let grid = tiny(Variant::Tdp).dataset.validate().unwrap();
+    let cells = [
+        tdp_geometry::Cell { i: 1, j: 2, k: 3 },
+        tdp_geometry::Cell { i: 2, j: 2, k: 2 },
+    ];
+    let mut wrong = grid.to_message(&cells).unwrap();
+    wrong.dims = [3, 3, 3];
+    wrong.voxels = vec![0; 27];
+    rig.feed(Input::Trajectory(wrong));
+    assert!(rig
+        .engine
+        .stats
+        .input_errors
+        .contains_key("voxel trajectory"));
+    let mut good = grid.to_message(&cells).unwrap();
+    good.plan_id = "p7".into();
+    good.subtask_index = 1;
+    rig.feed(Input::Trajectory(good));
+    rig.run(500, 1_500, true, ready);
+    assert!(!rig.trajectories().is_empty());
+    let chunk = rig.out.iter().rev().find_map(|o| match o {
+        Output::Chunk(c) => Some(c),
+        _ => None,
+    });
+    assert_eq!(chunk.unwrap().conditioned_on, "p7/1");
+    // Images of the wrong size: refused, nothing sent, until good ones return.
+    rig.take();
+    let mut big = SyntheticRobot::new(48);
+    for t_ms in (1_500..2_500).step_by(33) {
+        let t = t_ms * MS;
+        rig.clock.store(t, Ordering::Relaxed);
+        rig.feed(Input::ArmState(rig.robot.arm_state(t)));
+        rig.feed(Input::GripperState(rig.robot.gripper_state(t)));
+        let w = rig.robot.image(t);
+        rig.feed(Input::Image(Camera::Wrist, w));
+        rig.feed(Input::Image(Camera::Front, big.image(t)));
+    }
+    assert!(rig.trajectories().is_empty());
+    assert!(rig.engine.stats.input_errors["front image"] > 0);
+}
+
+#[test]
+fn joint_states_in_another_order_with_a_prefix_map_by_name() {
+    let names: Vec<String> = (1..=7).map(|j| format!("left_fr3_joint{j}")).collect();
+    let list = format!("joints.arm:=[{}]", names.join(", "));
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true", &list]);
+    for t_ms in 0..1_000 {
+        let t = t_ms * MS;
+        rig.clock.store(t, Ordering::Relaxed);
+        if t_ms % 10 == 0 {
+            let mut m = rig.robot.arm_state(t);
+            m.name = names.iter().rev().cloned().collect();
+            m.position.reverse();
+            rig.feed(Input::ArmState(m));
+        }
+        if t_ms % 66 == 0 {
+            rig.feed(Input::GripperState(rig.robot.gripper_state(t)));
+        }
+        if t_ms % 33 == 0 {
+            let (w, f) = (rig.robot.image(t), rig.robot.image(t));
+            rig.feed(Input::Image(Camera::Wrist, w));
+            rig.feed(Input::Image(Camera::Front, f));
+        }
+    }
+    let sent = rig.trajectories();
+    assert!(!sent.is_empty(), "{:?}", rig.engine.stats);
+    assert_eq!(sent[0].joint_names, names, "commands use the robot's names");
+    // Targets near the ready pose in the policy's order: joint 4 near -2.356.
+    assert!((sent[0].points[0].positions[3] - READY_POSE_RAD[3]).abs() < 0.05);
+}
