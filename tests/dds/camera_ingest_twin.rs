@@ -14,7 +14,6 @@ use camera_ingest::config::CameraIngestConfig;
 use franka_sim::tasks::{Episode, ObjectKind, TaskKind, Variations};
 use tdp_msgs::sensor_msgs::msg::Image;
 use tdp_msgs::tf2_msgs::msg::TFMessage;
-use tdp_rosbag::BagReader;
 
 mod common;
 use common::{bin, repo_root};
@@ -26,15 +25,8 @@ const WRIST: &str = "/wrist_camera/camera/color/image_raw";
 /// The policy size this test configures (not the shipped 96x96, to see the config used).
 const POLICY: (u32, u32) = (128, 96);
 
-/// Every message of `topics` in a bag: topic → (log time, decoded payload).
 fn read<T: serde::de::DeserializeOwned>(bag: &Path, topic: &str) -> Vec<(u64, T)> {
-    let reader = BagReader::open(bag).unwrap();
-    reader
-        .messages()
-        .map(|m| m.unwrap())
-        .filter(|m| m.topic.name == topic)
-        .map(|m| (m.log_time_ns, tdp_msgs::cdr::decode(&m.data).unwrap()))
-        .collect()
+    common::read_topic(bag, topic)
 }
 
 fn stamp_ns(img: &Image) -> i128 {

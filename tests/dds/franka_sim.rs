@@ -6,19 +6,9 @@ use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
 mod common;
-use common::bin;
+use common::{bin, KillOnDrop};
 
 const DOMAIN: &str = "61";
-
-/// Kills the twin when a test ends, also when it fails half-way.
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 fn tdp(args: &[&str]) -> Output {
     Command::new(bin("tdp"))

@@ -10,7 +10,7 @@ use std::time::Duration;
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{SubTask, TaskPlan, VoxelTrajectory};
-use tdp_rosbag::{BagReader, BagWriter, QosProfile, WriterOptions};
+use tdp_rosbag::{BagWriter, QosProfile, WriterOptions};
 use vlm_planner::scripted::{planner_script, request_text, Reply, ScriptedServer};
 
 mod common;
@@ -139,12 +139,9 @@ fn write_input_bag(path: &Path) {
 }
 
 fn read<T: tdp_msgs::RosMessage>(bag: &Path, topic: &str) -> Vec<T> {
-    let reader = BagReader::open(bag).unwrap();
-    reader
-        .messages()
-        .map(|m| m.unwrap())
-        .filter(|m| m.topic.name == topic)
-        .map(|m| tdp_msgs::cdr::decode(&m.data).unwrap())
+    common::read_topic(bag, topic)
+        .into_iter()
+        .map(|(_, m)| m)
         .collect()
 }
 

@@ -34,7 +34,8 @@ use crate::inputs::{self, stamp_ns, time_of_ns, History, InputError, JointMap};
 pub enum Input {
     ArmState(JointState),
     GripperState(JointState),
-    Image(Camera, Image),
+    /// A policy image and when it reached the node (the latency is measured from there).
+    Image(Camera, Image, Instant),
     Trajectory(VoxelTrajectory),
     SubTask(SubTask),
     Enable(bool),
@@ -202,7 +203,7 @@ impl Engine {
                 self.input_result("gripper joint state", r);
                 Vec::new()
             }
-            Input::Image(camera, msg) => self.on_image(camera, &msg),
+            Input::Image(camera, msg, received) => self.on_image(camera, &msg, received),
             Input::Trajectory(msg) => self.on_trajectory(msg),
             Input::SubTask(msg) => {
                 self.subtask = Some(msg);
@@ -332,8 +333,7 @@ impl Engine {
         Ok(())
     }
 
-    fn on_image(&mut self, camera: Camera, msg: &Image) -> Vec<Output> {
-        let arrived = Instant::now();
+    fn on_image(&mut self, camera: Camera, msg: &Image, arrived: Instant) -> Vec<Output> {
         let what = match camera {
             Camera::Front => "front image",
             Camera::Wrist => "wrist image",

@@ -49,6 +49,22 @@ fn engine_thread(
     outputs: tmpsc::UnboundedSender<Output>,
 ) {
     let mut engine: Option<Engine> = None;
+    // Latched inputs (trajectory, sub-task, enable) arrive once: keep the newest of each
+    // until the engine exists. Streams are only worth their newest values.
+    let mut pending: Vec<Input> = Vec::new();
+    let keep = |pending: &mut Vec<Input>, input: Input| {
+        let same = |a: &Input, b: &Input| std::mem::discriminant(a) == std::mem::discriminant(b);
+        match input {
+            Input::Trajectory(_)
+            | Input::SubTask(_)
+            | Input::Enable(_)
+            | Input::GripperDone { .. } => {
+                pending.retain(|p| !same(p, &input));
+                pending.push(input);
+            }
+            _ => {}
+        }
+    };
     let mut last_error = String::new();
     let mut next_try = std::time::Instant::now();
     loop {
@@ -62,7 +78,14 @@ fn engine_thread(
                     Engine::new(v.clone(), p, clock).map_err(|e| e.to_string())
                 });
             match loaded {
-                Ok(e) => {
+                Ok(mut e) => {
+                    // What queued while loading: latched inputs kept, stale streams dropped.
+                    for input in inputs.try_iter() {
+                        keep(&mut pending, input);
+                    }
+                    for input in pending.drain(..) {
+                        let _ = e.handle(input);
+                    }
                     tracing::info!(
                         "checkpoint {} loaded ({}; control at {} ms)",
                         checkpoint.display(),
@@ -102,7 +125,11 @@ fn engine_thread(
                 out
             }
             (Some(e), Err(mpsc::RecvTimeoutError::Timeout)) => e.tick(),
-            (None, _) => Vec::new(),
+            (None, Ok(input)) => {
+                keep(&mut pending, input);
+                Vec::new()
+            }
+            (None, Err(mpsc::RecvTimeoutError::Timeout)) => Vec::new(),
         };
         for o in produced {
             if outputs.send(o).is_err() {
@@ -313,11 +340,11 @@ pub async fn run(
                     continue;
                 }
                 Some(m) = front_s.next() => match m {
-                    Ok((msg, _)) => Input::Image(Camera::Front, msg),
+                    Ok((msg, _)) => Input::Image(Camera::Front, msg, std::time::Instant::now()),
                     Err(e) => { warn(&topics.front_image, &e); continue }
                 },
                 Some(m) = wrist_s.next() => match m {
-                    Ok((msg, _)) => Input::Image(Camera::Wrist, msg),
+                    Ok((msg, _)) => Input::Image(Camera::Wrist, msg, std::time::Instant::now()),
                     Err(e) => { warn(&topics.wrist_image, &e); continue }
                 },
                 Some(m) = arm_s.next() => match m {

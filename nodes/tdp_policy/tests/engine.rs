@@ -4,6 +4,7 @@
 use std::path::Path;
 use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::Arc;
+use std::time::Instant;
 
 use tch::nn::VarStore;
 use tch::Device;
@@ -110,8 +111,8 @@ impl Rig {
             }
             if cameras && t_ms % 33 == 0 {
                 let (w, f) = (self.robot.image(t), self.robot.image(t));
-                self.feed(Input::Image(Camera::Wrist, w));
-                self.feed(Input::Image(Camera::Front, f));
+                self.feed(Input::Image(Camera::Wrist, w, Instant::now()));
+                self.feed(Input::Image(Camera::Front, f, Instant::now()));
             }
             let o = self.engine.tick();
             self.out.extend(o);
@@ -321,8 +322,8 @@ fn bad_images_and_trajectories_are_refused_with_reasons() {
         rig.feed(Input::ArmState(rig.robot.arm_state(t)));
         rig.feed(Input::GripperState(rig.robot.gripper_state(t)));
         let w = rig.robot.image(t);
-        rig.feed(Input::Image(Camera::Wrist, w));
-        rig.feed(Input::Image(Camera::Front, big.image(t)));
+        rig.feed(Input::Image(Camera::Wrist, w, Instant::now()));
+        rig.feed(Input::Image(Camera::Front, big.image(t), Instant::now()));
     }
     assert!(rig.trajectories().is_empty());
     assert!(rig.engine.stats.input_errors["front image"] > 0);
@@ -347,8 +348,8 @@ fn joint_states_in_another_order_with_a_prefix_map_by_name() {
         }
         if t_ms % 33 == 0 {
             let (w, f) = (rig.robot.image(t), rig.robot.image(t));
-            rig.feed(Input::Image(Camera::Wrist, w));
-            rig.feed(Input::Image(Camera::Front, f));
+            rig.feed(Input::Image(Camera::Wrist, w, Instant::now()));
+            rig.feed(Input::Image(Camera::Front, f, Instant::now()));
         }
     }
     let sent = rig.trajectories();

@@ -1,7 +1,10 @@
-//! Helpers every cross-process test uses: where the built binaries and the repo are.
+//! Helpers every cross-process test uses: where the built binaries and the repo are;
+//! [`twin_checkpoint`]: a policy trained on twin demos (cached) for closed-loop tests.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+
+pub mod twin_checkpoint;
 
 /// A workspace binary next to the test executable (`target/<profile>/<name>`).
 pub fn bin(name: &str) -> PathBuf {
@@ -20,4 +23,25 @@ pub fn repo_root() -> PathBuf {
         .join("..")
         .canonicalize()
         .unwrap()
+}
+
+/// Every message of `topic` in a bag, decoded: (log time ns, message).
+pub fn read_topic<T: serde::de::DeserializeOwned>(bag: &Path, topic: &str) -> Vec<(u64, T)> {
+    let reader = tdp_rosbag::BagReader::open(bag).unwrap();
+    reader
+        .messages()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic.name == topic)
+        .map(|m| (m.log_time_ns, tdp_msgs::cdr::decode(&m.data).unwrap()))
+        .collect()
+}
+
+/// A child process killed (and reaped) when the test ends, however it ends.
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }

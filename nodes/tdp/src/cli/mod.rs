@@ -7,8 +7,10 @@ mod bench_dds;
 mod bench_ingest;
 mod bench_planner;
 mod bench_policy;
+mod bench_policy_node;
 mod bench_sim;
 mod dataset;
+mod eval;
 mod plan;
 mod sample;
 mod sim;
@@ -52,6 +54,9 @@ enum Command {
     /// Look at a demonstration dataset: episodes, sub-tasks, voxel paths.
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
+    /// Evaluate a trained policy: open-loop action error on recorded demonstrations.
+    #[command(subcommand)]
+    Eval(eval::EvalCommand),
     /// Benchmarks that compare us with a reference implementation on this machine.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -66,6 +71,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Sim(c) => sim::run(c),
         Command::Train(a) => train::run(a),
         Command::Dataset(c) => dataset::run(c),
+        Command::Eval(c) => eval::run(c),
         Command::Bench(c) => bench::run(c),
     }
 }

@@ -1,0 +1,349 @@
+//! `tdp eval offline`: open-loop action error of a trained policy on recorded
+//! demonstrations, without DDS or the twin.
+//!
+//! For every sample of every sub-task the policy sees what training saw (the two newest
+//! policy images and states, the sub-task's voxel path) and predicts a chunk; its executed
+//! rows are compared with the states the demonstration actually reached at those times
+//! (row r of the chunk is the target for `r - n_obs_steps + 2` samples after the
+//! observation, clamped to the sub-task as in training). Per sub-task that ends with a
+//! gripper close, it also says when the predicted gripper width crosses halfway between
+//! open and closed, next to when the demonstration's does.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use serde::Serialize;
+use tdp_demo::GripperEvent;
+use tdp_model::checkpoint::{load_json, RunDir, RunInfo};
+use tdp_model::dataset::{Dataset, EpisodeData};
+use tdp_model::policy::{Camera, ObsFeatures, Policy};
+
+use super::train::DeviceArg;
+
+#[derive(Debug, Subcommand)]
+pub enum EvalCommand {
+    /// Open-loop action error on recorded demonstrations (no DDS, no twin): per episode,
+    /// the mean and max |predicted - demonstrated| joint position over the executed rows
+    /// of every chunk [rad], the gripper width error [m], and when the predicted gripper
+    /// closes next to when the demonstration's does. Episodes the run trained on are
+    /// marked `train`, held-out ones `val`, others `unseen`.
+    Offline(OfflineArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct OfflineArgs {
+    /// Run directory of `tdp train` (its EMA weights, config and normaliser).
+    #[arg(long)]
+    run: PathBuf,
+    /// Recording folder (one rosbag2 directory or .mcap per episode), decoded with the
+    /// run's dataset config (shares DATA/.tdp_cache/ with training).
+    #[arg(long)]
+    data: PathBuf,
+    /// Only these episodes (bag names, e.g. episode_0003); default: all.
+    #[arg(long, num_args = 1..)]
+    episodes: Vec<String>,
+    /// Predict a chunk every STRIDE samples of a sub-task.
+    #[arg(long, default_value_t = 1)]
+    stride: usize,
+    /// Seed of the initial diffusion noise (chunk k of an episode uses SEED + k).
+    #[arg(long, default_value_t = 0)]
+    seed: i64,
+    /// Print the result as JSON instead of text.
+    #[arg(long)]
+    json: bool,
+    /// Where to compute.
+    #[arg(long, value_enum, default_value = "cpu")]
+    device: DeviceArg,
+}
+
+pub fn run(c: EvalCommand) -> anyhow::Result<ExitCode> {
+    match c {
+        EvalCommand::Offline(a) => offline(a),
+    }
+}
+
+/// The grasp timing of one sub-task that ends with a close.
+#[derive(Debug, Clone, Serialize)]
+struct Grasp {
+    subtask: usize,
+    /// Width halfway between the sub-task's open and closed demonstrated widths [m].
+    threshold_m: f64,
+    /// First observation (sample index in the episode) whose last executed target is
+    /// below the threshold: in the demonstration, and as predicted (None = never).
+    demo_sample: Option<usize>,
+    policy_sample: Option<usize>,
+    /// Smallest width over the sub-task's executed targets: demonstrated, predicted [m].
+    demo_min_width_m: f64,
+    policy_min_width_m: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct EpisodeResult {
+    episode: String,
+    /// train | val | unseen (from the run's run.json).
+    split: &'static str,
+    chunks: usize,
+    joint_mean_abs_rad: f64,
+    joint_max_abs_rad: f64,
+    /// Mean |error| of the first and the last executed row [rad].
+    joint_first_row_mean_abs_rad: f64,
+    joint_last_row_mean_abs_rad: f64,
+    gripper_mean_abs_m: f64,
+    gripper_max_abs_m: f64,
+    grasps: Vec<Grasp>,
+}
+
+#[derive(Debug, Default)]
+struct Acc {
+    sum: f64,
+    n: usize,
+    max: f64,
+}
+
+impl Acc {
+    fn add(&mut self, v: f64) {
+        self.sum += v;
+        self.n += 1;
+        self.max = self.max.max(v);
+    }
+    fn mean(&self) -> f64 {
+        self.sum / self.n.max(1) as f64
+    }
+}
+
+fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
+    let device = match a.device {
+        DeviceArg::Cpu => tch::Device::Cpu,
+        DeviceArg::Cuda => {
+            if !tch::Cuda::is_available() {
+                anyhow::bail!(
+                    "--device cuda: libtorch sees no CUDA device (a CPU-only torch, or no GPU)"
+                );
+            }
+            tch::Device::Cuda(0)
+        }
+    };
+    let mut policy =
+        Policy::load(&a.run, device).with_context(|| format!("loading {}", a.run.display()))?;
+    let info: RunInfo = load_json(&RunDir::new(&a.run).info())?;
+    let ds = Dataset::load(&a.data, &policy.cfg.dataset)?;
+    for s in &ds.skipped {
+        eprintln!("skipped {}: {} ({})", s.bag, s.reason, s.message);
+    }
+    for name in &a.episodes {
+        if !ds.episodes.iter().any(|e| &e.name == name) {
+            anyhow::bail!("{name} is not a usable episode of {}", a.data.display());
+        }
+    }
+    let mut results = Vec::new();
+    for ep in &ds.episodes {
+        if !a.episodes.is_empty() && !a.episodes.contains(&ep.name) {
+            continue;
+        }
+        let split = if info.train_episodes.contains(&ep.name) {
+            "train"
+        } else if info.val_episodes.contains(&ep.name) {
+            "val"
+        } else {
+            "unseen"
+        };
+        let r = evaluate_episode(&mut policy, ep, split, a.stride.max(1), a.seed)?;
+        if !a.json {
+            print_episode(&r);
+        }
+        results.push(r);
+    }
+    if results.is_empty() {
+        anyhow::bail!("no episodes to evaluate in {}", a.data.display());
+    }
+    // Over all chunks of all episodes (episodes weighted by their chunks).
+    let chunks: usize = results.iter().map(|r| r.chunks).sum();
+    let weighted = |f: fn(&EpisodeResult) -> f64| {
+        results.iter().map(|r| f(r) * r.chunks as f64).sum::<f64>() / chunks.max(1) as f64
+    };
+    let max = |f: fn(&EpisodeResult) -> f64| results.iter().map(f).fold(0.0, f64::max);
+    let joint_mean = weighted(|r| r.joint_mean_abs_rad);
+    let joint_max = max(|r| r.joint_max_abs_rad);
+    let gripper_mean = weighted(|r| r.gripper_mean_abs_m);
+    if a.json {
+        let out = serde_json::json!({
+            "run": a.run.display().to_string(),
+            "data": a.data.display().to_string(),
+            "chunks": chunks,
+            "joint_mean_abs_rad": joint_mean,
+            "joint_max_abs_rad": joint_max,
+            "gripper_mean_abs_m": gripper_mean,
+            "episodes": results,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "all {} episodes, {chunks} chunks: joints |err| mean {joint_mean:.4} rad, max {joint_max:.4} rad; gripper |err| mean {:.4} m",
+            results.len(),
+            gripper_mean
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn evaluate_episode(
+    policy: &mut Policy,
+    ep: &EpisodeData,
+    split: &'static str,
+    stride: usize,
+    seed: i64,
+) -> anyhow::Result<EpisodeResult> {
+    let (w, h) = (
+        policy.cfg.dataset.policy_image.width_px,
+        policy.cfg.dataset.policy_image.height_px,
+    );
+    let to = policy.cfg.model.n_obs_steps;
+    // Every frame encoded once; chunks share them.
+    let features = ep
+        .front
+        .iter()
+        .zip(&ep.wrist)
+        .map(|(f, r)| {
+            Ok(ObsFeatures {
+                front: policy.encode_camera(Camera::Front, f, w, h)?,
+                wrist: policy.encode_camera(Camera::Wrist, r, w, h)?,
+            })
+        })
+        .collect::<Result<Vec<_>, tdp_model::policy::PolicyError>>()?;
+    let joints = policy.cfg.dataset.arm_joints.len();
+    let (mut all, mut first, mut last, mut grip) = (
+        Acc::default(),
+        Acc::default(),
+        Acc::default(),
+        Acc::default(),
+    );
+    let mut grasps = Vec::new();
+    let mut chunks = 0usize;
+    for (s, st) in ep.subtasks.iter().enumerate() {
+        policy.set_trajectory(&st.voxels)?;
+        let len = (st.end - st.start) as i64;
+        let at = |rel: i64| st.start + rel.clamp(0, len - 1) as usize;
+        // Per observation: (sample, demonstrated and predicted width of the last executed row).
+        let mut widths: Vec<(usize, f64, f64)> = Vec::new();
+        let (mut demo_min, mut policy_min) = (f64::INFINITY, f64::INFINITY);
+        for t in (0..len).step_by(stride) {
+            let idx: Vec<usize> = (0..to as i64)
+                .map(|k| at(t - (to as i64 - 1) + k))
+                .collect();
+            let obs: Vec<ObsFeatures> = idx
+                .iter()
+                .map(|&i| ObsFeatures {
+                    front: features[i].front.shallow_clone(),
+                    wrist: features[i].wrist.shallow_clone(),
+                })
+                .collect();
+            let states: Vec<&[f64]> = idx.iter().map(|&i| ep.states[i].as_slice()).collect();
+            let mut noise = policy.noise(seed + chunks as i64);
+            if let Some(f) = std::env::var("TDP_EVAL_NOISE_SCALE")
+                .ok()
+                .and_then(|v| v.parse::<f64>().ok())
+            {
+                noise = noise * f;
+            }
+            let chunk = policy.sample(&obs, &states, &noise)?;
+            if std::env::var_os("TDP_EVAL_DEBUG").is_some() && t % 10 == 0 {
+                eprintln!(
+                    "t={t} state {:?}",
+                    ep.states[at(t)]
+                        .iter()
+                        .map(|v| format!("{v:.3}"))
+                        .collect::<Vec<_>>()
+                );
+                for r in 0..chunk.actions.len() {
+                    eprintln!(
+                        "  row {r}: pred {:?} demo {:?}",
+                        chunk.actions[r]
+                            .iter()
+                            .map(|v| format!("{v:.3}"))
+                            .collect::<Vec<_>>(),
+                        ep.states[at(t + r as i64 + 2 - to as i64)]
+                            .iter()
+                            .map(|v| format!("{v:.3}"))
+                            .collect::<Vec<_>>()
+                    );
+                }
+            }
+            chunks += 1;
+            let rows = chunk.first_executed..chunk.first_executed + chunk.n_executed;
+            let mut last_row = (0.0, 0.0);
+            for r in rows.clone() {
+                let demo = &ep.states[at(t + r as i64 + 2 - to as i64)];
+                let pred = &chunk.actions[r];
+                let row_err: Vec<f64> = (0..joints).map(|j| (pred[j] - demo[j]).abs()).collect();
+                for e in &row_err {
+                    all.add(*e);
+                    if r == rows.start {
+                        first.add(*e);
+                    }
+                    if r + 1 == rows.end {
+                        last.add(*e);
+                    }
+                }
+                grip.add((pred[joints] - demo[joints]).abs());
+                demo_min = demo_min.min(demo[joints]);
+                policy_min = policy_min.min(pred[joints]);
+                last_row = (demo[joints], pred[joints]);
+            }
+            widths.push((at(t), last_row.0, last_row.1));
+        }
+        if st.ends_with == GripperEvent::Close {
+            let open = ep.states[st.start][joints];
+            let closed = ep.states[st.end - 1][joints];
+            let threshold_m = 0.5 * (open + closed);
+            grasps.push(Grasp {
+                subtask: s,
+                threshold_m,
+                demo_sample: widths.iter().find(|w| w.1 < threshold_m).map(|w| w.0),
+                policy_sample: widths.iter().find(|w| w.2 < threshold_m).map(|w| w.0),
+                demo_min_width_m: demo_min,
+                policy_min_width_m: policy_min,
+            });
+        }
+    }
+    Ok(EpisodeResult {
+        episode: ep.name.clone(),
+        split,
+        chunks,
+        joint_mean_abs_rad: all.mean(),
+        joint_max_abs_rad: all.max,
+        joint_first_row_mean_abs_rad: first.mean(),
+        joint_last_row_mean_abs_rad: last.mean(),
+        gripper_mean_abs_m: grip.mean(),
+        gripper_max_abs_m: grip.max,
+        grasps,
+    })
+}
+
+fn print_episode(r: &EpisodeResult) {
+    println!(
+        "{} [{}]: {} chunks, joints |err| mean {:.4} rad, max {:.4} rad (first row {:.4}, last row {:.4}); gripper |err| mean {:.4} m, max {:.4} m",
+        r.episode,
+        r.split,
+        r.chunks,
+        r.joint_mean_abs_rad,
+        r.joint_max_abs_rad,
+        r.joint_first_row_mean_abs_rad,
+        r.joint_last_row_mean_abs_rad,
+        r.gripper_mean_abs_m,
+        r.gripper_max_abs_m
+    );
+    let at = |s: Option<usize>| s.map_or("never".to_string(), |s| format!("sample {s}"));
+    for g in &r.grasps {
+        println!(
+            "    sub-task {} grasp (width < {:.3} m): demo at {}, policy at {}; min width demo {:.4} m, policy {:.4} m",
+            g.subtask,
+            g.threshold_m,
+            at(g.demo_sample),
+            at(g.policy_sample),
+            g.demo_min_width_m,
+            g.policy_min_width_m
+        );
+    }
+}
