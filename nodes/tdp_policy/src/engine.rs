@@ -91,8 +91,11 @@ pub struct Stats {
     pub clamped_targets: u64,
     pub gripper_goals: u64,
     pub gripper_failures: u64,
-    /// Newest frame's arrival → chunk ready [ms].
+    /// Newest frame's arrival → chunk ready [ms], and its parts: waiting in the queue
+    /// before the chunk started, encoding frames not encoded on arrival.
     pub latency_ms: Vec<f64>,
+    pub queued_ms: Vec<f64>,
+    pub encode_ms: Vec<f64>,
     /// Seams of the sent chunks.
     pub seams: Vec<Seam>,
 }
@@ -117,6 +120,8 @@ pub struct Engine {
     arm: History<[f64; JOINTS]>,
     gripper: History<f64>,
     frames: [History<Frame>; 2],
+    /// Frames to encode when idle: (camera, stamp).
+    to_encode: std::collections::VecDeque<(Camera, i64)>,
     /// Inputs whose newest message was bad: no command until a good one comes.
     bad_inputs: BTreeMap<&'static str, String>,
     enabled: bool,
@@ -165,6 +170,7 @@ impl Engine {
             arm: History::new(keep_ns),
             gripper: History::new(keep_ns),
             frames: [History::new(keep_ns), History::new(keep_ns)],
+            to_encode: Default::default(),
             bad_inputs: BTreeMap::new(),
             enabled,
             trajectory: None,
@@ -379,10 +385,9 @@ impl Engine {
             self.stale_flagged = false;
         }
         if self.may_be_observed(camera, stamp) {
-            // Part of the next observation: encode now, off the critical path.
-            if let Err(e) = self.encode(camera, stamp) {
-                tracing::error!("encoding the {what}: {e}");
-            }
+            // Part of the next observation: encoded when the loop is idle, off the
+            // critical path (and never ahead of newer inputs).
+            self.to_encode.push_back((camera, stamp));
         }
         if camera == Camera::Front && self.next_obs_ns.is_none_or(|n| stamp >= n) {
             return self.chunk(stamp);
@@ -407,6 +412,25 @@ impl Engine {
         let older_steps =
             (1..self.n_obs as i64).any(|k| (stamp - (next - k * self.dt_ns)).abs() <= tol);
         older_steps || (camera == Camera::Wrist && stamp >= next - tol)
+    }
+
+    /// Whether [`Self::idle_work`] has frames to encode.
+    pub fn has_idle_work(&self) -> bool {
+        !self.to_encode.is_empty()
+    }
+
+    /// Encodes one frame that may be part of the next observation; the node calls this
+    /// when no input is waiting.
+    pub fn idle_work(&mut self) {
+        while let Some((camera, stamp)) = self.to_encode.pop_front() {
+            if !self.may_be_observed(camera, stamp) {
+                continue;
+            }
+            if let Err(e) = self.encode(camera, stamp) {
+                tracing::error!("encoding a {} frame: {e}", camera.name());
+            }
+            return;
+        }
     }
 
     fn image_tolerance_ns(&self) -> i64 {
@@ -545,8 +569,12 @@ impl Engine {
                 let front = self.frames[0]
                     .nearest(at, tol(obs.image_tolerance_ms))
                     .ok_or(missing("front image"))?;
+                // The wrist frame of the same instant often arrives with the front one;
+                // one already encoded, still within tolerance, keeps it off the
+                // critical path (the dataset pairs frames with the same tolerance).
                 let wrist = self.frames[1]
-                    .nearest(at, tol(obs.image_tolerance_ms))
+                    .nearest_where(at, tol(obs.image_tolerance_ms), |f| f.features.is_some())
+                    .or_else(|| self.frames[1].nearest(at, tol(obs.image_tolerance_ms)))
                     .ok_or(missing("wrist image"))?;
                 let arm = self
                     .arm
@@ -599,8 +627,12 @@ impl Engine {
             .nearest(t, 0)
             .map(|(_, f)| f.arrived)
             .unwrap_or_else(Instant::now);
+        let started = Instant::now();
         let sampled = self.sample(&steps);
         let latency_ms = arrived.elapsed().as_secs_f64() * 1e3;
+        self.stats
+            .queued_ms
+            .push((started - arrived).as_secs_f64() * 1e3);
         self.next_obs_ns = Some(t + replan_ns - slack_ns);
         let rows = match sampled {
             Ok(rows) => rows,
@@ -671,12 +703,21 @@ impl Engine {
     }
 
     fn sample(&mut self, steps: &[Step]) -> Result<Vec<Vec<f64>>, Refusal> {
-        for s in steps {
-            self.encode(Camera::Front, s.front)
-                .map_err(Refusal::Inference)?;
-            self.encode(Camera::Wrist, s.wrist)
-                .map_err(Refusal::Inference)?;
+        let started = Instant::now();
+        for (k, s) in steps.iter().enumerate() {
+            for (camera, stamp) in [(Camera::Front, s.front), (Camera::Wrist, s.wrist)] {
+                let ready = self.frames[camera as usize]
+                    .nearest(stamp, 0)
+                    .is_some_and(|(_, f)| f.features.is_some());
+                if !ready {
+                    tracing::debug!("encoding {} frame {stamp} of step {k} on the critical path (next was {:?})", camera.name(), self.next_obs_ns);
+                }
+                self.encode(camera, stamp).map_err(Refusal::Inference)?;
+            }
         }
+        self.stats
+            .encode_ms
+            .push(started.elapsed().as_secs_f64() * 1e3);
         let features = |cam: usize, stamp: i64| -> Result<Tensor, Refusal> {
             self.frames[cam]
                 .nearest(stamp, 0)
@@ -830,6 +871,8 @@ impl Engine {
             "input_errors": self.stats.input_errors,
             "clamped_targets": self.stats.clamped_targets,
             "latency_ms_median": median(&self.stats.latency_ms),
+            "queued_ms_median": median(&self.stats.queued_ms),
+            "encode_ms_median": median(&self.stats.encode_ms),
             "seam_position_rad": seam.map(|s| s.position_rad),
             "seam_velocity_rad_s": seam.map(|s| s.velocity_rad_s),
             "conditioned_on": self.conditioned_on(),

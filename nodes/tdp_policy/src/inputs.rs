@@ -184,6 +184,19 @@ impl<T> History<T> {
             .filter(|(s, _)| (s - stamp_ns).abs() <= tolerance_ns)
     }
 
+    /// Like [`Self::nearest`], among the values for which `pred` holds.
+    pub fn nearest_where(
+        &self,
+        stamp_ns: i64,
+        tolerance_ns: i64,
+        pred: impl Fn(&T) -> bool,
+    ) -> Option<&(i64, T)> {
+        self.items
+            .iter()
+            .filter(|(s, v)| (s - stamp_ns).abs() <= tolerance_ns && pred(v))
+            .min_by_key(|(s, _)| (s - stamp_ns).abs())
+    }
+
     pub fn get_mut(&mut self, stamp_ns: i64) -> Option<&mut T> {
         self.items
             .iter_mut()
@@ -277,6 +290,10 @@ mod tests {
         }
         assert_eq!(h.nearest(240, 20).map(|x| x.1), Some(250));
         assert_eq!(h.nearest(160, 20), None);
+        assert_eq!(
+            h.nearest_where(240, 100, |v| *v < 250).map(|x| x.1),
+            Some(200)
+        );
         assert_eq!(h.newest().map(|x| x.0), Some(300));
         h.push(2_000, 2_000);
         assert_eq!(h.len(), 1, "older than keep_ns behind the newest: dropped");

@@ -116,7 +116,16 @@ fn engine_thread(
                 }
             }
         }
-        let received = inputs.recv_timeout(TICK);
+        // Inputs first; frame encoding waits for a moment with none queued.
+        let idle_work = engine.as_ref().is_some_and(Engine::has_idle_work);
+        let received = if idle_work {
+            inputs.try_recv().map_err(|e| match e {
+                mpsc::TryRecvError::Empty => mpsc::RecvTimeoutError::Timeout,
+                mpsc::TryRecvError::Disconnected => mpsc::RecvTimeoutError::Disconnected,
+            })
+        } else {
+            inputs.recv_timeout(TICK)
+        };
         let produced = match (&mut engine, received) {
             (_, Err(mpsc::RecvTimeoutError::Disconnected)) => return,
             (Some(e), Ok(input)) => {
@@ -124,7 +133,10 @@ fn engine_thread(
                 out.extend(e.tick());
                 out
             }
-            (Some(e), Err(mpsc::RecvTimeoutError::Timeout)) => e.tick(),
+            (Some(e), Err(mpsc::RecvTimeoutError::Timeout)) => {
+                e.idle_work();
+                e.tick()
+            }
             (None, Ok(input)) => {
                 keep(&mut pending, input);
                 Vec::new()

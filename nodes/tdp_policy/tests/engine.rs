@@ -114,6 +114,10 @@ impl Rig {
                 self.feed(Input::Image(Camera::Wrist, w, Instant::now()));
                 self.feed(Input::Image(Camera::Front, f, Instant::now()));
             }
+            // As the node does when no input waits.
+            while self.engine.has_idle_work() {
+                self.engine.idle_work();
+            }
             let o = self.engine.tick();
             self.out.extend(o);
         }

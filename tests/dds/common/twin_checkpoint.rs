@@ -14,6 +14,9 @@
 //! it was trained on ([`TwinCheckpoint::seeds`]), where it reproduces the expert
 //! (open-loop error: `tdp eval offline --run RUN --data DEMOS`), not on new scenes.
 //!
+//! Its policy images are 32x32 (training speed), not camera_ingest's default 96x96: run
+//! camera_ingest with `--config` [`TwinCheckpoint::camera_ingest_config`].
+//!
 //! Use: `mod common;` then `let ckpt = common::twin_checkpoint::twin_checkpoint();`.
 #![allow(dead_code)]
 
@@ -31,7 +34,7 @@ pub const TASK: &str = "stack1";
 pub const EPISODES: usize = 6;
 pub const FIRST_SEED: u64 = 0;
 /// Optimiser steps of `tdp train`.
-pub const TRAIN_STEPS: usize = 300;
+pub const TRAIN_STEPS: usize = 1500;
 /// The training config, relative to the repo root.
 pub const CONFIG: &str = "tests/fixtures/tdp_closed_loop.yaml";
 
@@ -47,6 +50,41 @@ pub struct TwinCheckpoint {
     /// `--task TASK --seed S` for one of these to see the policy reproduce its demo.
     pub task: &'static str,
     pub seeds: Vec<u64>,
+}
+
+impl TwinCheckpoint {
+    /// The policy image size the checkpoint was trained on (width, height) [px], from
+    /// its config's `dataset.policy_image`.
+    pub fn policy_image_px(&self) -> (u32, u32) {
+        let text = fs::read_to_string(self.run.join("config.yaml")).unwrap();
+        let mut lines = text.lines().skip_while(|l| l.trim() != "policy_image:");
+        let mut get = |key: &str| -> u32 {
+            lines
+                .find_map(|l| l.trim().strip_prefix(key)?.trim().parse().ok())
+                .unwrap_or_else(|| panic!("no dataset.policy_image.{key} in the run's config"))
+        };
+        let w = get("width_px:");
+        let h = get("height_px:");
+        (w, h)
+    }
+
+    /// Writes `dir/camera_ingest.yaml`: the shipped config/camera_ingest.yaml with its
+    /// `policy_image` set to the checkpoint's size, for `camera_ingest --config`.
+    pub fn camera_ingest_config(&self, dir: &Path) -> PathBuf {
+        let (w, h) = self.policy_image_px();
+        let shipped = super::repo_root().join("config/camera_ingest.yaml");
+        let text = fs::read_to_string(&shipped).unwrap();
+        let old = "policy_image:\n  width_px: 96\n  height_px: 96\n";
+        assert!(
+            text.contains(old),
+            "{} no longer has a 96x96 policy_image section",
+            shipped.display()
+        );
+        let path = dir.join("camera_ingest.yaml");
+        let new = format!("policy_image:\n  width_px: {w}\n  height_px: {h}\n");
+        fs::write(&path, text.replace(old, &new)).unwrap();
+        path
+    }
 }
 
 /// 64-bit FNV-1a: a hash that stays the same across Rust versions (the cache key).

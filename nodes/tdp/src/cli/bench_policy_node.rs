@@ -235,9 +235,9 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
         progress.finish_and_clear();
         drop((front, wrist, arm, fingers));
         rt.close().await;
-        anyhow::Ok((latencies, inference, overhead, seam_p, seam_v, violations))
+        anyhow::Ok((latencies, inference, overhead, seam_p, seam_v, violations, last_status))
     })?;
-    let (mut lat, mut inf, mut over, mut sp, mut sv, violations) = report;
+    let (mut lat, mut inf, mut over, mut sp, mut sv, violations, last_status) = report;
     if lat.is_empty() {
         bail!("fewer than two chunks arrived; nothing to report");
     }
@@ -271,6 +271,7 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
         percentile(&mut sv, 50.0),
         percentile(&mut sv, 100.0)
     );
+    println!("  the node's last status: {last_status}");
     println!(
         "  safety audit of every received trajectory: {} violations",
         violations.len()

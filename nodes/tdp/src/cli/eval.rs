@@ -6,8 +6,9 @@
 //! rows are compared with the states the demonstration actually reached at those times
 //! (row r of the chunk is the target for `r - n_obs_steps + 2` samples after the
 //! observation, clamped to the sub-task as in training). Per sub-task that ends with a
-//! gripper close, it also says when the predicted gripper width crosses halfway between
-//! open and closed, next to when the demonstration's does.
+//! gripper close, it also says when a chunk first has a gripper width below halfway
+//! between open and closed (where tdp_policy would send its grasp), next to when the
+//! demonstration's does, and how many chunks before that already would have.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -50,6 +51,16 @@ pub struct OfflineArgs {
     /// Seed of the initial diffusion noise (chunk k of an episode uses SEED + k).
     #[arg(long, default_value_t = 0)]
     seed: i64,
+    /// Scale of that noise: 1 = what the policy node does; 0 starts every chunk from
+    /// zeros (DDIM is deterministic, so this gives one central sample: the error that
+    /// is not due to the noise draw).
+    #[arg(long, default_value_t = 1.0)]
+    noise_scale: f64,
+    /// Gripper width below which a chunk counts as closing [m] (tdp_policy's
+    /// gripper.close_below_m); default: halfway between the sub-task's open and closed
+    /// demonstrated widths.
+    #[arg(long)]
+    close_below: Option<f64>,
     /// Print the result as JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -70,10 +81,17 @@ struct Grasp {
     subtask: usize,
     /// Width halfway between the sub-task's open and closed demonstrated widths [m].
     threshold_m: f64,
-    /// First observation (sample index in the episode) whose last executed target is
-    /// below the threshold: in the demonstration, and as predicted (None = never).
+    /// First observation (sample index in the episode) with an executed target below
+    /// the threshold (a policy node sends its grasp on such a chunk): in the
+    /// demonstration, and as predicted (None = never).
     demo_sample: Option<usize>,
     policy_sample: Option<usize>,
+    /// Chunks predicted below the threshold before the demonstration's first one (a
+    /// policy node acting on them would close the gripper too early).
+    policy_early_chunks: usize,
+    /// Share of the chunks from the demonstration's first closing one on in which the
+    /// policy closes too (1 = it always agrees once the demonstration closes).
+    policy_agrees_after: f64,
     /// Smallest width over the sub-task's executed targets: demonstrated, predicted [m].
     demo_min_width_m: f64,
     policy_min_width_m: f64,
@@ -149,7 +167,7 @@ fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
         } else {
             "unseen"
         };
-        let r = evaluate_episode(&mut policy, ep, split, a.stride.max(1), a.seed)?;
+        let r = evaluate_episode(&mut policy, ep, split, &a)?;
         if !a.json {
             print_episode(&r);
         }
@@ -192,9 +210,9 @@ fn evaluate_episode(
     policy: &mut Policy,
     ep: &EpisodeData,
     split: &'static str,
-    stride: usize,
-    seed: i64,
+    a: &OfflineArgs,
 ) -> anyhow::Result<EpisodeResult> {
+    let (stride, seed, noise_scale) = (a.stride.max(1), a.seed, a.noise_scale);
     let (w, h) = (
         policy.cfg.dataset.policy_image.width_px,
         policy.cfg.dataset.policy_image.height_px,
@@ -222,10 +240,14 @@ fn evaluate_episode(
     let mut grasps = Vec::new();
     let mut chunks = 0usize;
     for (s, st) in ep.subtasks.iter().enumerate() {
+        if st.end <= st.start {
+            continue;
+        }
         policy.set_trajectory(&st.voxels)?;
         let len = (st.end - st.start) as i64;
         let at = |rel: i64| st.start + rel.clamp(0, len - 1) as usize;
-        // Per observation: (sample, demonstrated and predicted width of the last executed row).
+        // Per observation: (sample, narrowest demonstrated and predicted width of the
+        // executed rows).
         let mut widths: Vec<(usize, f64, f64)> = Vec::new();
         let (mut demo_min, mut policy_min) = (f64::INFINITY, f64::INFINITY);
         for t in (0..len).step_by(stride) {
@@ -240,39 +262,11 @@ fn evaluate_episode(
                 })
                 .collect();
             let states: Vec<&[f64]> = idx.iter().map(|&i| ep.states[i].as_slice()).collect();
-            let mut noise = policy.noise(seed + chunks as i64);
-            if let Some(f) = std::env::var("TDP_EVAL_NOISE_SCALE")
-                .ok()
-                .and_then(|v| v.parse::<f64>().ok())
-            {
-                noise = noise * f;
-            }
+            let noise = policy.noise(seed + chunks as i64) * noise_scale;
             let chunk = policy.sample(&obs, &states, &noise)?;
-            if std::env::var_os("TDP_EVAL_DEBUG").is_some() && t % 10 == 0 {
-                eprintln!(
-                    "t={t} state {:?}",
-                    ep.states[at(t)]
-                        .iter()
-                        .map(|v| format!("{v:.3}"))
-                        .collect::<Vec<_>>()
-                );
-                for r in 0..chunk.actions.len() {
-                    eprintln!(
-                        "  row {r}: pred {:?} demo {:?}",
-                        chunk.actions[r]
-                            .iter()
-                            .map(|v| format!("{v:.3}"))
-                            .collect::<Vec<_>>(),
-                        ep.states[at(t + r as i64 + 2 - to as i64)]
-                            .iter()
-                            .map(|v| format!("{v:.3}"))
-                            .collect::<Vec<_>>()
-                    );
-                }
-            }
             chunks += 1;
             let rows = chunk.first_executed..chunk.first_executed + chunk.n_executed;
-            let mut last_row = (0.0, 0.0);
+            let mut narrowest = (f64::INFINITY, f64::INFINITY);
             for r in rows.clone() {
                 let demo = &ep.states[at(t + r as i64 + 2 - to as i64)];
                 let pred = &chunk.actions[r];
@@ -289,19 +283,32 @@ fn evaluate_episode(
                 grip.add((pred[joints] - demo[joints]).abs());
                 demo_min = demo_min.min(demo[joints]);
                 policy_min = policy_min.min(pred[joints]);
-                last_row = (demo[joints], pred[joints]);
+                narrowest = (narrowest.0.min(demo[joints]), narrowest.1.min(pred[joints]));
             }
-            widths.push((at(t), last_row.0, last_row.1));
+            widths.push((at(t), narrowest.0, narrowest.1));
         }
         if st.ends_with == GripperEvent::Close {
             let open = ep.states[st.start][joints];
             let closed = ep.states[st.end - 1][joints];
-            let threshold_m = 0.5 * (open + closed);
+            let threshold_m = a.close_below.unwrap_or(0.5 * (open + closed));
+            let demo_sample = widths.iter().find(|w| w.1 < threshold_m).map(|w| w.0);
             grasps.push(Grasp {
                 subtask: s,
                 threshold_m,
-                demo_sample: widths.iter().find(|w| w.1 < threshold_m).map(|w| w.0),
+                demo_sample,
                 policy_sample: widths.iter().find(|w| w.2 < threshold_m).map(|w| w.0),
+                policy_early_chunks: widths
+                    .iter()
+                    .filter(|w| w.2 < threshold_m && demo_sample.is_none_or(|d| w.0 < d))
+                    .count(),
+                policy_agrees_after: {
+                    let after: Vec<_> = widths
+                        .iter()
+                        .filter(|w| demo_sample.is_some_and(|d| w.0 >= d))
+                        .collect();
+                    let agree = after.iter().filter(|w| w.2 < threshold_m).count();
+                    agree as f64 / after.len().max(1) as f64
+                },
                 demo_min_width_m: demo_min,
                 policy_min_width_m: policy_min,
             });
@@ -337,11 +344,13 @@ fn print_episode(r: &EpisodeResult) {
     let at = |s: Option<usize>| s.map_or("never".to_string(), |s| format!("sample {s}"));
     for g in &r.grasps {
         println!(
-            "    sub-task {} grasp (width < {:.3} m): demo at {}, policy at {}; min width demo {:.4} m, policy {:.4} m",
+            "    sub-task {} grasp (width < {:.3} m): demo at {}, policy at {} ({} chunks early, agrees on {:.0} % after); min width demo {:.4} m, policy {:.4} m",
             g.subtask,
             g.threshold_m,
             at(g.demo_sample),
             at(g.policy_sample),
+            g.policy_early_chunks,
+            100.0 * g.policy_agrees_after,
             g.demo_min_width_m,
             g.policy_min_width_m
         );
