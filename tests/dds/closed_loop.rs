@@ -82,6 +82,21 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
     let text = std::fs::read_to_string(root.join("config/vlm_planner.yaml")).unwrap();
     assert!(text.contains("\nmode: vlm"));
     std::fs::write(&planner_cfg, text.replace("\nmode: vlm", "\nmode: oracle")).unwrap();
+    // camera_ingest makes the policy images at the size the checkpoint was trained on.
+    let trained = tdp_model::TdpConfig::load(&ckpt.run.join("config.yaml")).unwrap();
+    let size = trained.dataset.policy_image;
+    let ingest_cfg = dir.join("camera_ingest.yaml");
+    let text = std::fs::read_to_string(root.join("config/camera_ingest.yaml")).unwrap();
+    let shipped = "policy_image:\n  width_px: 96\n  height_px: 96\n";
+    assert!(
+        text.contains(shipped),
+        "config/camera_ingest.yaml's policy_image moved"
+    );
+    let patched = format!(
+        "policy_image:\n  width_px: {}\n  height_px: {}\n",
+        size.width_px, size.height_px
+    );
+    std::fs::write(&ingest_cfg, text.replace(shipped, &patched)).unwrap();
     let bag = dir.join("closed_loop");
 
     let seed_arg = seed.to_string();
@@ -90,7 +105,11 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
         &["--task", ckpt.task, "--seed", &seed_arg],
         dir,
     );
-    let _ingest = spawn("camera_ingest", &[], dir);
+    let _ingest = spawn(
+        "camera_ingest",
+        &["--config", ingest_cfg.to_str().unwrap()],
+        dir,
+    );
     let _planner = spawn(
         "vlm_planner",
         &["--config", planner_cfg.to_str().unwrap()],
@@ -180,7 +199,7 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
     };
     for (log, t) in &trajectories {
         let (_, sim_ns, q) = at_log(*log);
-        let bad = audit(t, sim_ns, Some(&q), &limits);
+        let bad = audit(t, sim_ns, Some(&q), &limits, 100_000_000);
         assert!(
             bad.is_empty(),
             "command at {sim_ns} ns broke the rules: {bad:?}\n{context}"

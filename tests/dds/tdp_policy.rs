@@ -215,7 +215,7 @@ fn commands_stop_on_stale_or_bad_inputs_and_resume_by_themselves() {
     let all = result.unwrap_or_else(|e| panic!("{e}\n--- tdp_policy log ---\n{log}"));
     // Every command that went out keeps the rules (the arm holds the ready pose here).
     for (t_ns, traj) in &all {
-        let bad = audit(traj, *t_ns, Some(&READY_POSE_RAD), &limits);
+        let bad = audit(traj, *t_ns, Some(&READY_POSE_RAD), &limits, 100_000_000);
         assert!(bad.is_empty(), "{bad:?}");
     }
     assert!(

@@ -77,6 +77,11 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
             agrees >= GRASP_AGREEMENT_MIN,
             "{name}: once the demo closes, the policy closes in only {agrees} of the chunks: {g}"
         );
+        let early = g["policy_early_chunks"].as_u64().unwrap();
+        assert!(
+            early <= EARLY_CHUNKS_MAX,
+            "{name}: {early} chunks close the gripper before the demo does: {g}"
+        );
         let width = g["policy_min_width_m"].as_f64().unwrap();
         assert!(
             width < 0.05,
@@ -93,7 +98,8 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
 }
 
 /// Thresholds with margin under what the recipe reaches (tdp_closed_loop.yaml, 6 demos,
-/// 1500 steps: joints 0.07 rad mean; the policy closes on 42-58 % of the chunks after
-/// the demo's first closing one, and on ~10 of the ~40 before it, i.e. early).
-const JOINT_MEAN_MAX_RAD: f64 = 0.12;
-const GRASP_AGREEMENT_MIN: f64 = 0.25;
+/// 3000 steps: joints 0.035 rad mean; the policy closes on 58-75 % of the chunks from
+/// the demo's first closing one on, and on 1-3 of the ~40 before it, i.e. early).
+const JOINT_MEAN_MAX_RAD: f64 = 0.07;
+const GRASP_AGREEMENT_MIN: f64 = 0.4;
+const EARLY_CHUNKS_MAX: u64 = 6;

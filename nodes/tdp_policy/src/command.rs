@@ -147,13 +147,15 @@ impl Sent {
 /// Checks a JointTrajectory as the controller got it against the safety rules, from the
 /// outside (a recorded bag, a benchmark): 7 named joints, finite values, targets inside
 /// the limits, strictly increasing times after `received_ns`, and no step faster than
-/// the velocity limits, from `measured` (the arm when it was received) to the first
-/// point and between points. Returns every violation found.
+/// the velocity limits: from `measured` (the arm when it was received) to the first
+/// point over at least `dt_ns` (the chunk's control step), and between points. Returns
+/// every violation found.
 pub fn audit(
     t: &JointTrajectory,
     received_ns: i64,
     measured: Option<&[f64; JOINTS]>,
     limits: &Limits,
+    dt_ns: i64,
 ) -> Vec<String> {
     let mut bad = Vec::new();
     if t.joint_names.len() != JOINTS {
@@ -192,7 +194,10 @@ pub fn audit(
                 ));
             }
             if let Some(f) = &from {
-                let span = (*due - from_ns).max(1) as f64 * 1e-9;
+                let mut span = (*due - from_ns).max(1) as f64 * 1e-9;
+                if i == 0 {
+                    span = span.max(dt_ns as f64 * 1e-9);
+                }
                 let speed = (q - f[j]).abs() / span;
                 // 2 % slack: the arm moved on a little between sending and receiving.
                 if speed > limits.dq_max_rad_s[j] * 1.02 {
@@ -348,11 +353,15 @@ pub fn build(
         });
     }
 
-    // Velocity limits: from the measured state to the first point, and between points.
+    // Velocity limits: the jump from the measured state may be at most dq_max x dt (or
+    // x the time to the first point, when that is longer), and between points.
     let mut from = *measured;
     let mut from_ns = now_ns;
     for (i, p) in positions.iter().enumerate() {
-        let span = (due_ns[i] - from_ns) as f64 * 1e-9;
+        let mut span = (due_ns[i] - from_ns) as f64 * 1e-9;
+        if i == 0 {
+            span = span.max(dt);
+        }
         for j in 0..JOINTS {
             let speed = (p[j] - from[j]).abs() / span;
             if speed > limits.dq_max_rad_s[j] {

@@ -128,6 +128,8 @@ pub struct Engine {
     trajectory: Option<(VoxelTrajectory, Vec<Cell>)>,
     subtask: Option<SubTask>,
     next_obs_ns: Option<i64>,
+    /// A front frame that is due for a chunk, waiting for its wrist frame.
+    waiting_for_wrist: Option<i64>,
     previous: Option<Sent>,
     hand: GripperCommander,
     trouble: Option<&'static str>,
@@ -176,6 +178,7 @@ impl Engine {
             trajectory: None,
             subtask: None,
             next_obs_ns: None,
+            waiting_for_wrist: None,
             previous: None,
             trouble: None,
             stale_flagged: false,
@@ -265,17 +268,16 @@ impl Engine {
                 }
             }
         }
-        // No frames at all means no trigger: the watchdog still has to notice.
-        let newest_front = self.frames[0].newest().map(|(s, _)| *s);
-        let limit_ns = (self.v.config.safety.watchdog_ms * 1e6) as i64;
-        if let Some(s) = newest_front {
-            if now - s > limit_ns && !self.stale_flagged {
-                self.stale_flagged = true;
-                self.refuse(Refusal::Stale {
-                    what: "image",
-                    age_ms: (now - s) as f64 * 1e-6,
-                    limit_ms: self.v.config.safety.watchdog_ms,
-                });
+        // A stream that stops means no trigger (or a chunk waiting for its wrist frame):
+        // the watchdog still has to notice, once per outage.
+        if self.frames[0].newest().is_some() {
+            match self.fresh(now) {
+                Err(r) if !self.stale_flagged => {
+                    self.stale_flagged = true;
+                    self.refuse(r);
+                }
+                Err(_) => {}
+                Ok(()) => self.stale_flagged = false,
             }
         }
         if self
@@ -381,16 +383,29 @@ impl Engine {
                 arrived,
             },
         );
-        if camera == Camera::Front {
-            self.stale_flagged = false;
-        }
         if self.may_be_observed(camera, stamp) {
             // Part of the next observation: encoded when the loop is idle, off the
             // critical path (and never ahead of newer inputs).
             self.to_encode.push_back((camera, stamp));
         }
-        if camera == Camera::Front && self.next_obs_ns.is_none_or(|n| stamp >= n) {
-            return self.chunk(stamp);
+        let tol = self.image_tolerance_ns();
+        match camera {
+            Camera::Front if self.next_obs_ns.is_none_or(|n| stamp >= n) => {
+                // The wrist frame of this instant may still be on its way: wait for it
+                // (until the next front frame) rather than refuse.
+                if self.frames[1].nearest(stamp, tol).is_some() {
+                    self.waiting_for_wrist = None;
+                    return self.chunk(stamp);
+                }
+                self.waiting_for_wrist = Some(stamp);
+            }
+            Camera::Wrist => {
+                if let Some(t) = self.waiting_for_wrist.filter(|t| (stamp - t).abs() <= tol) {
+                    self.waiting_for_wrist = None;
+                    return self.chunk(t);
+                }
+            }
+            Camera::Front => {}
         }
         Vec::new()
     }

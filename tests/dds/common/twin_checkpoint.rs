@@ -1,8 +1,8 @@
 //! A policy checkpoint trained on twin demonstrations, for closed-loop tests.
 //!
 //! [`twin_checkpoint`] records `stack1` expert demos with `tdp sim record` and trains the
-//! small TDP of `tests/fixtures/tdp_closed_loop.yaml` on them with `tdp train` (a few CPU
-//! minutes), once: the result is cached under the cargo target dir,
+//! small TDP of `tests/fixtures/tdp_closed_loop.yaml` on them with `tdp train` (~9 CPU
+//! minutes on 2 cores), once: the result is cached under the cargo target dir,
 //! `target/tdp-test-cache/closed_loop_v1-<hash>/`, keyed by [`RECIPE_VERSION`], the recipe
 //! constants below and the contents of the training config and of
 //! `config/franka_sim.yaml`, so a changed recipe retrains and an unchanged one is reused.
@@ -33,8 +33,9 @@ pub const TASK: &str = "stack1";
 /// Expert episodes recorded (seeds FIRST_SEED, FIRST_SEED + 1, …; failed ones are not kept).
 pub const EPISODES: usize = 6;
 pub const FIRST_SEED: u64 = 0;
-/// Optimiser steps of `tdp train`.
-pub const TRAIN_STEPS: usize = 1500;
+/// Optimiser steps of `tdp train` (~9 min on 2 shared cores; 1500 take half that, but
+/// that policy closes the gripper early on the approach: see the config's header).
+pub const TRAIN_STEPS: usize = 3000;
 /// The training config, relative to the repo root.
 pub const CONFIG: &str = "tests/fixtures/tdp_closed_loop.yaml";
 

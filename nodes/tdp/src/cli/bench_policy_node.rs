@@ -146,12 +146,11 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
         let status = rt.subscription::<RosString>("/tdp/policy/status", tdp_node::qos::latched())?;
         // A TDP checkpoint follows a voxel trajectory: a straight line down the grid.
         let voxels = rt.publisher::<VoxelTrajectory>("/tdp/voxel_trajectory", tdp_node::qos::latched())?;
-        let grid = tdp_model::policy::Policy::load(&checkpoint, tch::Device::Cpu)
+        let trained = tdp_model::policy::Policy::load(&checkpoint, tch::Device::Cpu)
             .map_err(|e| anyhow::anyhow!("{}: {e}", checkpoint.display()))?
-            .cfg
-            .dataset
-            .validate()
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            .cfg;
+        let dt_ns = (1e9 / trained.dataset.control_rate_hz).round() as i64;
+        let grid = trained.dataset.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         let cells: Vec<Cell> = (0..grid.dims()[2]).rev().map(|k| Cell { i: 2, j: 3, k }).collect();
         let mut path = grid.to_message(&cells)?;
         path.plan_id = "bench".into();
@@ -205,7 +204,7 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
                     let now = wall_ns();
                     let obs = stamp(&t.header.stamp);
                     let measured = current.as_ref().map_or(READY_POSE_RAD, |s| s.sample(now).0);
-                    violations.extend(audit(&t, now, Some(&measured), &limits));
+                    violations.extend(audit(&t, now, Some(&measured), &limits, dt_ns));
                     let Some(sent) = Sent::from_trajectory(&t) else { continue };
                     if first.is_none() {
                         first = Some(tokio::time::Instant::now());
