@@ -88,6 +88,9 @@ gripper:
   # open_above_m a move to open (hysteresis in between) [m].
   close_below_m: 0.06
   open_above_m: 0.07
+  # After a goal has finished, the hand keeps that state at least this long (a noisy
+  # prediction near the threshold must not make it chatter) [s].
+  min_hold_s: 1.0
   grasp:
     width_m: 0.04
     # franka_gripper: success when width - inner < measured < width + outer.
@@ -102,3 +105,7 @@ gripper:
 sampling:
   # Seed of the diffusion noise (chunk i uses seed + i): runs are reproducible.
   seed: 0
+  # Scale of the initial DDIM noise: 1 samples the learned distribution (Diffusion
+  # Policy's default); 0 starts every chunk from the mean, deterministic and less varied
+  # (`tdp eval offline --noise-scale` shows what it does to the action error).
+  noise_scale: 1.0

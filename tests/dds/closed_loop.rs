@@ -4,8 +4,9 @@
 //! records what the controller got; the test then reads the bag: the arm went to the
 //! cube, the gripper closed there, and no command broke a safety rule.
 //!
-//! The checkpoint memorises its few demos, so the episode uses a seed it was trained on:
-//! this tests the deployed pipeline end to end, not generalisation.
+//! The checkpoint memorises its few demos, so the episode uses a seed it was trained on
+//! and chunks are sampled deterministically (`sampling.noise_scale: 0`): this tests the
+//! deployed pipeline end to end, not generalisation.
 
 mod common;
 
@@ -133,6 +134,9 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
         )
     };
     let sim_cfg = root.join("config/tdp_policy_sim.yaml");
+    // Deterministic DDIM (every chunk from zero noise): the few-demo checkpoint has
+    // memorised its demos, and sampling its noisy distribution makes it switch modes.
+    let noise = "sampling.noise_scale:=0".to_string();
     let _policy = spawn(
         "tdp_policy",
         &[
@@ -140,6 +144,8 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
             sim_cfg.to_str().unwrap(),
             "--checkpoint",
             ckpt.run.to_str().unwrap(),
+            "-p",
+            &noise,
         ],
         dir,
     );
@@ -234,6 +240,13 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
         closest < 0.05,
         "the TCP came no closer than {closest:.3} m to the cube\n{context}"
     );
+
+    // What the policy predicted for the hand: the narrowest width of any chunk.
+    let narrowest = chunks
+        .iter()
+        .flat_map(|(_, c)| c.positions.chunks(8).map(|row| row[7]).collect::<Vec<_>>())
+        .fold(f64::INFINITY, f64::min);
+    println!("narrowest predicted gripper width: {narrowest:.4} m");
 
     // The hand closed while the TCP was at the cube.
     let width = |m: &JointState| m.position.iter().sum::<f64>();

@@ -103,6 +103,7 @@ pub struct OpenConfig {
 pub struct GripperConfig {
     pub close_below_m: f64,
     pub open_above_m: f64,
+    pub min_hold_s: f64,
     pub grasp: GraspConfig,
     pub open: OpenConfig,
 }
@@ -111,6 +112,7 @@ pub struct GripperConfig {
 #[serde(deny_unknown_fields)]
 pub struct SamplingConfig {
     pub seed: i64,
+    pub noise_scale: f64,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -262,6 +264,8 @@ impl PolicyNodeConfig {
         let non_negative = [
             ("safety.measured_margin_rad", s.measured_margin_rad),
             ("command.min_lead_ms", self.command.min_lead_ms),
+            ("sampling.noise_scale", self.sampling.noise_scale),
+            ("gripper.min_hold_s", self.gripper.min_hold_s),
             (
                 "gripper.grasp.epsilon_inner_m",
                 self.gripper.grasp.epsilon_inner_m,

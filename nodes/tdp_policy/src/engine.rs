@@ -229,7 +229,8 @@ impl Engine {
                 vec![Output::Status(self.status_json(self.now()))]
             }
             Input::GripperDone { goal, result } => {
-                self.hand.on_done();
+                let now = self.now();
+                self.hand.on_done(now);
                 let what = match goal {
                     GripperGoal::Grasp { .. } => "grasp",
                     GripperGoal::Move { .. } => "move",
@@ -696,9 +697,10 @@ impl Engine {
                 if let Some(seam) = cmd.seam {
                     self.stats.seams.push(seam);
                 }
-                let widths: Vec<(i64, f64)> = (timing.first_executed
-                    ..timing.first_executed + timing.n_executed)
-                    .filter(|&r| r < rows.len())
+                // The gripper is one discrete event: the whole predicted horizon counts,
+                // not only the executed rows (a crossing the policy keeps predicting
+                // just past them would otherwise never happen).
+                let widths: Vec<(i64, f64)> = (timing.first_executed..rows.len())
                     .map(|r| (timing.due_ns(r), rows[r][JOINTS]))
                     .collect();
                 self.hand.on_chunk(&widths, self.dt_ns);
@@ -751,7 +753,8 @@ impl Engine {
         let states: Vec<&[f64]> = steps.iter().map(|s| &s.state[..]).collect();
         let noise = self
             .policy
-            .noise(self.v.config.sampling.seed + self.chunk_index);
+            .noise(self.v.config.sampling.seed + self.chunk_index)
+            * self.v.config.sampling.noise_scale;
         self.chunk_index += 1;
         let chunk = self
             .policy

@@ -35,6 +35,8 @@ pub struct GripperCommander {
     in_flight: bool,
     /// The hand state the newest chunk wants, and when (ns).
     scheduled: Option<(i64, Hand)>,
+    /// When the last goal finished (ns): the next waits `min_hold_s` after it.
+    done_at_ns: Option<i64>,
 }
 
 impl GripperCommander {
@@ -44,6 +46,7 @@ impl GripperCommander {
             commanded: None,
             in_flight: false,
             scheduled: None,
+            done_at_ns: None,
         }
     }
 
@@ -66,15 +69,20 @@ impl GripperCommander {
 
     /// A new chunk: `widths` are its predicted widths with the times they are due. The
     /// first crossing away from the commanded state is scheduled one step before it is
-    /// due (the fingers take that long to get there); a chunk that wants no change
-    /// cancels what the previous one scheduled.
+    /// due (the fingers take that long to get there). A chunk that wants the same change
+    /// keeps the earlier time (so a crossing that each replan predicts a little later
+    /// still happens); one that wants no change cancels it.
     pub fn on_chunk(&mut self, widths: &[(i64, f64)], dt_ns: i64) {
-        self.scheduled = None;
+        let previous = self.scheduled.take();
         let mut state = self.commanded;
         for &(due, w) in widths {
             match self.classify(w) {
                 Some(h) if Some(h) != state => {
-                    self.scheduled = Some((due - dt_ns, h));
+                    let at = match previous {
+                        Some((t, p)) if p == h => t.min(due - dt_ns),
+                        _ => due - dt_ns,
+                    };
+                    self.scheduled = Some((at, h));
                     return;
                 }
                 Some(h) => state = Some(h),
@@ -86,7 +94,8 @@ impl GripperCommander {
     /// The goal to send now, if one is due and none is running.
     pub fn due_goal(&mut self, now_ns: i64) -> Option<GripperGoal> {
         let (at, hand) = self.scheduled?;
-        if now_ns < at || self.in_flight {
+        let hold_ns = (self.cfg.min_hold_s * 1e9) as i64;
+        if now_ns < at || self.in_flight || self.done_at_ns.is_some_and(|d| now_ns < d + hold_ns) {
             return None;
         }
         self.scheduled = None;
@@ -108,9 +117,10 @@ impl GripperCommander {
         })
     }
 
-    /// A goal has answered (or could not be sent).
-    pub fn on_done(&mut self) {
+    /// A goal has answered (or could not be sent) at `now_ns`.
+    pub fn on_done(&mut self, now_ns: i64) {
         self.in_flight = false;
+        self.done_at_ns = Some(now_ns);
     }
 
     pub fn scheduled(&self) -> Option<(i64, Hand)> {
@@ -162,10 +172,12 @@ mod tests {
         // While the grasp runs, a chunk that wants the hand open waits for it.
         g.on_chunk(&[(500, 0.08)], DT);
         assert_eq!(g.due_goal(1_000), None);
-        g.on_done();
-        assert!(
-            matches!(g.due_goal(1_000), Some(GripperGoal::Move { width_m, .. }) if width_m == 0.08)
-        );
+        g.on_done(1_000);
+        assert_eq!(g.due_goal(1_500), None, "the hand holds for min_hold_s");
+        assert!(matches!(
+            g.due_goal(1_000_001_000),
+            Some(GripperGoal::Move { width_m, .. }) if width_m == 0.08
+        ));
     }
 
     #[test]
@@ -174,9 +186,12 @@ mod tests {
         g.on_measured(0.08);
         g.on_chunk(&[(100, 0.065), (200, 0.062), (300, 0.079)], DT);
         assert_eq!(g.scheduled(), None);
-        // A schedule is replaced by the next chunk's view.
+        // A schedule is replaced by the next chunk's view; the same change predicted
+        // later keeps the earlier time (the crossing must not recede with each replan).
         g.on_chunk(&[(100, 0.03)], DT);
-        assert!(g.scheduled().is_some());
+        assert_eq!(g.scheduled(), Some((0, Hand::Closed)));
+        g.on_chunk(&[(300, 0.065), (400, 0.03)], DT);
+        assert_eq!(g.scheduled(), Some((0, Hand::Closed)));
         g.on_chunk(&[(200, 0.08)], DT);
         assert_eq!(g.scheduled(), None);
     }
