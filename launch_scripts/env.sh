@@ -40,6 +40,9 @@ case ":${LD_LIBRARY_PATH:-}:" in
   *) export LD_LIBRARY_PATH="$MUJOCO_DYNAMIC_LINK_DIR${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" ;;
 esac
 export TDP_PANDA_MODEL_DIR="${TDP_PANDA_MODEL_DIR:-$TDP_DEPS/robosuite-1.5.2}"
+# OpenMP threads sleep instead of spinning while they wait: with 2 libtorch threads on a
+# busy 2-core machine, spinning threads starve each other (training ran 30x slower).
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
 # Headless rendering through EGL (Mesa's llvmpipe when there is no GPU).
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 unset _tdp_here

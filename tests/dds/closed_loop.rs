@@ -22,7 +22,7 @@ use tdp_msgs::sensor_msgs::msg::JointState;
 use tdp_msgs::std_msgs::msg::String as RosString;
 use tdp_msgs::tdp_msgs::msg::ActionChunk;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
-use tdp_policy::command::audit;
+use tdp_policy::command::{audit, seam, Sent};
 use tdp_policy::inputs::{arm_positions, stamp_ns, JointMap};
 
 const DOMAIN: &str = "65";
@@ -209,6 +209,23 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
         assert!(
             bad.is_empty(),
             "command at {sim_ns} ns broke the rules: {bad:?}\n{context}"
+        );
+    }
+
+    // The hand-over seams: each chunk's first point against the running one's spline.
+    let sent: Vec<Sent> = trajectories
+        .iter()
+        .filter_map(|(_, t)| Sent::from_trajectory(t))
+        .collect();
+    let mut seams: Vec<(f64, f64)> = sent.windows(2).map(|w| seam(&w[0], &w[1])).collect();
+    seams.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if let (Some(median), Some(max)) = (seams.get(seams.len() / 2), seams.last()) {
+        println!(
+            "seams over {} hand-overs: position median {:.4} rad, max {:.4} rad; velocity at the max {:.3} rad/s",
+            seams.len(),
+            median.0,
+            max.0,
+            max.1
         );
     }
 

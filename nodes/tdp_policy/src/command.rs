@@ -144,6 +144,19 @@ impl Sent {
     }
 }
 
+/// The hand-over from `running` to `next`, seen from outside: how far `next`'s first
+/// point is from `running`'s spline at the same time, (position rad, velocity rad/s),
+/// max over joints.
+pub fn seam(running: &Sent, next: &Sent) -> (f64, f64) {
+    let (p, v) = running.sample(next.due_ns[0]);
+    (0..JOINTS).fold((0.0f64, 0.0f64), |(dp, dv), j| {
+        (
+            dp.max((next.positions[0][j] - p[j]).abs()),
+            dv.max((next.velocities[0][j] - v[j]).abs()),
+        )
+    })
+}
+
 /// Checks a JointTrajectory as the controller got it against the safety rules, from the
 /// outside (a recorded bag, a benchmark): 7 named joints, finite values, targets inside
 /// the limits, strictly increasing times after `received_ns`, and no step faster than

@@ -424,9 +424,11 @@ impl Engine {
         {
             return false;
         }
+        // Older steps: the frame nearest to their time, which is within half the
+        // tolerance (a 30 Hz camera has one there); the newest wrist frames.
         let tol = self.image_tolerance_ns();
         let older_steps =
-            (1..self.n_obs as i64).any(|k| (stamp - (next - k * self.dt_ns)).abs() <= tol);
+            (1..self.n_obs as i64).any(|k| (stamp - (next - k * self.dt_ns)).abs() <= tol / 2);
         older_steps || (camera == Camera::Wrist && stamp >= next - tol)
     }
 

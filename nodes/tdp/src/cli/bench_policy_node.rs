@@ -16,7 +16,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use anyhow::{bail, Context};
 use clap::Args;
 use futures::StreamExt;
-use tdp_geometry::fr3::{JOINTS, READY_POSE_RAD};
+use tdp_geometry::fr3::READY_POSE_RAD;
 use tdp_geometry::Cell;
 use tdp_model::checkpoint::{write_hold_run, RunDir};
 use tdp_msgs::builtin_interfaces::msg::Time;
@@ -25,7 +25,7 @@ use tdp_msgs::std_msgs::msg::String as RosString;
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_node::{NodeRuntime, NodeSettings};
-use tdp_policy::command::{audit, Sent};
+use tdp_policy::command::{audit, seam, Sent};
 use tdp_policy::synthetic::SyntheticRobot;
 use tdp_rosbag::QosProfile;
 
@@ -215,10 +215,7 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
                             overhead.push((now - obs) as f64 * 1e-6 - ms);
                         }
                         if let Some(prev) = &current {
-                            let (p, v) = prev.sample(sent.due_ns[0]);
-                            let (dp, dv) = (0..JOINTS).fold((0.0f64, 0.0f64), |(a, b), j| {
-                                (a.max((sent.positions[0][j] - p[j]).abs()), b.max((sent.velocities[0][j] - v[j]).abs()))
-                            });
+                            let (dp, dv) = seam(prev, &sent);
                             seam_p.push(dp);
                             seam_v.push(dv);
                         }
