@@ -560,8 +560,21 @@ impl Engine {
             ("joint state", self.arm.newest().map(|x| x.0)),
             ("gripper state", self.gripper.newest().map(|x| x.0)),
         ];
+        if now <= 0 {
+            return Err(Refusal::BadInput(
+                "no ROS time yet (use_sim_time is set and nothing arrived on /clock)".into(),
+            ));
+        }
         for (what, stamp) in newest {
             let age_ms = stamp.map_or(f64::INFINITY, |s| (now - s) as f64 * 1e-6);
+            // A stamp from the future means the clocks differ (sim time against the
+            // system clock, an unsynchronised PC): freshness cannot be judged.
+            if age_ms < -limit_ms {
+                return Err(Refusal::BadInput(format!(
+                    "{what} is stamped {:.0} ms in the future: its clock and ours differ (use_sim_time? chrony/PTP?)",
+                    -age_ms
+                )));
+            }
             if age_ms > limit_ms {
                 return Err(Refusal::Stale {
                     what,

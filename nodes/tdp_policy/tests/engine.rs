@@ -362,3 +362,32 @@ fn joint_states_in_another_order_with_a_prefix_map_by_name() {
     // Targets near the ready pose in the policy's order: joint 4 near -2.356.
     assert!((sent[0].points[0].positions[3] - READY_POSE_RAD[3]).abs() < 0.05);
 }
+
+#[test]
+fn inputs_from_another_clock_are_refused() {
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
+    // The node's clock is 10 s behind the stamps (sim time against the system clock).
+    let offset = 10_000 * MS;
+    for t_ms in 0..1_000 {
+        let t = t_ms * MS;
+        rig.clock.store(t, Ordering::Relaxed);
+        if t_ms % 10 == 0 {
+            rig.feed(Input::ArmState(rig.robot.arm_state(t + offset)));
+        }
+        if t_ms % 66 == 0 {
+            rig.feed(Input::GripperState(rig.robot.gripper_state(t + offset)));
+        }
+        if t_ms % 33 == 0 {
+            let (w, f) = (rig.robot.image(t + offset), rig.robot.image(t + offset));
+            rig.feed(Input::Image(Camera::Wrist, w, Instant::now()));
+            rig.feed(Input::Image(Camera::Front, f, Instant::now()));
+        }
+    }
+    assert!(rig.trajectories().is_empty());
+    assert!(rig
+        .engine
+        .stats
+        .last_refusal
+        .as_ref()
+        .is_some_and(|r| r.contains("in the future")));
+}
