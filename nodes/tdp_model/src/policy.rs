@@ -119,6 +119,11 @@ impl Policy {
             .map_err(|e| PolicyError::Config(e.to_string()))?;
         tch::set_num_threads(cfg.inference.threads as i32);
         vs.freeze();
+        let mut net = net;
+        net.unet.use_matmul_convs();
+        for e in &mut net.encoders {
+            e.use_matmul_convs();
+        }
         let device = vs.device();
         let schedule = NoiseSchedule::squaredcos_cap_v2(cfg.diffusion.train_steps);
         let timesteps = match cfg.diffusion.sampler {

@@ -25,6 +25,57 @@ fn conv(p: nn::Path, i: i64, o: i64, k: i64, stride: i64, padding: i64) -> nn::C
     )
 }
 
+/// A bias-free Conv2d as im2col times the weight matrix, for inference at batch 1 on
+/// small feature maps: at 3x3 with 512 channels libtorch's conv2d reaches ~9 GFLOP/s on
+/// the 2-core CPU, the matrix product ~35 (4.7 ms → 1.2 ms per conv). A detached copy of
+/// the loaded weights ([`ImageEncoder::use_matmul_convs`]).
+#[derive(Debug)]
+struct Conv2dMat {
+    /// (C_in·k·k, C_out)
+    weight: Tensor,
+    kernel: i64,
+    stride: i64,
+    pad: i64,
+}
+
+impl Conv2dMat {
+    fn of(conv: &nn::Conv2D, stride: i64, pad: i64) -> Self {
+        let [cout, cin, k, _] = conv.ws.size()[..] else {
+            panic!("conv2d weights are (out, in, k, k)")
+        };
+        Self {
+            weight: conv
+                .ws
+                .detach()
+                .reshape([cout, cin * k * k])
+                .tr()
+                .contiguous(),
+            kernel: k,
+            stride,
+            pad,
+        }
+    }
+
+    /// (1, C_in, H, W) → (1, C_out, H', W').
+    fn forward(&self, x: &Tensor) -> Tensor {
+        let (n, _, h, w) = x.size4().expect("(N, C, H, W)");
+        let (k, s, p) = (self.kernel, self.stride, self.pad);
+        let (ho, wo) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+        let cols = x.im2col([k, k], [1, 1], [p, p], [s, s]); // (N, C·k·k, H'·W')
+        cols.transpose(1, 2)
+            .matmul(&self.weight)
+            .transpose(1, 2)
+            .reshape([n, -1, ho, wo])
+    }
+}
+
+fn apply_conv(x: &Tensor, conv: &nn::Conv2D, mat: &Option<Conv2dMat>) -> Tensor {
+    match mat {
+        Some(m) => m.forward(x),
+        None => x.apply(conv),
+    }
+}
+
 #[derive(Debug)]
 struct BasicBlock {
     conv1: nn::Conv2D,
@@ -32,6 +83,9 @@ struct BasicBlock {
     conv2: nn::Conv2D,
     bn2: nn::GroupNorm,
     downsample: Option<(nn::Conv2D, nn::GroupNorm)>,
+    stride: i64,
+    /// conv1, conv2, downsample as matrix products (deployment, small maps).
+    mats: [Option<Conv2dMat>; 3],
 }
 
 impl BasicBlock {
@@ -48,17 +102,31 @@ impl BasicBlock {
             conv2: conv(&p / "conv2", o, o, 3, 1, 1),
             bn2: gn(&p / "bn2", o),
             downsample,
+            stride,
+            mats: [None, None, None],
         }
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
-        let h = x.apply(&self.conv1).apply(&self.bn1).relu();
-        let h = h.apply(&self.conv2).apply(&self.bn2);
+        let h = apply_conv(x, &self.conv1, &self.mats[0])
+            .apply(&self.bn1)
+            .relu();
+        let h = apply_conv(&h, &self.conv2, &self.mats[1]).apply(&self.bn2);
         let skip = match &self.downsample {
-            Some((c, g)) => x.apply(c).apply(g),
+            Some((c, g)) => apply_conv(x, c, &self.mats[2]).apply(g),
             None => x.shallow_clone(),
         };
         (h + skip).relu()
+    }
+
+    fn use_matmul_convs(&mut self) {
+        self.mats = [
+            Some(Conv2dMat::of(&self.conv1, self.stride, 1)),
+            Some(Conv2dMat::of(&self.conv2, 1, 1)),
+            self.downsample
+                .as_ref()
+                .map(|(c, _)| Conv2dMat::of(c, self.stride, 0)),
+        ];
     }
 }
 
@@ -93,6 +161,17 @@ impl ImageEncoder {
             keypoints: nn::conv2d(&p / "keypoints", c_in, keypoints, 1, Default::default()),
             proj: nn::linear(&p / "proj", 2 * keypoints, feature_dim, Default::default()),
         }
+    }
+
+    /// Runs layer3 and layer4 (the small feature maps, where libtorch's conv2d is slow at
+    /// batch 1) as matrix products of copies of the current weights: for deployment,
+    /// after the weights are loaded and frozen.
+    pub fn use_matmul_convs(&mut self) {
+        tch::no_grad(|| {
+            for block in self.layers.iter_mut().skip(4) {
+                block.use_matmul_convs();
+            }
+        });
     }
 
     /// Images (N, 3, H, W) with values in [-1, 1] → features (N, feature_dim).

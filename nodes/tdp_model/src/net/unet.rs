@@ -12,10 +12,67 @@ use tch::{Kind, Tensor};
 
 use crate::config::UnetConfig;
 
+/// A stride-1 Conv1d as one matrix product, for inference at batch 1. On short
+/// sequences (T = 12, 6, 3) libtorch's conv1d runs a thin GEMM in its slow orientation
+/// (~145 µs for 128→128, k 5, T 6 on the 2-core CPU); im2col rows times the weight as a
+/// (C_in·k, C_out) matrix does the same sums in ~30 µs. The matrix is a detached copy
+/// made after loading: only for frozen weights ([`Unet::use_matmul_convs`]).
+#[derive(Debug)]
+struct ConvMat {
+    /// (C_in·k, C_out), rows in unfold's (channel, tap) order.
+    weight: Tensor,
+    bias: Tensor,
+    kernel: i64,
+    pad: i64,
+    stride: i64,
+}
+
+impl ConvMat {
+    fn of(conv: &nn::Conv1D) -> Self {
+        Self::strided(conv, 1)
+    }
+
+    fn strided(conv: &nn::Conv1D, stride: i64) -> Self {
+        let [cout, cin, k] = conv.ws.size()[..] else {
+            panic!("conv1d weights are (out, in, k)")
+        };
+        Self {
+            weight: conv.ws.detach().reshape([cout, cin * k]).tr().contiguous(),
+            bias: conv
+                .bs
+                .as_ref()
+                .expect("our conv1d layers have biases")
+                .detach(),
+            kernel: k,
+            pad: k / 2,
+            stride,
+        }
+    }
+
+    /// (B, C_in, T) → (B, C_out, T).
+    fn forward(&self, x: &Tensor) -> Tensor {
+        let (b, c, t) = x.size3().expect("(B, C, T)");
+        let t_out = (t + 2 * self.pad - self.kernel) / self.stride + 1;
+        let cols = if self.kernel == 1 && self.stride == 1 {
+            x.transpose(1, 2).reshape([b * t, c])
+        } else {
+            x.constant_pad_nd([self.pad, self.pad])
+                .unfold(2, self.kernel, self.stride)
+                .permute([0, 2, 1, 3])
+                .reshape([b * t_out, c * self.kernel])
+        };
+        self.bias
+            .addmm(&cols, &self.weight)
+            .reshape([b, t_out, -1])
+            .transpose(1, 2)
+    }
+}
+
 #[derive(Debug)]
 struct Conv1dBlock {
     conv: nn::Conv1D,
     norm: nn::GroupNorm,
+    mat: Option<ConvMat>,
 }
 
 impl Conv1dBlock {
@@ -33,11 +90,17 @@ impl Conv1dBlock {
                 },
             ),
             norm: nn::group_norm(&b / 1, groups, o, Default::default()),
+            mat: None,
         }
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
-        x.apply(&self.conv).apply(&self.norm).mish()
+        match &self.mat {
+            Some(m) => m.forward(x),
+            None => x.apply(&self.conv),
+        }
+        .apply(&self.norm)
+        .mish()
     }
 }
 
@@ -46,6 +109,7 @@ struct ResBlock {
     blocks: [Conv1dBlock; 2],
     cond: nn::Linear,
     residual: Option<nn::Conv1D>,
+    residual_mat: Option<ConvMat>,
     out: i64,
     step_dim: i64,
 }
@@ -61,6 +125,7 @@ impl ResBlock {
             cond: nn::linear(&p / "cond_encoder" / 1, cond_dim, 2 * o, Default::default()),
             residual: (i != o)
                 .then(|| nn::conv1d(&p / "residual_conv", i, o, 1, Default::default())),
+            residual_mat: None,
             out: o,
             step_dim,
         }
@@ -90,9 +155,10 @@ impl ResBlock {
         let scale = film.narrow(1, 0, self.out).unsqueeze(-1);
         let bias = film.narrow(1, self.out, self.out).unsqueeze(-1);
         let h = self.blocks[1].forward(&(h * scale + bias));
-        match &self.residual {
-            Some(r) => h + x.apply(r),
-            None => h + x,
+        match (&self.residual_mat, &self.residual) {
+            (Some(m), _) => h + m.forward(x),
+            (None, Some(r)) => h + x.apply(r),
+            (None, None) => h + x,
         }
     }
 }
@@ -105,10 +171,13 @@ pub struct Unet {
     step_fc2: nn::Linear,
     /// Per down level: two residual blocks and the downsampling conv (not at the last).
     down: Vec<(ResBlock, ResBlock, Option<nn::Conv1D>)>,
+    /// The downsampling convs as matrix products (deployment).
+    down_mats: Vec<Option<ConvMat>>,
     mid: [ResBlock; 2],
     up: Vec<(ResBlock, ResBlock, nn::ConvTranspose1D)>,
     final_block: Conv1dBlock,
     final_conv: nn::Conv1D,
+    final_mat: Option<ConvMat>,
 }
 
 /// The FiLM of every residual block for one condition, in forward order.
@@ -176,10 +245,12 @@ impl Unet {
             step_fc1: nn::linear(&se / 1, d, 4 * d, Default::default()),
             step_fc2: nn::linear(&se / 3, 4 * d, d, Default::default()),
             down,
+            down_mats: Vec::new(),
             mid,
             up,
             final_block: Conv1dBlock::new(&p / "final_conv" / 0, d0, d0, c.kernel_size, c.n_groups),
             final_conv: nn::conv1d(&p / "final_conv" / 1, d0, action_dim, 1, Default::default()),
+            final_mat: None,
         }
     }
 
@@ -246,12 +317,15 @@ impl Unet {
         let mut next = || f.next().expect("one FiLM per residual block");
         let mut h = x.transpose(1, 2);
         let mut skips = Vec::with_capacity(self.down.len());
-        for (a, b, sample) in &self.down {
+        for (level, (a, b, sample)) in self.down.iter().enumerate() {
             h = a.forward(&h, next());
             h = b.forward(&h, next());
             skips.push(h.shallow_clone());
             if let Some(s) = sample {
-                h = h.apply(s);
+                h = match self.down_mats.get(level).and_then(Option::as_ref) {
+                    Some(m) => m.forward(&h),
+                    None => h.apply(s),
+                };
             }
         }
         for m in &self.mid {
@@ -263,9 +337,43 @@ impl Unet {
             h = b.forward(&h, next());
             h = h.apply(sample);
         }
-        self.final_block
-            .forward(&h)
-            .apply(&self.final_conv)
-            .transpose(1, 2)
+        let h = self.final_block.forward(&h);
+        match &self.final_mat {
+            Some(m) => m.forward(&h),
+            None => h.apply(&self.final_conv),
+        }
+        .transpose(1, 2)
+    }
+
+    /// Runs every stride-1 conv as a matrix product of copies of the current weights
+    /// ([`ConvMat`]): for deployment, after the weights are loaded and frozen.
+    pub fn use_matmul_convs(&mut self) {
+        tch::no_grad(|| {
+            let block = |b: &mut Conv1dBlock| b.mat = Some(ConvMat::of(&b.conv));
+            let res = |r: &mut ResBlock| {
+                for b in &mut r.blocks {
+                    block(b);
+                }
+                r.residual_mat = r.residual.as_ref().map(ConvMat::of);
+            };
+            for (a, b, _) in &mut self.down {
+                res(a);
+                res(b);
+            }
+            self.down_mats = self
+                .down
+                .iter()
+                .map(|(_, _, d)| d.as_ref().map(|c| ConvMat::strided(c, 2)))
+                .collect();
+            for m in &mut self.mid {
+                res(m);
+            }
+            for (a, b, _) in &mut self.up {
+                res(a);
+                res(b);
+            }
+            block(&mut self.final_block);
+            self.final_mat = Some(ConvMat::of(&self.final_conv));
+        });
     }
 }
