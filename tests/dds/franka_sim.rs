@@ -156,7 +156,6 @@ fn a_trajectory_from_another_process_moves_the_arm() {
 fn a_grasp_action_over_dds_holds_a_cube() {
     use franka_sim::expert::{solve_ik, top_down_pose};
     use franka_sim::tasks::{Episode, TaskKind, Variations};
-    use ros2_client::action::ActionClientQosPolicies;
     use ros2_client::{ActionTypeName, Name, ServiceMapping};
     use tdp_msgs::franka_msgs::action::{
         GraspFeedback, GraspGoal, GraspResult, MoveGoal, MoveResult,
@@ -218,21 +217,13 @@ fn a_grasp_action_over_dds_holds_a_cube() {
         let objects = rt
             .subscription::<TFMessage>("/sim/objects", reliable)
             .unwrap();
-        let qos = tdp_node::qos::to_ros2_client(&reliable);
-        let policies = || ActionClientQosPolicies {
-            goal_service: qos.clone(),
-            result_service: qos.clone(),
-            cancel_service: qos.clone(),
-            feedback_subscription: qos.clone(),
-            status_subscription: tdp_node::qos::to_ros2_client(&tdp_node::qos::latched()),
-        };
         let grasp = rt
             .node
             .create_action_client::<GraspGoal, GraspResult, GraspFeedback>(
                 ServiceMapping::Enhanced,
                 &Name::parse("/franka_gripper/grasp").unwrap(),
                 &ActionTypeName::new("franka_msgs", "Grasp"),
-                policies(),
+                tdp_node::qos::action_client_policies(),
             )
             .unwrap();
         let moves = rt
@@ -241,7 +232,7 @@ fn a_grasp_action_over_dds_holds_a_cube() {
                 ServiceMapping::Enhanced,
                 &Name::parse("/franka_gripper/move").unwrap(),
                 &ActionTypeName::new("franka_msgs", "Move"),
-                policies(),
+                tdp_node::qos::action_client_policies(),
             )
             .unwrap();
         let names: Vec<String> = (1..=7).map(|j| format!("fr3_joint{j}")).collect();

@@ -10,7 +10,7 @@ mod common;
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use common::{bin, KillOnDrop};
 use futures::StreamExt;
@@ -20,15 +20,9 @@ use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::String as RosString;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_policy::command::audit;
+use tdp_policy::inputs::system_time_ns;
 use tdp_policy::synthetic::SyntheticRobot;
 use tdp_rosbag::QosProfile;
-
-fn wall_ns() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap()
-        .as_nanos() as i64
-}
 
 /// (received wall ns, trajectory)
 type Received = Arc<Mutex<Vec<(i64, JointTrajectory)>>>;
@@ -112,7 +106,7 @@ fn commands_stop_on_stale_or_bad_inputs_and_resume_by_themselves() {
                 while !done.load(Ordering::Relaxed) {
                     tick.tick().await;
                     n += 1;
-                    let now = wall_ns();
+                    let now = system_time_ns();
                     let mut state = robot.arm_state(now);
                     if nan_on.load(Ordering::Relaxed) {
                         state.position[3] = f64::NAN;
@@ -135,7 +129,7 @@ fn commands_stop_on_stale_or_bad_inputs_and_resume_by_themselves() {
                 let mut s = std::pin::pin!(status.async_stream());
                 while !done.load(Ordering::Relaxed) {
                     tokio::select! {
-                        Some(Ok((m, _))) = t.next() => received.lock().unwrap().push((wall_ns(), m)),
+                        Some(Ok((m, _))) = t.next() => received.lock().unwrap().push((system_time_ns(), m)),
                         Some(Ok((m, _))) = s.next() => *last_status.lock().unwrap() = m.data,
                         _ = tokio::time::sleep(Duration::from_millis(50)) => {}
                     }
@@ -157,7 +151,7 @@ fn commands_stop_on_stale_or_bad_inputs_and_resume_by_themselves() {
             }
             // 2. The cameras stop: nothing may arrive later than the watchdog allows.
             cameras_on.store(false, Ordering::Relaxed);
-            let stopped = wall_ns();
+            let stopped = system_time_ns();
             tokio::time::sleep(Duration::from_secs(2)).await;
             let late: Vec<f64> = received
                 .lock()

@@ -9,7 +9,7 @@ use std::sync::mpsc as std_mpsc;
 use std::time::{Duration, Instant};
 
 use futures::StreamExt;
-use ros2_client::action::{ActionServerQosPolicies, AsyncActionServer, GoalEndStatus};
+use ros2_client::action::{AsyncActionServer, GoalEndStatus};
 use ros2_client::{ActionTypeName, Message, Name, ServiceMapping};
 use tdp_msgs::franka_msgs::action::{
     GraspFeedback, GraspGoal, GraspResult, HomingGoal, HomingResult, MoveGoal, MoveResult,
@@ -215,18 +215,6 @@ fn sim_thread(
     }
 }
 
-fn action_qos() -> ActionServerQosPolicies {
-    let reliable = tdp_node::qos::to_ros2_client(&QosProfile::ros_default());
-    let latched = tdp_node::qos::to_ros2_client(&tdp_node::qos::latched());
-    ActionServerQosPolicies {
-        goal_service: reliable.clone(),
-        result_service: reliable.clone(),
-        cancel_service: reliable.clone(),
-        feedback_publisher: reliable,
-        status_publisher: latched,
-    }
-}
-
 /// Serves one franka_gripper action (`<base>/<name>`): every goal is accepted and run on
 /// the twin in order; its result is franka's (`success`, `error`), with the goal
 /// succeeded or aborted accordingly.
@@ -251,7 +239,7 @@ where
             ServiceMapping::Enhanced,
             &action,
             &ActionTypeName::new("franka_msgs", type_name),
-            action_qos(),
+            tdp_node::qos::action_server_policies(),
         )
         .map_err(|e| anyhow::anyhow!("creating the {full} action server: {e:?}"))?;
     let server = AsyncActionServer::new(server);

@@ -134,6 +134,37 @@ pub fn to_ros2_client(p: &QosProfile) -> ros::QosProfile {
     }
 }
 
+/// ROS 2 actions' QoS as rclcpp sets it: services and feedback reliable, the status
+/// topic latched (a late client still sees its goals' states).
+pub fn action_server_policies() -> ros2_client::action::ActionServerQosPolicies {
+    let (reliable, latched) = (
+        to_ros2_client(&QosProfile::ros_default()),
+        to_ros2_client(&latched()),
+    );
+    ros2_client::action::ActionServerQosPolicies {
+        goal_service: reliable.clone(),
+        result_service: reliable.clone(),
+        cancel_service: reliable.clone(),
+        feedback_publisher: reliable,
+        status_publisher: latched,
+    }
+}
+
+/// The client side of [`action_server_policies`].
+pub fn action_client_policies() -> ros2_client::action::ActionClientQosPolicies {
+    let (reliable, latched) = (
+        to_ros2_client(&QosProfile::ros_default()),
+        to_ros2_client(&latched()),
+    );
+    ros2_client::action::ActionClientQosPolicies {
+        goal_service: reliable.clone(),
+        result_service: reliable.clone(),
+        cancel_service: reliable.clone(),
+        feedback_subscription: reliable,
+        status_subscription: latched,
+    }
+}
+
 /// The profile a remote writer offers, from what discovery tells about it.
 pub fn from_dds(qos: &rustdds::QosPolicies) -> QosProfile {
     use rustdds::policy;

@@ -123,6 +123,15 @@ impl Sent {
 }
 
 impl Sent {
+    /// How far (`p`, `v`) at `t_ns` is from what this trajectory asks for then:
+    /// (position rad, velocity rad/s), max over joints.
+    pub fn gap_at(&self, t_ns: i64, p: &[f64; JOINTS], v: &[f64; JOINTS]) -> (f64, f64) {
+        let (sp, sv) = self.sample(t_ns);
+        (0..JOINTS).fold((0.0f64, 0.0f64), |(dp, dv), j| {
+            (dp.max((p[j] - sp[j]).abs()), dv.max((v[j] - sv[j]).abs()))
+        })
+    }
+
     /// The points of a received JointTrajectory (absolute due times from its stamp);
     /// `None` for an empty or malformed one.
     pub fn from_trajectory(t: &JointTrajectory) -> Option<Self> {
@@ -148,13 +157,7 @@ impl Sent {
 /// point is from `running`'s spline at the same time, (position rad, velocity rad/s),
 /// max over joints.
 pub fn seam(running: &Sent, next: &Sent) -> (f64, f64) {
-    let (p, v) = running.sample(next.due_ns[0]);
-    (0..JOINTS).fold((0.0f64, 0.0f64), |(dp, dv), j| {
-        (
-            dp.max((next.positions[0][j] - p[j]).abs()),
-            dv.max((next.velocities[0][j] - v[j]).abs()),
-        )
-    })
+    running.gap_at(next.due_ns[0], &next.positions[0], &next.velocities[0])
 }
 
 /// Checks a JointTrajectory as the controller got it against the safety rules, from the
@@ -335,16 +338,7 @@ pub fn build(
     // The hand-over: cross-fade the points the running trajectory also covers.
     let mut seam = None;
     if let Some(prev) = previous.filter(|p| p.due_ns.last().is_some_and(|&end| end >= now_ns)) {
-        let (old_p, old_v) = prev.sample(due_ns[0]);
-        let diff = |p: &[f64; JOINTS], v: &[f64; JOINTS]| {
-            (0..JOINTS).fold((0.0f64, 0.0f64), |(dp, dv), j| {
-                (
-                    dp.max((p[j] - old_p[j]).abs()),
-                    dv.max((v[j] - old_v[j]).abs()),
-                )
-            })
-        };
-        let (raw_p, raw_v) = diff(&positions[0], &velocities[0]);
+        let (raw_p, raw_v) = prev.gap_at(due_ns[0], &positions[0], &velocities[0]);
         if cfg.blend_overlap {
             let end = *prev.due_ns.last().expect("checked non-empty");
             let overlap = due_ns.iter().filter(|&&d| d <= end).count();
@@ -357,7 +351,7 @@ pub fn build(
                 }
             }
         }
-        let (p, v) = diff(&positions[0], &velocities[0]);
+        let (p, v) = prev.gap_at(due_ns[0], &positions[0], &velocities[0]);
         seam = Some(Seam {
             raw_position_rad: raw_p,
             raw_velocity_rad_s: raw_v,
@@ -445,6 +439,28 @@ mod tests {
         (v.config.command, v.limits, v.arm_joints)
     }
 
+    /// `build` for an observation at `obs` ns, ready at `now` ns, shipped limits and names.
+    fn chunk(
+        cfg: &CommandConfig,
+        rows: &[Vec<f64>],
+        obs: i64,
+        now: i64,
+        measured: &[f64; JOINTS],
+        previous: Option<&Sent>,
+    ) -> Result<Command, Refusal> {
+        let (_, limits, names) = setup();
+        build(
+            rows,
+            &timing(obs),
+            now,
+            measured,
+            previous,
+            &names,
+            cfg,
+            &limits,
+        )
+    }
+
     fn timing(obs: i64) -> ChunkTiming {
         ChunkTiming {
             obs_stamp_ns: obs,
@@ -474,19 +490,17 @@ mod tests {
 
     #[test]
     fn only_future_points_go_out_with_increasing_times_velocities_and_a_zero_end() {
-        let (cfg, limits, names) = setup();
+        let (cfg, _, _) = setup();
         let ready = tdp_geometry::fr3::READY_POSE_RAD;
         let rows = moving(0.5, 0.0);
         // Ready 40 ms after the observation: all 8 executed rows are in the future.
-        let c = build(
+        let c = chunk(
+            &cfg,
             &rows,
-            &timing(1_000 * DT),
+            1_000 * DT,
             1_000 * DT + 40_000_000,
             &ready,
             None,
-            &names,
-            &cfg,
-            &limits,
         )
         .unwrap();
         let t = &c.trajectory;
@@ -507,79 +521,37 @@ mod tests {
         assert!((t.points[3].velocities[0] - 0.5).abs() < 1e-9);
         assert_eq!(t.points[7].velocities, vec![0.0; 7]);
         // 150 ms late: the first row (due at +100 ms) is dropped, times stay absolute.
-        let c = build(
+        let c = chunk(
+            &cfg,
             &rows,
-            &timing(1_000 * DT),
+            1_000 * DT,
             1_000 * DT + 150_000_000,
             &ready,
             None,
-            &names,
-            &cfg,
-            &limits,
         )
         .unwrap();
         assert_eq!(c.trajectory.points.len(), 7);
         assert!((seconds(&c.trajectory.points[0].time_from_start) - 0.2).abs() < 1e-9);
         // Nothing left in the future.
-        let err = build(
-            &rows,
-            &timing(0),
-            2 * 8 * DT,
-            &ready,
-            None,
-            &names,
-            &cfg,
-            &limits,
-        )
-        .unwrap_err();
+        let err = chunk(&cfg, &rows, 0, 2 * 8 * DT, &ready, None).unwrap_err();
         assert_eq!(err.kind(), "late");
     }
 
     #[test]
     fn targets_are_clamped_to_the_limits_but_jumps_are_refused() {
-        let (cfg, limits, names) = setup();
+        let (cfg, _, _) = setup();
         let ready = tdp_geometry::fr3::READY_POSE_RAD;
         // Joint 1 at 2.3 rad moving outward slowly: clamped at 2.3476.
         let mut start = ready;
         start[0] = 2.33;
-        let c = build(
-            &moving(0.1, 2.33),
-            &timing(0),
-            40_000_000,
-            &start,
-            None,
-            &names,
-            &cfg,
-            &limits,
-        )
-        .unwrap();
+        let c = chunk(&cfg, &moving(0.1, 2.33), 0, 40_000_000, &start, None).unwrap();
         assert!(c.clamped > 0);
         assert!(c.trajectory.points.iter().all(|p| p.positions[0] <= 2.3476));
         // 3 rad/s on joint 1 (limit 2): refused, not clamped.
-        let err = build(
-            &moving(3.0, 0.0),
-            &timing(0),
-            40_000_000,
-            &ready,
-            None,
-            &names,
-            &cfg,
-            &limits,
-        )
-        .unwrap_err();
+        let err = chunk(&cfg, &moving(3.0, 0.0), 0, 40_000_000, &ready, None).unwrap_err();
         assert!(matches!(err, Refusal::TooFast { joint: 1, .. }), "{err}");
         // A chunk that starts 0.5 rad away from where the arm is.
-        let err = build(
-            &moving(0.1, 0.5),
-            &timing(0),
-            40_000_000,
-            &ready,
-            None,
-            &names,
-            &cfg,
-            &limits,
-        )
-        .unwrap_err();
+        let err = chunk(&cfg, &moving(0.1, 0.5), 0, 40_000_000, &ready, None).unwrap_err();
         assert!(
             matches!(
                 err,
@@ -592,35 +564,15 @@ mod tests {
         );
         let mut bad = moving(0.1, 0.0);
         bad[5][3] = f64::NAN;
-        let err = build(
-            &bad,
-            &timing(0),
-            40_000_000,
-            &ready,
-            None,
-            &names,
-            &cfg,
-            &limits,
-        )
-        .unwrap_err();
+        let err = chunk(&cfg, &bad, 0, 40_000_000, &ready, None).unwrap_err();
         assert_eq!(err, Refusal::NonFinite { row: 5, column: 3 });
     }
 
     #[test]
     fn the_hand_over_cross_fades_and_reports_the_seam() {
-        let (cfg, limits, names) = setup();
+        let (cfg, _, _) = setup();
         let ready = tdp_geometry::fr3::READY_POSE_RAD;
-        let first = build(
-            &moving(0.5, 0.0),
-            &timing(0),
-            40_000_000,
-            &ready,
-            None,
-            &names,
-            &cfg,
-            &limits,
-        )
-        .unwrap();
+        let first = chunk(&cfg, &moving(0.5, 0.0), 0, 40_000_000, &ready, None).unwrap();
         // The next observation 0.7 s later; this chunk is 0.02 rad off the first one.
         let obs = 7 * DT;
         let (at_obs, _) = first.sent.sample(obs);
@@ -630,15 +582,13 @@ mod tests {
         );
         let mut measured = ready;
         measured[0] = first.sent.sample(obs + 40_000_000).0[0];
-        let second = build(
+        let second = chunk(
+            &cfg,
             &moving(0.5, 0.37),
-            &timing(obs),
+            obs,
             obs + 40_000_000,
             &measured,
             Some(&first.sent),
-            &names,
-            &cfg,
-            &limits,
         )
         .unwrap();
         let seam = second.seam.unwrap();
@@ -650,15 +600,13 @@ mod tests {
             blend_overlap: false,
             ..cfg
         };
-        let raw = build(
+        let raw = chunk(
+            &no_blend,
             &moving(0.5, 0.37),
-            &timing(obs),
+            obs,
             obs + 40_000_000,
             &measured,
             Some(&first.sent),
-            &names,
-            &no_blend,
-            &limits,
         )
         .unwrap();
         assert_eq!(

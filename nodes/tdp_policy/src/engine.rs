@@ -91,13 +91,24 @@ pub struct Stats {
     pub clamped_targets: u64,
     pub gripper_goals: u64,
     pub gripper_failures: u64,
-    /// Newest frame's arrival → chunk ready [ms], and its parts: waiting in the queue
-    /// before the chunk started, encoding frames not encoded on arrival.
+    /// The last [`RECENT`] chunks' newest-frame arrival → chunk ready [ms], and its
+    /// parts: waiting in the queue before the chunk started, encoding frames not encoded
+    /// on arrival.
     pub latency_ms: Vec<f64>,
     pub queued_ms: Vec<f64>,
     pub encode_ms: Vec<f64>,
-    /// Seams of the sent chunks.
+    /// Seams of the last [`RECENT`] sent chunks.
     pub seams: Vec<Seam>,
+}
+
+/// How many recent values [`Stats`] keeps (a node runs for days).
+pub const RECENT: usize = 1000;
+
+fn push_recent<T>(v: &mut Vec<T>, x: T) {
+    if v.len() >= RECENT {
+        v.remove(0);
+    }
+    v.push(x);
 }
 
 /// Per-observation-step inputs found in the histories.
@@ -661,9 +672,10 @@ impl Engine {
         let started = Instant::now();
         let sampled = self.sample(&steps);
         let latency_ms = arrived.elapsed().as_secs_f64() * 1e3;
-        self.stats
-            .queued_ms
-            .push((started - arrived).as_secs_f64() * 1e3);
+        push_recent(
+            &mut self.stats.queued_ms,
+            (started - arrived).as_secs_f64() * 1e3,
+        );
         self.next_obs_ns = Some(t + replan_ns - slack_ns);
         let rows = match sampled {
             Ok(rows) => rows,
@@ -673,7 +685,7 @@ impl Engine {
             }
         };
         self.stats.chunks_computed += 1;
-        self.stats.latency_ms.push(latency_ms);
+        push_recent(&mut self.stats.latency_ms, latency_ms);
         let timing = ChunkTiming {
             obs_stamp_ns: t,
             dt_ns: self.dt_ns,
@@ -710,7 +722,7 @@ impl Engine {
                 self.stats.chunks_sent += 1;
                 self.stats.clamped_targets += cmd.clamped as u64;
                 if let Some(seam) = cmd.seam {
-                    self.stats.seams.push(seam);
+                    push_recent(&mut self.stats.seams, seam);
                 }
                 // The gripper is one discrete event: the whole predicted horizon counts,
                 // not only the executed rows (a crossing the policy keeps predicting
@@ -747,9 +759,10 @@ impl Engine {
                 self.encode(camera, stamp).map_err(Refusal::Inference)?;
             }
         }
-        self.stats
-            .encode_ms
-            .push(started.elapsed().as_secs_f64() * 1e3);
+        push_recent(
+            &mut self.stats.encode_ms,
+            started.elapsed().as_secs_f64() * 1e3,
+        );
         let features = |cam: usize, stamp: i64| -> Result<Tensor, Refusal> {
             self.frames[cam]
                 .nearest(stamp, 0)

@@ -40,6 +40,14 @@ pub fn stamp_ns(t: &Time) -> i64 {
     i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
 }
 
+/// The system clock as a ROS stamp would carry it [ns since the epoch].
+pub fn system_time_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
 pub fn time_of_ns(ns: i64) -> Time {
     Time {
         sec: ns.div_euclid(1_000_000_000) as i32,

@@ -10,7 +10,7 @@ use std::sync::{mpsc, Arc};
 use std::time::Duration;
 
 use futures::StreamExt;
-use ros2_client::action::{ActionClient, ActionClientQosPolicies};
+use ros2_client::action::ActionClient;
 use ros2_client::{ActionTypeName, Name, ServiceMapping};
 use tdp_model::policy::{Camera, Policy};
 use tdp_msgs::franka_msgs::action::{GraspFeedback, GraspGoal, GraspResult, MoveGoal, MoveResult};
@@ -31,13 +31,6 @@ use crate::gripper::GripperGoal;
 /// How often the engine thread runs its timers, and retries a missing checkpoint.
 const TICK: Duration = Duration::from_millis(5);
 const CHECKPOINT_RETRY: Duration = Duration::from_secs(5);
-
-fn system_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as i64)
-        .unwrap_or(0)
-}
 
 /// The engine's thread: loads the checkpoint (retrying until it can), then runs inputs
 /// and timers. Until the checkpoint loads, inputs are dropped and the status says why.
@@ -156,14 +149,33 @@ type Move = ActionClient<MoveGoal, MoveResult, GraspFeedback>;
 
 /// Sends one goal and waits for its result (franka_gripper never preempts, so the
 /// engine sends the next only after this answers).
+async fn call<G, R, F>(client: &ActionClient<G, R, F>, goal: G, what: &str) -> Result<R, String>
+where
+    G: ros2_client::Message + Clone + 'static,
+    R: ros2_client::Message + Clone + 'static,
+    F: ros2_client::Message,
+{
+    const ANSWER: Duration = Duration::from_secs(5);
+    const RESULT: Duration = Duration::from_secs(30);
+    let (id, response) = tokio::time::timeout(ANSWER, client.async_send_goal(goal))
+        .await
+        .map_err(|_| format!("no answer to the {what} goal from franka_gripper"))?
+        .map_err(|e| format!("{what} goal: {e:?}"))?;
+    if !response.accepted {
+        return Err(format!("{what} goal rejected"));
+    }
+    let (_, result) = tokio::time::timeout(RESULT, client.async_request_result(id))
+        .await
+        .map_err(|_| format!("no {what} result from franka_gripper"))?
+        .map_err(|e| format!("{what} result: {e:?}"))?;
+    Ok(result)
+}
+
 async fn run_goal(
     grasp: &Grasp,
     moves: &Move,
     goal: GripperGoal,
 ) -> Result<(bool, String), String> {
-    const ANSWER: Duration = Duration::from_secs(5);
-    const RESULT: Duration = Duration::from_secs(30);
-    let timeout = |what: &str| format!("no {what} from franka_gripper");
     match goal {
         GripperGoal::Grasp {
             width_m,
@@ -181,36 +193,14 @@ async fn run_goal(
                 speed: speed_m_s,
                 force: force_n,
             };
-            let (id, response) = tokio::time::timeout(ANSWER, grasp.async_send_goal(g))
-                .await
-                .map_err(|_| timeout("answer to the grasp goal"))?
-                .map_err(|e| format!("grasp goal: {e:?}"))?;
-            if !response.accepted {
-                return Err("grasp goal rejected".into());
-            }
-            let (_, r) = tokio::time::timeout(RESULT, grasp.async_request_result(id))
-                .await
-                .map_err(|_| timeout("grasp result"))?
-                .map_err(|e| format!("grasp result: {e:?}"))?;
-            Ok((r.success, r.error))
+            call(grasp, g, "grasp").await.map(|r| (r.success, r.error))
         }
         GripperGoal::Move { width_m, speed_m_s } => {
             let g = MoveGoal {
                 width: width_m,
                 speed: speed_m_s,
             };
-            let (id, response) = tokio::time::timeout(ANSWER, moves.async_send_goal(g))
-                .await
-                .map_err(|_| timeout("answer to the move goal"))?
-                .map_err(|e| format!("move goal: {e:?}"))?;
-            if !response.accepted {
-                return Err("move goal rejected".into());
-            }
-            let (_, r) = tokio::time::timeout(RESULT, moves.async_request_result(id))
-                .await
-                .map_err(|_| timeout("move result"))?
-                .map_err(|e| format!("move result: {e:?}"))?;
-            Ok((r.success, r.error))
+            call(moves, g, "move").await.map(|r| (r.success, r.error))
         }
     }
 }
@@ -253,14 +243,6 @@ pub async fn run(
         node.publisher::<MarkerArray>(&topics.markers, reliable(&node, &topics.markers))?;
     let status_pub = node.publisher::<RosString>(&topics.status, latched(&node, &topics.status))?;
 
-    let action_qos = tdp_node::qos::to_ros2_client(&QosProfile::ros_default());
-    let policies = || ActionClientQosPolicies {
-        goal_service: action_qos.clone(),
-        result_service: action_qos.clone(),
-        cancel_service: action_qos.clone(),
-        feedback_subscription: action_qos.clone(),
-        status_subscription: tdp_node::qos::to_ros2_client(&qos::latched()),
-    };
     let action_name = |topic: &str| {
         let resolved = v.config.node.resolve_topic(topic);
         Name::parse(&resolved)
@@ -272,7 +254,7 @@ pub async fn run(
             ServiceMapping::Enhanced,
             &action_name(&v.config.gripper_actions.grasp)?,
             &ActionTypeName::new("franka_msgs", "Grasp"),
-            policies(),
+            qos::action_client_policies(),
         )
         .map_err(|e| anyhow::anyhow!("grasp action client: {e:?}"))?;
     let moves: Move = node
@@ -281,7 +263,7 @@ pub async fn run(
             ServiceMapping::Enhanced,
             &action_name(&v.config.gripper_actions.move_)?,
             &ActionTypeName::new("franka_msgs", "Move"),
-            policies(),
+            qos::action_client_policies(),
         )
         .map_err(|e| anyhow::anyhow!("move action client: {e:?}"))?;
 
@@ -291,7 +273,7 @@ pub async fn run(
         let s = sim_ns.clone();
         Arc::new(move || s.load(Ordering::Relaxed))
     } else {
-        Arc::new(system_ns)
+        Arc::new(crate::inputs::system_time_ns)
     };
     let (in_tx, in_rx) = mpsc::channel::<Input>();
     let (out_tx, mut out_rx) = tmpsc::unbounded_channel::<Output>();

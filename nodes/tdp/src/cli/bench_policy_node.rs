@@ -11,7 +11,7 @@
 
 use std::path::PathBuf;
 use std::process::{Command, ExitCode, Stdio};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::Args;
@@ -19,15 +19,24 @@ use futures::StreamExt;
 use tdp_geometry::fr3::READY_POSE_RAD;
 use tdp_geometry::Cell;
 use tdp_model::checkpoint::{write_hold_run, RunDir};
-use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::String as RosString;
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_node::{NodeRuntime, NodeSettings};
 use tdp_policy::command::{audit, seam, Sent};
+use tdp_policy::inputs::{stamp_ns, system_time_ns};
 use tdp_policy::synthetic::SyntheticRobot;
 use tdp_rosbag::QosProfile;
+
+/// The `p`th percentile of `v` (sorted in place), NaN when empty.
+fn percentile_of(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    super::bench_policy::percentile(v, p)
+}
 
 #[derive(Debug, Args)]
 pub struct PolicyNodeBenchArgs {
@@ -44,25 +53,6 @@ pub struct PolicyNodeBenchArgs {
     /// DDS domain of the run.
     #[arg(long, default_value_t = 57)]
     domain: u16,
-}
-
-fn wall_ns() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as i64)
-        .unwrap_or(0)
-}
-
-fn stamp(t: &Time) -> i64 {
-    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
-}
-
-fn percentile(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p / 100.0).round() as usize]
 }
 
 /// Kills the node when the bench ends, however it ends.
@@ -184,7 +174,7 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
             }
             tokio::select! {
                 _ = tick.tick() => {
-                    let now = wall_ns();
+                    let now = system_time_ns();
                     n_ms += 1;
                     // The arm follows the commanded spline (a well-tracking robot).
                     robot.q_rad = current.as_ref().map_or(READY_POSE_RAD, |s| s.sample(now).0);
@@ -201,8 +191,8 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
                     }
                 }
                 Some(Ok((t, _))) = traj_s.next() => {
-                    let now = wall_ns();
-                    let obs = stamp(&t.header.stamp);
+                    let now = system_time_ns();
+                    let obs = stamp_ns(&t.header.stamp);
                     let measured = current.as_ref().map_or(READY_POSE_RAD, |s| s.sample(now).0);
                     violations.extend(audit(&t, now, Some(&measured), &limits, dt_ns));
                     let Some(sent) = Sent::from_trajectory(&t) else { continue };
@@ -224,7 +214,7 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
                 }
                 Some(Ok((m, _))) = status_s.next() => last_status = m.data,
                 Some(Ok((c, _))) = chunk_s.next() => {
-                    chunk_ms.insert(stamp(&c.header.stamp), c.inference_ms);
+                    chunk_ms.insert(stamp_ns(&c.header.stamp), c.inference_ms);
                 }
             }
         }
@@ -244,28 +234,28 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
     );
     println!(
         "  observation stamp -> JointTrajectory received   p50 {:6.1} ms   p99 {:6.1} ms",
-        percentile(&mut lat, 50.0),
-        percentile(&mut lat, 99.0)
+        percentile_of(&mut lat, 50.0),
+        percentile_of(&mut lat, 99.0)
     );
     println!(
         "  newest frame arrival -> chunk ready (node)      p50 {:6.1} ms   p99 {:6.1} ms   (target p50 <= 40 ms)",
-        percentile(&mut inf, 50.0),
-        percentile(&mut inf, 99.0)
+        percentile_of(&mut inf, 50.0),
+        percentile_of(&mut inf, 99.0)
     );
     println!(
         "  the rest: DDS in and out, queueing              p50 {:6.1} ms   p99 {:6.1} ms   (budget 20 ms)",
-        percentile(&mut over, 50.0),
-        percentile(&mut over, 99.0)
+        percentile_of(&mut over, 50.0),
+        percentile_of(&mut over, 99.0)
     );
     println!(
         "  seam at hand-over: position max-joint           p50 {:.4} rad  max {:.4} rad",
-        percentile(&mut sp, 50.0),
-        percentile(&mut sp, 100.0)
+        percentile_of(&mut sp, 50.0),
+        percentile_of(&mut sp, 100.0)
     );
     println!(
         "  seam at hand-over: velocity max-joint           p50 {:.4} rad/s max {:.4} rad/s",
-        percentile(&mut sv, 50.0),
-        percentile(&mut sv, 100.0)
+        percentile_of(&mut sv, 50.0),
+        percentile_of(&mut sv, 100.0)
     );
     println!("  the node's last status: {last_status}");
     println!(
