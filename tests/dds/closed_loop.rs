@@ -14,7 +14,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{bin, read_topic, repo_root, KillOnDrop};
+use common::{bin, read_topic, read_topic_at, repo_root, KillOnDrop};
 use franka_sim::config::SimConfig;
 use franka_sim::tasks::Episode;
 use nalgebra::Point3;
@@ -161,8 +161,11 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
     }
 
     // What the controller got, and the arm and hand as the drivers reported them.
-    let trajectories: Vec<(u64, JointTrajectory)> = read_topic(&bag, TOPICS[0]);
-    let arm: Vec<(u64, JointState)> = read_topic(&bag, TOPICS[1]);
+    // Commands and arm states by their publishers' clocks (the recorder may fall behind
+    // for a moment, its log times with it).
+    let published = |m: &tdp_rosbag::BagMessage| m.publish_time_ns;
+    let trajectories: Vec<(u64, JointTrajectory)> = read_topic_at(&bag, TOPICS[0], published);
+    let arm: Vec<(u64, JointState)> = read_topic_at(&bag, TOPICS[1], published);
     let hand: Vec<(u64, JointState)> = read_topic(&bag, TOPICS[2]);
     let chunks: Vec<(u64, ActionChunk)> = read_topic(&bag, TOPICS[3]);
     let status: Vec<(u64, RosString)> = read_topic(&bag, TOPICS[4]);
@@ -178,9 +181,9 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
         "TDP chunks name their trajectory"
     );
 
-    // Safety, from the outside: each command against the arm as it was when it arrived
-    // (the bag's log times are wall clock; stamps are sim time: map through the joint
-    // state received nearest in wall time).
+    // Safety, from the outside: each command against the arm as it was when it was sent
+    // (publish times are wall clock, stamps sim time: map through the joint state
+    // published nearest in wall time).
     let limits = tdp_policy::PolicyNodeConfig::embedded()
         .validate()
         .unwrap()

@@ -27,12 +27,22 @@ pub fn repo_root() -> PathBuf {
 
 /// Every message of `topic` in a bag, decoded: (log time ns, message).
 pub fn read_topic<T: serde::de::DeserializeOwned>(bag: &Path, topic: &str) -> Vec<(u64, T)> {
+    read_topic_at(bag, topic, |m| m.log_time_ns)
+}
+
+/// [`read_topic`] with another of the message's times, e.g. the publisher's
+/// (`publish_time_ns`, the DDS source timestamp), which a busy recorder does not delay.
+pub fn read_topic_at<T: serde::de::DeserializeOwned>(
+    bag: &Path,
+    topic: &str,
+    time: fn(&tdp_rosbag::BagMessage) -> u64,
+) -> Vec<(u64, T)> {
     let reader = tdp_rosbag::BagReader::open(bag).unwrap();
     reader
         .messages()
         .map(|m| m.unwrap())
         .filter(|m| m.topic.name == topic)
-        .map(|m| (m.log_time_ns, tdp_msgs::cdr::decode(&m.data).unwrap()))
+        .map(|m| (time(&m), tdp_msgs::cdr::decode(&m.data).unwrap()))
         .collect()
 }
 
