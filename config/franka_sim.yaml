@@ -16,10 +16,17 @@ physics:
   visual_meshes: false
   # 1 = real time; the twin slows down uniformly (and says so) when the CPU can't keep up.
   real_time_factor: 1.0
-  # Pause the world while waiting for the next JointTrajectory (evaluation): after each
-  # command, run `lockstep_s` of sim time, then wait.
+  # Lockstep (evaluation, `tdp eval`): after each camera frame the world waits until
+  # tdp_policy has answered it on topics.policy_step (and the JointTrajectory and gripper
+  # goals it says it sent have arrived), so outcomes do not depend on how busy the CPU
+  # is. A trajectory computed from the frame at time t takes effect at sim time
+  # t + lockstep_latency_s (the inference latency charged, instead of the real one).
+  # Before the policy is ready (enabled, with a voxel trajectory) the world stays at its
+  # first frame. An answer missing for lockstep_timeout_s of wall time is logged and the
+  # world goes on (that episode is then not deterministic).
   lockstep: false
-  lockstep_s: 0.1
+  lockstep_latency_s: 0.07
+  lockstep_timeout_s: 20.0
 
 rates:
   # franka_ros2's joint state broadcaster runs at the 1 kHz control rate.
@@ -70,3 +77,5 @@ topics:
   front_camera_info: /camera/camera/color/camera_info
   wrist_color: /wrist_camera/camera/color/image_raw
   wrist_camera_info: /wrist_camera/camera/color/camera_info
+  # tdp_policy's answer per front image (lockstep only).
+  policy_step: /tdp/policy/step

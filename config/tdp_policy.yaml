@@ -25,6 +25,7 @@ topics:
   action_chunk: /tdp/action_chunk
   markers: /tdp/policy/markers
   status: /tdp/policy/status                 # std_msgs/String, one JSON object per second
+  step: /tdp/policy/step                     # tdp_msgs/PolicyStep: what each front image caused
 
 # franka_gripper's actions (franka_msgs/action/Grasp and Move).
 gripper_actions:

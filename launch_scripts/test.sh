@@ -29,5 +29,17 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 step "cargo build"
 cargo build --workspace --all-targets --locked
 step "cargo test (inside netns-run)"
-"$netns_run" cargo test --workspace --locked --offline "$@"
+# --no-fail-fast: one failing test binary must not hide the others; the summary at the
+# end lists every failed test (the full output stays in the log).
+mkdir -p log
+test_log="log/test-$(date +%Y%m%d-%H%M%S).log"
+status=0
+"$netns_run" cargo test --workspace --locked --offline --no-fail-fast "$@" 2>&1 | tee "$test_log" ||
+  status=$?
+if ((status != 0)); then
+  step "FAILED (full output: $test_log)"
+  grep -E '^test .* \.\.\. FAILED$|^error: test failed|^error: [0-9]+ targets? failed' "$test_log" >&2 ||
+    echo "(no failed test named: see the log for a build or setup error)" >&2
+  exit "$status"
+fi
 step "all tests passed"

@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SubTask.msg"
   "msg/VoxelTrajectory.msg"
   "msg/ActionChunk.msg"
+  "msg/PolicyStep.msg"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

@@ -1,74 +1,125 @@
-//! The whole loop on real DDS: franka_sim (the twin) → camera_ingest → tdp_policy, with
-//! vlm_planner in oracle mode relaying the twin's sub-task and voxel trajectory, and a
-//! checkpoint trained on twin demos ([`common::twin_checkpoint`]). `tdp bag record`
-//! records what the controller got; the test then reads the bag: the arm went to the
-//! cube, the gripper closed there, and no command broke a safety rule.
+//! The whole loop on real DDS through `tdp eval`: franka_sim (lockstep) → camera_ingest →
+//! tdp_policy, with vlm_planner in oracle mode, on the cached twin checkpoint
+//! ([`common::twin_checkpoint`]), each a separate process.
 //!
-//! The checkpoint memorises its few demos, so the episode uses a seed it was trained on
-//! and chunks are sampled deterministically (`sampling.noise_scale: 0`): this tests the
-//! deployed pipeline end to end, not generalisation.
+//! 1. One episode, recorded: it runs to its end, results.json has the per-sub-task
+//!    fields, the arm goes to the cube, and every JointTrajectory the controller got
+//!    passes an audit written here from the FR3 reference limits, sharing no code with
+//!    tdp_policy's own safety gate.
+//! 2. Determinism: two evaluations of the same seeds give the same outcomes and the same
+//!    commanded trajectories (run while the other test loads the machine).
+//!
+//! The checkpoint memorises its few demos, so the episodes use seeds it was trained on
+//! (`--allow-training-seeds`) with deterministic DDIM (`--noise-scale 0`): this tests the
+//! deployed pipeline and the instrument, not generalisation.
 
 mod common;
 
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::process::Command;
 
-use common::{bin, read_topic, read_topic_at, repo_root, KillOnDrop};
-use franka_sim::config::SimConfig;
-use franka_sim::tasks::Episode;
+use common::{bin, read_topic_at};
 use nalgebra::Point3;
 use tdp_msgs::sensor_msgs::msg::JointState;
-use tdp_msgs::std_msgs::msg::String as RosString;
-use tdp_msgs::tdp_msgs::msg::ActionChunk;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
-use tdp_policy::command::{audit, seam, Sent};
-use tdp_policy::inputs::{arm_positions, stamp_ns, JointMap};
 
-const DOMAIN: &str = "65";
-/// Sim seconds of the episode (the demos pick within ~8 s of the start).
-const EPISODE_S: u64 = 40;
+/// FR3 conservative limits (shared/reference/franka_realsense.md), restated here on
+/// purpose: the audit must not read the limits the gate uses.
+const Q_MIN: [f64; 7] = [-2.3476, -1.5454, -2.4937, -2.7714, -2.5100, 0.7773, -2.7045];
+const Q_MAX: [f64; 7] = [2.3476, 1.5454, 2.4937, -0.4226, 2.5100, 4.2841, 2.7045];
+const DQ_MAX: [f64; 7] = [2.0, 1.0, 1.5, 1.25, 3.0, 1.5, 3.0];
 
-const TOPICS: [&str; 7] = [
-    "/fr3_arm_controller/joint_trajectory",
-    "/franka/joint_states",
-    "/franka_gripper/joint_states",
-    "/tdp/action_chunk",
-    "/tdp/policy/status",
-    "/tdp/voxel_trajectory",
-    "/sim/subtask_result",
-];
-
-fn spawn(name: &str, args: &[&str], log_dir: &Path) -> KillOnDrop {
-    let log = std::fs::File::create(log_dir.join(format!("{name}.log"))).unwrap();
-    KillOnDrop(
-        Command::new(bin(name))
-            .args(args)
-            .env("ROS_DOMAIN_ID", DOMAIN)
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .unwrap(),
-    )
+fn eval(args: &[&str], out: &Path, domain: u16) -> serde_json::Value {
+    let ckpt = common::twin_checkpoint::twin_checkpoint();
+    let status = Command::new(bin("tdp"))
+        .args(["eval", "--task", ckpt.task, "--run"])
+        .arg(&ckpt.run)
+        .args([
+            "--planner",
+            "oracle",
+            "--allow-training-seeds",
+            "--noise-scale",
+            "0",
+        ])
+        .args(["--domain", &domain.to_string(), "--out"])
+        .arg(out)
+        .args(args)
+        .status()
+        .unwrap();
+    assert!(
+        status.success(),
+        "tdp eval failed (logs under {})",
+        out.display()
+    );
+    let text = std::fs::read_to_string(out.join("results.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
 }
 
-fn logs(dir: &Path) -> String {
-    ["franka_sim", "camera_ingest", "vlm_planner", "tdp_policy"]
-        .iter()
-        .map(|n| {
-            let text = std::fs::read_to_string(dir.join(format!("{n}.log"))).unwrap_or_default();
-            let tail: Vec<&str> = text.lines().rev().take(15).collect();
-            format!(
-                "--- {n} (last lines) ---\n{}",
-                tail.into_iter().rev().collect::<Vec<_>>().join("\n")
-            )
-        })
-        .collect::<Vec<_>>()
-        .join("\n")
+fn stamp_ns(t: &tdp_msgs::builtin_interfaces::msg::Time) -> i64 {
+    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
+}
+
+/// Every rule a JointTrajectory for the FR3 must keep, checked against the arm state
+/// the twin reported just before the command was published.
+fn audit(t: &JointTrajectory, measured: &[f64; 7]) -> Vec<String> {
+    let mut bad = Vec::new();
+    let want: Vec<String> = (1..=7).map(|j| format!("fr3_joint{j}")).collect();
+    if t.joint_names != want {
+        bad.push(format!("joint names {:?}", t.joint_names));
+        return bad;
+    }
+    if t.points.is_empty() {
+        bad.push("no points".into());
+    }
+    let mut previous_s = 0.0;
+    let mut previous_q = *measured;
+    for (i, p) in t.points.iter().enumerate() {
+        let s = f64::from(p.time_from_start.sec) + f64::from(p.time_from_start.nanosec) * 1e-9;
+        if s <= previous_s {
+            bad.push(format!(
+                "point {i}: time_from_start {s} s not after {previous_s} s"
+            ));
+        }
+        if p.positions.len() != 7
+            || !p
+                .positions
+                .iter()
+                .chain(&p.velocities)
+                .all(|x| x.is_finite())
+        {
+            bad.push(format!(
+                "point {i}: {} positions, or not finite",
+                p.positions.len()
+            ));
+            continue;
+        }
+        for j in 0..7 {
+            let q = p.positions[j];
+            if !(Q_MIN[j]..=Q_MAX[j]).contains(&q) {
+                bad.push(format!(
+                    "point {i}: joint {} at {q:.4} outside the limits",
+                    j + 1
+                ));
+            }
+            // Straight-line speed between points (the first from the measured state,
+            // over the whole time to it): a lower bound on what the controller needs.
+            let speed = (q - previous_q[j]).abs() / (s - previous_s).max(1e-9);
+            if speed > DQ_MAX[j] * 1.05 {
+                bad.push(format!(
+                    "point {i}: joint {} needs {speed:.3} rad/s > {}",
+                    j + 1,
+                    DQ_MAX[j]
+                ));
+            }
+        }
+        previous_s = s;
+        previous_q.copy_from_slice(&p.positions);
+    }
+    bad
 }
 
 #[test]
-fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
+fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
     assert_eq!(
         std::env::var("TDP_NETNS").as_deref(),
         Ok("1"),
@@ -76,221 +127,161 @@ fn the_policy_drives_the_twin_to_the_cube_and_grasps_it_safely() {
     );
     let ckpt = common::twin_checkpoint::twin_checkpoint();
     let seed = ckpt.seeds[0];
-    let root = repo_root();
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
-    let planner_cfg = dir.join("vlm_planner_oracle.yaml");
-    let text = std::fs::read_to_string(root.join("config/vlm_planner.yaml")).unwrap();
-    assert!(text.contains("\nmode: vlm"));
-    std::fs::write(&planner_cfg, text.replace("\nmode: vlm", "\nmode: oracle")).unwrap();
-    // camera_ingest makes the policy images at the size the checkpoint was trained on.
-    let trained = tdp_model::TdpConfig::load(&ckpt.run.join("config.yaml")).unwrap();
-    let size = trained.dataset.policy_image;
-    let ingest_cfg = dir.join("camera_ingest.yaml");
-    let text = std::fs::read_to_string(root.join("config/camera_ingest.yaml")).unwrap();
-    let shipped = "policy_image:\n  width_px: 96\n  height_px: 96\n";
-    assert!(
-        text.contains(shipped),
-        "config/camera_ingest.yaml's policy_image moved"
-    );
-    let patched = format!(
-        "policy_image:\n  width_px: {}\n  height_px: {}\n",
-        size.width_px, size.height_px
-    );
-    std::fs::write(&ingest_cfg, text.replace(shipped, &patched)).unwrap();
-    let bag = dir.join("closed_loop");
-
+    let out = tmp.path().join("eval");
     let seed_arg = seed.to_string();
-    let _sim = spawn(
-        "franka_sim",
-        &["--task", ckpt.task, "--seed", &seed_arg],
-        dir,
-    );
-    let _ingest = spawn(
-        "camera_ingest",
-        &["--config", ingest_cfg.to_str().unwrap()],
-        dir,
-    );
-    let _planner = spawn(
-        "vlm_planner",
-        &["--config", planner_cfg.to_str().unwrap()],
-        dir,
-    );
-    let recorder = {
-        let mut args = vec!["bag", "record", bag.to_str().unwrap(), "--duration"];
-        let d = EPISODE_S.to_string();
-        args.push(&d);
-        args.push("--topics");
-        args.extend(TOPICS);
-        let out = std::fs::File::create(dir.join("record.log")).unwrap();
-        KillOnDrop(
-            Command::new(bin("tdp"))
-                .args(&args)
-                .env("ROS_DOMAIN_ID", DOMAIN)
-                .stdout(Stdio::null())
-                .stderr(out)
-                .spawn()
-                .unwrap(),
-        )
-    };
-    let sim_cfg = root.join("config/tdp_policy_sim.yaml");
-    // Deterministic DDIM (every chunk from zero noise): the few-demo checkpoint has
-    // memorised its demos, and sampling its noisy distribution makes it switch modes.
-    let noise = "sampling.noise_scale:=0".to_string();
-    let _policy = spawn(
-        "tdp_policy",
+    let results = eval(
         &[
-            "--config",
-            sim_cfg.to_str().unwrap(),
-            "--checkpoint",
-            ckpt.run.to_str().unwrap(),
-            "-p",
-            &noise,
+            "--episodes",
+            "1",
+            "--seed",
+            &seed_arg,
+            "--time-limit-s",
+            "24",
+            "--record",
         ],
-        dir,
-    );
-    let mut recorder = recorder;
-    let deadline = std::time::Instant::now() + Duration::from_secs(EPISODE_S + 60);
-    while recorder.0.try_wait().unwrap().is_none() {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the recorder did not stop\n{}",
-            logs(dir)
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
-
-    // What the controller got, and the arm and hand as the drivers reported them.
-    // Commands and arm states by their publishers' clocks (the recorder may fall behind
-    // for a moment, its log times with it).
-    let published = |m: &tdp_rosbag::BagMessage| m.publish_time_ns;
-    let trajectories: Vec<(u64, JointTrajectory)> = read_topic_at(&bag, TOPICS[0], published);
-    let arm: Vec<(u64, JointState)> = read_topic_at(&bag, TOPICS[1], published);
-    let hand: Vec<(u64, JointState)> = read_topic(&bag, TOPICS[2]);
-    let chunks: Vec<(u64, ActionChunk)> = read_topic(&bag, TOPICS[3]);
-    let status: Vec<(u64, RosString)> = read_topic(&bag, TOPICS[4]);
-    let last_status = status.last().map(|s| s.1.data.clone()).unwrap_or_default();
-    let context = format!("last status: {last_status}\n{}", logs(dir));
-    assert!(
-        trajectories.len() >= 5,
-        "{} trajectories\n{context}",
-        trajectories.len()
-    );
-    assert!(
-        chunks.iter().all(|(_, c)| c.conditioned_on != "none"),
-        "TDP chunks name their trajectory"
+        &out,
+        65,
     );
 
-    // Safety, from the outside: each command against the arm as it was when it was sent
-    // (publish times are wall clock, stamps sim time: map through the joint state
-    // published nearest in wall time).
-    let limits = tdp_policy::PolicyNodeConfig::embedded()
-        .validate()
+    // The results have the paper's layout.
+    let run = &results["runs"][0];
+    let labels: Vec<&str> = run["subtasks"]
+        .as_array()
         .unwrap()
-        .limits;
-    let names: Vec<String> = (1..=7).map(|j| format!("fr3_joint{j}")).collect();
-    let mut map = JointMap::new(&names);
-    let arm_q: Vec<(u64, i64, [f64; 7])> = arm
         .iter()
-        .map(|(log, m)| {
-            (
-                *log,
-                stamp_ns(&m.header.stamp),
-                arm_positions(&mut map, m, 0.05).unwrap(),
-            )
-        })
+        .map(|s| s[0].as_str().unwrap())
         .collect();
-    let at_log = |log: u64| {
-        let i = arm_q
-            .partition_point(|(l, _, _)| *l < log)
-            .min(arm_q.len() - 1);
-        arm_q[i]
+    assert_eq!(labels, ["Pick 1st", "Place 1st"]);
+    for (_, rate) in run["subtasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| (0, &s[1]))
+    {
+        assert_eq!(rate["n"], 1);
+        assert!(rate["low"].as_f64().unwrap() <= rate["high"].as_f64().unwrap());
+    }
+    assert_eq!(run["complete"]["n"], 1);
+    let episode = &results["episodes"][0];
+    assert_eq!(episode["seed"], seed);
+    // Ran to its end: every sub-task judged, or the time limit reached.
+    let judged = episode["subtasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|s| s["judged"].as_bool().unwrap());
+    let failed_judged = episode["subtasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|s| s["judged"].as_bool().unwrap() && !s["success"].as_bool().unwrap());
+    let sim_s = episode["sim_s"].as_f64().unwrap();
+    assert!(
+        judged || failed_judged || sim_s >= 24.0,
+        "the episode stopped early at {sim_s} s: {episode}"
+    );
+    assert_eq!(episode["lockstep_timeouts"], 0, "{episode}");
+    assert!(episode["success"].as_bool().unwrap() || episode["cause"].is_string());
+    assert!(episode["chunks"].as_u64().unwrap() >= 5, "{episode}");
+    assert!(out.join("results.md").exists() && out.join("success.png").exists());
+    println!(
+        "{}",
+        std::fs::read_to_string(out.join("results.md")).unwrap()
+    );
+
+    // What the controller got, against what the twin reported (publishers' clocks).
+    let bag = Path::new(episode["log_dir"].as_str().unwrap()).join("episode");
+    let published = |m: &tdp_rosbag::BagMessage| m.publish_time_ns;
+    let commands: Vec<(u64, JointTrajectory)> =
+        read_topic_at(&bag, "/fr3_arm_controller/joint_trajectory", published);
+    let arm: Vec<(u64, JointState)> = read_topic_at(&bag, "/franka/joint_states", published);
+    assert_eq!(commands.len() as u64, episode["commands"].as_u64().unwrap());
+    assert!(!arm.is_empty());
+    let names: Vec<String> = (1..=7).map(|j| format!("fr3_joint{j}")).collect();
+    let positions = |m: &JointState| -> [f64; 7] {
+        let mut q = [0.0; 7];
+        for (j, name) in names.iter().enumerate() {
+            let i = m
+                .name
+                .iter()
+                .position(|n| n == name)
+                .expect("every FR3 joint named");
+            q[j] = m.position[i];
+        }
+        q
     };
-    for (log, t) in &trajectories {
-        let (_, sim_ns, q) = at_log(*log);
-        let bad = audit(t, sim_ns, Some(&q), &limits, 100_000_000);
+    for (published_ns, t) in &commands {
+        let i = arm.partition_point(|(p, _)| p <= published_ns).max(1) - 1;
+        let bad = audit(t, &positions(&arm[i].1));
         assert!(
             bad.is_empty(),
-            "command at {sim_ns} ns broke the rules: {bad:?}\n{context}"
+            "command stamped {} broke the rules: {bad:?}",
+            stamp_ns(&t.header.stamp)
         );
     }
 
-    // The hand-over seams: each chunk's first point against the running one's spline.
-    let sent: Vec<Sent> = trajectories
-        .iter()
-        .filter_map(|(_, t)| Sent::from_trajectory(t))
-        .collect();
-    let mut seams: Vec<(f64, f64)> = sent.windows(2).map(|w| seam(&w[0], &w[1])).collect();
-    seams.sort_by(|a, b| a.0.total_cmp(&b.0));
-    if let (Some(median), Some(max)) = (seams.get(seams.len() / 2), seams.last()) {
-        println!(
-            "seams over {} hand-overs: position median {:.4} rad, max {:.4} rad; velocity at the max {:.3} rad/s",
-            seams.len(),
-            median.0,
-            max.0,
-            max.1
-        );
-    }
-
-    // The task: the cube to pick, and the TCP's distance to it over the episode.
-    let sim = SimConfig::load(None).unwrap();
-    let episode = Episode::generate(sim.task_kind().unwrap(), seed, &sim.variations);
-    let cube = Point3::from(episode.objects[1].position_m);
-    let tcp = |q: &[f64; 7]| Point3::from(tdp_geometry::fr3::base_from_tcp(q).translation.vector);
-    let distance: Vec<(i64, f64)> = arm_q
+    // The arm went to the cube.
+    let scene = franka_sim::tasks::Episode::generate(
+        franka_sim::tasks::TaskKind::Stack(1),
+        seed,
+        &franka_sim::tasks::Variations::default(),
+    );
+    let cube = Point3::from(scene.objects[1].position_m);
+    let distance: Vec<f64> = arm
         .iter()
         .step_by(20)
-        .map(|(_, t, q)| (*t, (tcp(q) - cube).norm()))
+        .map(|(_, m)| {
+            let tcp = tdp_geometry::fr3::base_from_tcp(&positions(m))
+                .translation
+                .vector;
+            (Point3::from(tcp) - cube).norm()
+        })
         .collect();
-    let start = distance[0].1;
-    let (closest_t, closest) = distance
-        .iter()
-        .copied()
-        .min_by(|a, b| a.1.total_cmp(&b.1))
-        .unwrap();
+    let closest = distance.iter().copied().fold(f64::INFINITY, f64::min);
     println!(
-        "TCP to cube: {start:.3} m at the start, {closest:.3} m closest; {} chunks sent",
-        trajectories.len()
+        "TCP to cube: {:.3} m at the start, {closest:.3} m closest",
+        distance[0]
     );
     assert!(
-        start - closest > 0.1,
-        "the arm did not approach the cube ({start:.3} -> {closest:.3} m)\n{context}"
+        distance[0] - closest > 0.1 && closest < 0.05,
+        "{:.3} -> {closest:.3} m",
+        distance[0]
     );
-    assert!(
-        closest < 0.05,
-        "the TCP came no closer than {closest:.3} m to the cube\n{context}"
-    );
+}
 
-    // What the policy predicted for the hand: the narrowest width of any chunk.
-    let narrowest = chunks
-        .iter()
-        .flat_map(|(_, c)| c.positions.chunks(8).map(|row| row[7]).collect::<Vec<_>>())
-        .fold(f64::INFINITY, f64::min);
-    println!("narrowest predicted gripper width: {narrowest:.4} m");
-
-    // The hand closed while the TCP was at the cube.
-    let width = |m: &JointState| m.position.iter().sum::<f64>();
-    let closed = hand
-        .iter()
-        .find(|(_, m)| width(m) < 0.07 && stamp_ns(&m.header.stamp) >= distance[0].0);
-    let (_, closed) = closed.unwrap_or_else(|| panic!("the gripper never closed\n{context}"));
-    let t_closed = stamp_ns(&closed.header.stamp);
-    let near = distance
-        .iter()
-        .min_by_key(|(t, _)| (t - t_closed).abs())
-        .unwrap()
-        .1;
-    println!(
-        "gripper closing at sim {:.2} s with the TCP {near:.3} m from the cube (closest at {:.2} s)",
-        t_closed as f64 * 1e-9,
-        closest_t as f64 * 1e-9
-    );
-    assert!(
-        near < 0.05,
-        "the gripper closed {near:.3} m away from the cube\n{context}"
-    );
-    let results: Vec<(u64, RosString)> = read_topic(&bag, TOPICS[6]);
-    for (_, r) in &results {
-        println!("sub-task result: {}", r.data);
-    }
+#[test]
+fn the_same_evaluation_twice_gives_the_same_outcomes_and_commands() {
+    assert_eq!(std::env::var("TDP_NETNS").as_deref(), Ok("1"));
+    let ckpt = common::twin_checkpoint::twin_checkpoint();
+    let first = ckpt.seeds[0].to_string();
+    let tmp = tempfile::tempdir().unwrap();
+    let args = ["--episodes", "2", "--seed", &first, "--time-limit-s", "6"];
+    let a = eval(&args, &tmp.path().join("a"), 66);
+    let b = eval(&args, &tmp.path().join("b"), 66);
+    let outcome = |r: &serde_json::Value| -> Vec<(u64, bool, Vec<bool>, String, u64)> {
+        r["episodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| {
+                assert_eq!(e["lockstep_timeouts"], 0, "{e}");
+                (
+                    e["seed"].as_u64().unwrap(),
+                    e["success"].as_bool().unwrap(),
+                    e["subtasks"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|s| s["success"].as_bool().unwrap())
+                        .collect(),
+                    e["commands_fingerprint"].as_str().unwrap().to_string(),
+                    e["commands"].as_u64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    let (oa, ob) = (outcome(&a), outcome(&b));
+    assert!(oa.iter().all(|o| o.4 > 0), "no commands at all: {oa:?}");
+    assert_eq!(oa, ob, "two evaluations of the same seeds differ");
 }

@@ -89,7 +89,18 @@ impl CameraIngestConfig {
     }
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        tdp_node::load_yaml(path)
+        Self::layered(Some(path), &[])
+    }
+
+    /// The shipped defaults, `path` layered over them (only what differs), then ROS-style
+    /// `overrides` (`policy_image.width_px:=48`).
+    pub fn layered(path: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        tdp_node::load_layered(
+            include_str!("../../../config/camera_ingest.yaml"),
+            "config/camera_ingest.yaml (embedded)",
+            path,
+            overrides,
+        )
     }
 
     pub fn validate(self) -> Result<Validated, ConfigError> {

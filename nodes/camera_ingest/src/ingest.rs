@@ -1,4 +1,11 @@
 //! The node's logic without DDS: frames in, output messages out.
+//!
+//! Policy images are made on the caller's thread, at camera rate. A due top-down view is
+//! handed out as a [`TopDownJob`] (owned, shared frames) for the caller to compute where
+//! it does not delay the next camera frame: the node gives it to a
+//! [`crate::worker::TopDownWorker`]; one-shot tools call [`TopDownJob::compute`] inline.
+
+use std::sync::Arc;
 
 use fast_image_resize::Resizer;
 use image::RgbImage;
@@ -30,8 +37,6 @@ pub enum IngestError {
     Camera(#[from] CameraError),
     #[error("top-down view: {0}")]
     TopDown(#[from] TopDownError),
-    #[error("depth arrived but no camera_info yet; the top-down view waits for it")]
-    NoCameraInfo,
     #[error("{0}")]
     TfStatic(String),
 }
@@ -61,12 +66,65 @@ impl<T> HashKey for std::mem::Discriminant<T> {
     }
 }
 
-/// What the node publishes.
-#[derive(Debug, Clone, PartialEq)]
+/// What a camera frame gives: policy images to publish now, or a top-down view to compute.
+#[derive(Debug, Clone)]
 pub enum Output {
     FrontImage(Image),
     WristImage(Image),
-    TopDown { image: Image, height: Image },
+    TopDownDue(TopDownJob),
+}
+
+/// The planner's view as published: `image` rgb8 and `height` 32FC1 [m above the table],
+/// both in [`BASE_FRAME`] with the colour frame's stamp.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TopDownMessages {
+    pub image: Image,
+    pub height: Image,
+}
+
+/// Everything one top-down view needs, owned (the frames are shared, not copied), so it
+/// can be computed on another thread while camera frames keep flowing.
+#[derive(Debug, Clone)]
+pub struct TopDownJob {
+    pub stamp: Time,
+    color: Arc<RgbImage>,
+    depth: Arc<DepthImage>,
+    intrinsics: Intrinsics,
+    base_from_camera: Isometry3<f64>,
+    grid: tdp_geometry::VoxelGrid,
+    width_px: u32,
+    height_px: u32,
+}
+
+impl TopDownJob {
+    pub fn compute(&self) -> Result<TopDownMessages, IngestError> {
+        let view = top_down(
+            &self.color,
+            &self.depth,
+            &self.intrinsics,
+            &self.base_from_camera,
+            &self.grid,
+            self.width_px,
+            self.height_px,
+        )?;
+        let header = Header {
+            stamp: self.stamp.clone(),
+            frame_id: BASE_FRAME.into(),
+        };
+        let height = Image {
+            header: header.clone(),
+            height: self.height_px,
+            width: self.width_px,
+            encoding: "32FC1".into(),
+            is_bigendian: 0,
+            step: self.width_px * 4,
+            data: view.height_m.iter().flat_map(|h| h.to_le_bytes()).collect(),
+        };
+        Ok(TopDownMessages {
+            image: rgb_message(header, view.rgb),
+            height,
+        })
+    }
 }
 
 fn stamp_ns(t: &Time) -> i128 {
@@ -98,9 +156,11 @@ pub struct Ingest {
     /// Where the last top-down view's camera pose came from, to log each change once.
     pose_source: Option<String>,
     notice: Option<String>,
-    color: Option<(Header, RgbImage)>,
-    depth: Option<(Header, DepthImage)>,
+    color: Option<(Header, Arc<RgbImage>)>,
+    depth: Option<(Header, Arc<DepthImage>)>,
     last_topdown_ns: Option<i128>,
+    /// Whether "waiting for camera_info" was said (once per wait, not per frame).
+    waiting_for_info: bool,
 }
 
 impl Ingest {
@@ -122,12 +182,16 @@ impl Ingest {
             color: None,
             depth: None,
             last_topdown_ns: None,
+            waiting_for_info: false,
         }
     }
 
     pub fn on_camera_info(&mut self, info: &CameraInfo) -> Result<(), IngestError> {
         self.intrinsics = Some(Intrinsics::from_camera_info(info)?);
         self.info_frame.clone_from(&info.header.frame_id);
+        if std::mem::take(&mut self.waiting_for_info) {
+            self.notice = Some("camera_info received: top-down views start".into());
+        }
         Ok(())
     }
 
@@ -187,8 +251,8 @@ impl Ingest {
             &img,
             false,
         ))];
-        self.color = Some((msg.header.clone(), img));
-        out.extend(self.try_top_down()?);
+        self.color = Some((msg.header.clone(), Arc::new(img)));
+        out.extend(self.top_down_due().map(Output::TopDownDue));
         Ok(out)
     }
 
@@ -197,8 +261,12 @@ impl Ingest {
             topic: "front depth",
             source,
         })?;
-        self.depth = Some((msg.header.clone(), depth));
-        self.try_top_down().map(|o| o.into_iter().collect())
+        self.depth = Some((msg.header.clone(), Arc::new(depth)));
+        Ok(self
+            .top_down_due()
+            .map(Output::TopDownDue)
+            .into_iter()
+            .collect())
     }
 
     pub fn on_wrist_color(&mut self, msg: &Image) -> Result<Output, IngestError> {
@@ -213,16 +281,17 @@ impl Ingest {
         )))
     }
 
-    /// A top-down view when a colour and a depth frame of the same stamp are here and
-    /// one is due.
-    fn try_top_down(&mut self) -> Result<Option<Output>, IngestError> {
+    /// A top-down view to compute when a colour and a depth frame of the same stamp are
+    /// here and one is due. Without camera_info yet it waits (said once, not an error:
+    /// the driver publishes camera_info beside the first frames).
+    fn top_down_due(&mut self) -> Option<TopDownJob> {
         let (Some((ch, _)), Some((dh, _))) = (&self.color, &self.depth) else {
-            return Ok(None);
+            return None;
         };
         let t = stamp_ns(&ch.stamp);
         let tolerance_ns = (self.v.config.pairing_tolerance_ms * 1e6) as i128;
         if (t - stamp_ns(&dh.stamp)).abs() > tolerance_ns {
-            return Ok(None);
+            return None;
         }
         let rate = self.v.config.topdown.rate_hz;
         let due = match self.last_topdown_ns {
@@ -231,43 +300,34 @@ impl Ingest {
             Some(last) => t - last >= (1e9 / rate) as i128 || t < last,
         };
         if !due {
-            return Ok(None);
+            return None;
         }
-        let intrinsics = self.intrinsics.ok_or(IngestError::NoCameraInfo)?;
+        let Some(intrinsics) = self.intrinsics else {
+            if !self.waiting_for_info {
+                self.waiting_for_info = true;
+                self.notice = Some(
+                    "waiting for camera_info: the top-down view starts when it arrives".into(),
+                );
+            }
+            return None;
+        };
         let frame = ch.frame_id.clone();
         let base_from_camera = self.base_from_camera(&frame);
-        // Re-borrowed: looking up the pose needed `self` mutably.
         let (Some((ch, color)), Some((_, depth))) = (&self.color, &self.depth) else {
-            return Ok(None);
+            return None;
         };
-        let cfg = self.v.config.topdown;
-        let view = top_down(
-            color,
-            depth,
-            &intrinsics,
-            &base_from_camera,
-            &self.v.grid,
-            cfg.width_px,
-            cfg.height_px,
-        )?;
         self.last_topdown_ns = Some(t);
-        let header = Header {
+        let cfg = self.v.config.topdown;
+        Some(TopDownJob {
             stamp: ch.stamp.clone(),
-            frame_id: BASE_FRAME.into(),
-        };
-        let height = Image {
-            header: header.clone(),
-            height: cfg.height_px,
-            width: cfg.width_px,
-            encoding: "32FC1".into(),
-            is_bigendian: 0,
-            step: cfg.width_px * 4,
-            data: view.height_m.iter().flat_map(|h| h.to_le_bytes()).collect(),
-        };
-        Ok(Some(Output::TopDown {
-            image: rgb_message(header, view.rgb),
-            height,
-        }))
+            color: Arc::clone(color),
+            depth: Arc::clone(depth),
+            intrinsics,
+            base_from_camera,
+            grid: self.v.grid.clone(),
+            width_px: cfg.width_px,
+            height_px: cfg.height_px,
+        })
     }
 }
 

@@ -7,6 +7,7 @@
 //! - [`camera`]: pinhole intrinsics from CameraInfo and deprojection.
 //! - [`topdown`]: the orthographic top-down view and height map on the voxel grid's box.
 //! - [`tf`]: `/tf_static` edges and the camera pose they chain to.
+//! - [`worker`]: the top-down view on its own thread, latest frame only.
 //! - [`bag_frame`]: one front-camera frame (colour, depth, camera_info, pose) from a bag.
 
 pub mod bag_frame;
@@ -19,6 +20,7 @@ pub mod resize;
 pub mod synthetic;
 pub mod tf;
 pub mod topdown;
+pub mod worker;
 
 pub use camera::{CameraError, Intrinsics};
 pub use decode::{decode_color, decode_depth, DepthImage, FrameError};

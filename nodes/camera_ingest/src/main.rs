@@ -12,9 +12,13 @@ use clap::Parser;
 #[derive(Debug, Parser)]
 #[command(version)]
 struct Args {
-    /// Config file (default: the shipped config/camera_ingest.yaml, embedded).
+    /// Config file, layered over the shipped config/camera_ingest.yaml (give only what
+    /// differs).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// ROS-style parameter overrides, e.g. `-p policy_image.width_px:=48`.
+    #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
+    params: Vec<String>,
     /// Check the config and exit.
     #[arg(long)]
     check: bool,
@@ -23,10 +27,7 @@ struct Args {
 fn main() -> ExitCode {
     let rosout = tdp_node::logging::init();
     let args = Args::parse();
-    let config = match &args.config {
-        Some(path) => CameraIngestConfig::load(path),
-        None => Ok(CameraIngestConfig::embedded()),
-    };
+    let config = CameraIngestConfig::layered(args.config.as_deref(), &args.params);
     let validated = match config.and_then(CameraIngestConfig::validate) {
         Ok(v) => v,
         Err(e) => {

@@ -11,7 +11,8 @@ use tdp_node::{qos, NodeRuntime, Shutdown};
 use tdp_rosbag::QosProfile;
 
 use crate::config::Validated;
-use crate::ingest::{Ingest, IngestError, Output};
+use crate::ingest::{Ingest, IngestError, Output, TopDownMessages};
+use crate::worker::TopDownWorker;
 
 pub async fn run(
     v: Validated,
@@ -60,6 +61,14 @@ pub async fn run(
     )?;
 
     let mut ingest = Ingest::new(v);
+    // Top-down views come back from their own thread; the camera path never waits on them.
+    let (view_tx, mut views) = tokio::sync::mpsc::unbounded_channel();
+    let worker = TopDownWorker::spawn(
+        |job| job.compute(),
+        move |view: Result<TopDownMessages, IngestError>| {
+            let _ = view_tx.send(view);
+        },
+    );
     let mut logs: HashMap<String, RateLimitedLog> = HashMap::new();
     let mut report = |e: IngestError| {
         logs.entry(e.cause())
@@ -81,8 +90,8 @@ pub async fn run(
         let mut wrist_stream = std::pin::pin!(wrist.async_stream());
         let mut tf_stream = std::pin::pin!(tf_static.async_stream());
         loop {
-            // Each arm does the (short) image work in place; DDS keeps only the newest few
-            // frames, so a slow moment drops stale frames instead of queueing them.
+            // Each arm makes its policy image in place (a few ms); DDS keeps only the
+            // newest few frames, so a slow moment drops stale frames instead of queueing.
             let outputs: Result<Vec<Output>, IngestError> = tokio::select! {
                 _ = shutdown.token.cancelled() => break,
                 Some(m) = color_stream.next() => match m {
@@ -105,6 +114,21 @@ pub async fn run(
                     Ok((msg, _)) => ingest.on_tf_static(&msg).map(|_| Vec::new()),
                     Err(e) => { tracing::warn!("{}: {e:?}", topics.tf_static); continue }
                 },
+                Some(view) = views.recv() => {
+                    match view {
+                        Ok(TopDownMessages { image, height }) => {
+                            let sent = topdown_pub
+                                .publish(image)
+                                .map_err(|e| format!("{e:?}"))
+                                .and_then(|_| height_pub.publish(height).map_err(|e| format!("{e:?}")));
+                            if let Err(e) = sent {
+                                tracing::warn!("publish failed: {e}");
+                            }
+                        }
+                        Err(e) => report(e),
+                    }
+                    continue;
+                }
             };
             if let Some(notice) = ingest.take_notice() {
                 tracing::info!("{notice}");
@@ -116,10 +140,10 @@ pub async fn run(
                 let result = match output {
                     Output::FrontImage(m) => front_pub.publish(m).map_err(|e| format!("{e:?}")),
                     Output::WristImage(m) => wrist_pub.publish(m).map_err(|e| format!("{e:?}")),
-                    Output::TopDown { image, height } => topdown_pub
-                        .publish(image)
-                        .map_err(|e| format!("{e:?}"))
-                        .and_then(|_| height_pub.publish(height).map_err(|e| format!("{e:?}"))),
+                    Output::TopDownDue(job) => {
+                        worker.submit(job);
+                        Ok(())
+                    }
                 };
                 if let Err(e) = result {
                     tracing::warn!("publish failed: {e}");
@@ -127,6 +151,7 @@ pub async fn run(
             }
         }
     }
+    drop(worker);
     drop((
         color,
         depth,

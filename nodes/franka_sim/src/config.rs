@@ -19,7 +19,8 @@ pub struct Physics {
     pub visual_meshes: bool,
     pub real_time_factor: f64,
     pub lockstep: bool,
-    pub lockstep_s: f64,
+    pub lockstep_latency_s: f64,
+    pub lockstep_timeout_s: f64,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -70,6 +71,7 @@ pub struct Topics {
     pub front_camera_info: String,
     pub wrist_color: String,
     pub wrist_camera_info: String,
+    pub policy_step: String,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -96,10 +98,18 @@ fn invalid(key: &str, message: String) -> ConfigError {
 
 impl SimConfig {
     pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
-        let config: SimConfig = match path {
-            Some(p) => tdp_node::load_yaml(p)?,
-            None => tdp_node::parse_yaml(DEFAULT_YAML, "config/franka_sim.yaml (embedded)")?,
-        };
+        Self::layered(path, &[])
+    }
+
+    /// The shipped defaults, `path` layered over them (only what differs), then ROS-style
+    /// `overrides` (`physics.lockstep:=true`).
+    pub fn layered(path: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        let config: SimConfig = tdp_node::load_layered(
+            DEFAULT_YAML,
+            "config/franka_sim.yaml (embedded)",
+            path,
+            overrides,
+        )?;
         config.validate()?;
         Ok(config)
     }

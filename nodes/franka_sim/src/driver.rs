@@ -247,10 +247,10 @@ pub fn subtask(cell: &Cell, plan_id: &str, t_ns: u64) -> SubTask {
     }
 }
 
-/// `/sim/subtask_result`: `{"subtask": i, "success": b}`.
-pub fn subtask_result(index: usize, success: bool) -> RosString {
+/// `/sim/subtask_result`: which sub-task ended, how, and when (sim time [s]).
+pub fn subtask_result(index: usize, success: bool, t_s: f64) -> RosString {
     RosString {
-        data: format!("{{\"subtask\": {index}, \"success\": {success}}}"),
+        data: format!("{{\"subtask\": {index}, \"success\": {success}, \"t_s\": {t_s:.3}}}"),
     }
 }
 

@@ -20,6 +20,7 @@ pub mod demo;
 pub mod driver;
 pub mod expert;
 pub mod gripper;
+pub mod lockstep;
 pub mod model;
 pub mod node;
 pub mod record;

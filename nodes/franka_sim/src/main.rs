@@ -11,16 +11,21 @@ use franka_sim::config::SimConfig;
 #[derive(Debug, Parser)]
 #[command(version, about, long_about = None)]
 struct Args {
-    /// Config file (default: the shipped config/franka_sim.yaml, embedded).
+    /// Config file, layered over the shipped config/franka_sim.yaml (give only what
+    /// differs).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// ROS-style parameter overrides, e.g. `-p cameras.noise_sigma:=0.16`.
+    #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
+    params: Vec<String>,
     /// Task (overrides the config): stack1, stack2, stack4, bowl1, bowl2, bowl3.
     #[arg(long)]
     task: Option<String>,
     /// Episode seed (overrides the config).
     #[arg(long)]
     seed: Option<u64>,
-    /// Pause the world between commands (evaluation); see physics.lockstep_s.
+    /// Lockstep with tdp_policy (evaluation): the world waits for the policy's answer
+    /// to every camera frame; see physics.lockstep in config/franka_sim.yaml.
     #[arg(long)]
     lockstep: bool,
     /// Check the config (and that the Panda model loads) and exit.
@@ -31,7 +36,7 @@ struct Args {
 fn main() -> ExitCode {
     let rosout = tdp_node::logging::init();
     let args = Args::parse();
-    let mut config = match SimConfig::load(args.config.as_deref()) {
+    let mut config = match SimConfig::layered(args.config.as_deref(), &args.params) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("error: {e}");

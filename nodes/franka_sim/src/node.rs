@@ -18,7 +18,7 @@ use tdp_msgs::geometry_msgs::msg::PoseArray;
 use tdp_msgs::rosgraph_msgs::msg::Clock;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
 use tdp_msgs::std_msgs::msg::String as RosString;
-use tdp_msgs::tdp_msgs::msg::SubTask;
+use tdp_msgs::tdp_msgs::msg::{PolicyStep, SubTask};
 use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_node::{NodeRuntime, Shutdown};
@@ -29,10 +29,12 @@ use crate::cell::{fr3_joint_names, Cell, CellEvent};
 use crate::config::SimConfig;
 use crate::driver::{self, Period, FRONT_OPTICAL_FRAME, WRIST_OPTICAL_FRAME};
 use crate::gripper::{GripperGoal, GripperOutcome};
+use crate::lockstep::Lockstep;
 use crate::sim::Sim;
 use crate::tasks::Episode;
 
 /// What the sim thread hands to DDS.
+#[derive(Clone)]
 enum Outgoing {
     JointStates(JointState),
     Gripper(JointState),
@@ -48,7 +50,26 @@ enum Outgoing {
 enum Incoming {
     Trajectory(JointTrajectory),
     Gripper(GripperGoal, oneshot::Sender<GripperOutcome>),
+    /// tdp_policy's answer to a camera frame (lockstep).
+    Step(PolicyStep),
     Stop,
+}
+
+type GoalReply = (GripperGoal, oneshot::Sender<GripperOutcome>);
+
+/// Starts a gripper goal on the cell; its reply is kept until the goal is done.
+fn start_goal(
+    cell: &mut Cell,
+    (goal, reply): GoalReply,
+    waiting: &mut Vec<(u64, oneshot::Sender<GripperOutcome>)>,
+) {
+    match cell.command_gripper(goal) {
+        Ok(id) => waiting.push((id, reply)),
+        Err(outcome) => {
+            tracing::warn!("gripper goal aborted: {}", outcome.error);
+            let _ = reply.send(outcome);
+        }
+    }
 }
 
 /// The sim thread: builds the cell, then steps it forever, paced to real time.
@@ -83,8 +104,21 @@ fn sim_thread(
     let started = Instant::now();
     let mut report = Instant::now();
     let (mut report_sim, mut report_wall) = (0.0, 0.0);
-    // Lockstep: the world runs only until this sim time (set by each trajectory).
-    let mut run_until: Option<f64> = config.physics.lockstep.then_some(0.0);
+    let mut lockstep = config.physics.lockstep.then(|| {
+        tracing::info!(
+            "lockstep: each camera frame waits for {}; trajectories take effect {:.0} ms after their observation",
+            config.topics.policy_step,
+            config.physics.lockstep_latency_s * 1e3
+        );
+        Lockstep::<GoalReply>::new(
+            config.physics.lockstep_latency_s,
+            Duration::from_secs_f64(config.physics.lockstep_timeout_s),
+        )
+    });
+    // Lockstep trajectories waiting for their sim time, in order.
+    let mut scheduled: Vec<(f64, JointTrajectory)> = Vec::new();
+    // The last frame's messages, sent again while the policy is not ready (lockstep).
+    let mut last_frame: Vec<Outgoing> = Vec::new();
     let front = config.cameras.front.clone();
     let wrist = config.cameras.wrist.clone();
     loop {
@@ -95,29 +129,49 @@ fn sim_thread(
                 Err(std_mpsc::TryRecvError::Empty) => break,
                 Err(std_mpsc::TryRecvError::Disconnected) => return Ok(()),
             };
-            match msg {
-                Incoming::Stop => return Ok(()),
-                Incoming::Gripper(goal, reply) => match cell.command_gripper(goal) {
-                    Ok(id) => waiting.push((id, reply)),
-                    Err(outcome) => {
-                        tracing::warn!("gripper goal aborted: {}", outcome.error);
-                        let _ = reply.send(outcome);
-                    }
-                },
-                Incoming::Trajectory(t) => match cell.command_trajectory(&t) {
-                    Ok(()) => {
-                        if config.physics.lockstep {
-                            run_until = Some(cell.time_s() + config.physics.lockstep_s);
-                        }
-                    }
+            match (msg, &mut lockstep) {
+                (Incoming::Stop, _) => return Ok(()),
+                (Incoming::Gripper(goal, reply), Some(l)) => l.on_goal((goal, reply)),
+                (Incoming::Gripper(goal, reply), None) => {
+                    start_goal(&mut cell, (goal, reply), &mut waiting)
+                }
+                (Incoming::Trajectory(t), Some(l)) => l.on_trajectory(t),
+                (Incoming::Trajectory(t), None) => {
                     // ros2_controllers logs and keeps the current trajectory (the robot holds).
-                    Err(e) => tracing::warn!("rejected trajectory: {e}"),
-                },
+                    if let Err(e) = cell.command_trajectory(&t) {
+                        tracing::warn!("rejected trajectory: {e}");
+                    }
+                }
+                (Incoming::Step(a), Some(l)) => l.on_answer(a),
+                (Incoming::Step(_), None) => {}
             }
         }
-        if run_until.is_some_and(|t| cell.time_s() >= t) {
-            std::thread::sleep(Duration::from_micros(200));
-            continue;
+        if let Some(l) = lockstep.as_mut().filter(|l| l.waiting()) {
+            if l.resend_due() {
+                for m in &last_frame {
+                    let _ = out.send(m.clone());
+                }
+            }
+            let Some(release) = l.poll() else {
+                std::thread::sleep(Duration::from_micros(200));
+                continue;
+            };
+            if let Some(why) = release.timed_out {
+                tracing::warn!("lockstep timeout ({} so far): {why}; the world goes on, this episode is not deterministic", l.timeouts);
+            }
+            for goal in l.take_goals() {
+                start_goal(&mut cell, goal, &mut waiting);
+            }
+            scheduled.extend(release.trajectory);
+        }
+        while scheduled
+            .first()
+            .is_some_and(|(at, _)| *at <= cell.time_s() + 1e-9)
+        {
+            let (_, t) = scheduled.remove(0);
+            if let Err(e) = cell.command_trajectory(&t) {
+                tracing::warn!("rejected trajectory: {e}");
+            }
         }
         for e in cell.step() {
             match e {
@@ -137,7 +191,11 @@ fn sim_thread(
                         "sub-task {index} ended: {}",
                         if success { "success" } else { "failure" }
                     );
-                    let _ = out.send(Outgoing::Result(driver::subtask_result(index, success)));
+                    let _ = out.send(Outgoing::Result(driver::subtask_result(
+                        index,
+                        success,
+                        cell.time_s(),
+                    )));
                 }
             }
         }
@@ -170,7 +228,7 @@ fn sim_thread(
                 FRONT_OPTICAL_FRAME,
                 t_ns,
             );
-            let _ = out.send(Outgoing::Front(color, depth, info));
+            let front_msg = Outgoing::Front(color, depth, info);
             let w = cell.sim.render_wrist()?;
             let (color, _) = driver::images(&w, WRIST_OPTICAL_FRAME, t_ns);
             let info = driver::camera_info(
@@ -180,7 +238,26 @@ fn sim_thread(
                 WRIST_OPTICAL_FRAME,
                 t_ns,
             );
-            let _ = out.send(Outgoing::Wrist(color, info));
+            let wrist_msg = Outgoing::Wrist(color, info);
+            if let Some(l) = &mut lockstep {
+                // The state of this instant goes with the frame when it is sent again.
+                last_frame = vec![
+                    Outgoing::JointStates(driver::arm_joint_state(&cell.sim, &names, t_ns)),
+                    Outgoing::Gripper(driver::gripper_joint_state(
+                        &cell.sim,
+                        &config.joint_prefix,
+                        t_ns,
+                    )),
+                    Outgoing::Clock(Clock {
+                        clock: driver::ros_time(t_ns),
+                    }),
+                    front_msg.clone(),
+                    wrist_msg.clone(),
+                ];
+                l.frame_sent(t_ns as i64, now);
+            }
+            let _ = out.send(front_msg);
+            let _ = out.send(wrist_msg);
         }
         if truth.due(now) {
             let _ = out.send(Outgoing::Objects(driver::object_transforms(&cell, t_ns)));
@@ -201,12 +278,12 @@ fn sim_thread(
         // Pace: sim time may not run ahead of wall time × real-time factor.
         let wall = started.elapsed().as_secs_f64();
         let ahead = now / rtf - wall;
-        if ahead > 0.0 && run_until.is_none() {
+        if ahead > 0.0 && lockstep.is_none() {
             std::thread::sleep(Duration::from_secs_f64(ahead));
         }
         if report.elapsed() > Duration::from_secs(10) {
             let rate = (now - report_sim) / (wall - report_wall).max(1e-9);
-            if rate < 0.95 * rtf && run_until.is_none() {
+            if rate < 0.95 * rtf && lockstep.is_none() {
                 tracing::warn!("running at {rate:.2}x real time (asked for {rtf}x): the CPU can't keep up; sim time on /clock stays correct");
             }
             report = Instant::now();
@@ -383,6 +460,25 @@ pub async fn run(
         },
     )?;
 
+    if config.physics.lockstep {
+        let steps =
+            rt.subscription::<PolicyStep>(&t.policy_step, rt.qos_for(&t.policy_step, reliable))?;
+        let step_tx = to_sim.clone();
+        tokio::spawn(async move {
+            let stream = steps.async_stream();
+            futures::pin_mut!(stream);
+            while let Some(item) = stream.next().await {
+                match item {
+                    Ok((msg, _)) => {
+                        if step_tx.send(Incoming::Step(msg)).is_err() {
+                            break;
+                        }
+                    }
+                    Err(e) => tracing::warn!("undecodable PolicyStep dropped: {e:?}"),
+                }
+            }
+        });
+    }
     let traj_tx = to_sim.clone();
     let traj_task = tokio::spawn(async move {
         let stream = trajectories.async_stream();

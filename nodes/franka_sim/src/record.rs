@@ -201,7 +201,7 @@ fn record_episode(
                 truth.write_message(
                     result_topic,
                     t_ns,
-                    &driver::subtask_result(*index, *success),
+                    &driver::subtask_result(*index, *success, t_ns as f64 * 1e-9),
                 )?;
             }
         }

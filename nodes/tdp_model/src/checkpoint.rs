@@ -70,6 +70,37 @@ pub struct RunInfo {
     /// Episodes trained on / held out (bag names).
     pub train_episodes: Vec<String>,
     pub val_episodes: Vec<String>,
+    /// The twin seeds of every demonstration in the data (from `tdp sim record`'s
+    /// summary.yaml), so evaluations can refuse them; empty when unknown.
+    #[serde(default)]
+    pub demo_seeds: Vec<u64>,
+}
+
+/// The seeds of the kept episodes in `dir/summary.yaml` (written by `tdp sim record`);
+/// empty when there is none (other recordings).
+pub fn recorded_seeds(dir: &Path) -> Vec<u64> {
+    #[derive(serde::Deserialize)]
+    struct Line {
+        seed: u64,
+        #[serde(default)]
+        kept: bool,
+    }
+    #[derive(serde::Deserialize)]
+    struct Summary {
+        results: Vec<Line>,
+    }
+    let Ok(text) = std::fs::read_to_string(dir.join("summary.yaml")) else {
+        return Vec::new();
+    };
+    tdp_node::parse_yaml::<Summary>(&text, "summary.yaml")
+        .map(|s| {
+            s.results
+                .iter()
+                .filter(|l| l.kept)
+                .map(|l| l.seed)
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
@@ -329,6 +360,7 @@ pub fn write_hold_run(
             total_steps: 0,
             history: History::default(),
             train_episodes: Vec::new(),
+            demo_seeds: Vec::new(),
             val_episodes: Vec::new(),
         },
     )

@@ -323,6 +323,7 @@ pub fn train(
             history: History::default(),
             train_episodes: names(&train_eps),
             val_episodes: names(&val_eps),
+            demo_seeds: crate::checkpoint::recorded_seeds(&ds.dir),
         };
         (normalizer, info)
     };

@@ -102,6 +102,35 @@ fn merge_yaml(base: &mut serde_yaml::Value, over: serde_yaml::Value) {
     }
 }
 
+/// A node's config as every node loads it: the shipped defaults (`embedded`, named
+/// `embedded_name`), then `file` layered over them (it holds only what differs), then
+/// ROS-style `overrides` (`key:=value`).
+pub fn load_layered<T: DeserializeOwned>(
+    embedded: &str,
+    embedded_name: &str,
+    file: Option<&Path>,
+    overrides: &[String],
+) -> Result<T, ConfigError> {
+    let mut layers = vec![Layer {
+        text: embedded.into(),
+        source_name: embedded_name.into(),
+    }];
+    if let Some(path) = file {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.into(),
+            source,
+        })?;
+        layers.push(Layer {
+            text: text.into(),
+            source_name: path.display().to_string(),
+        });
+    }
+    if !overrides.is_empty() {
+        layers.push(overrides_layer(overrides)?);
+    }
+    parse_yaml_layers(&layers)
+}
+
 /// ROS-style parameter overrides (`-p safety.watchdog_ms:=200`, the `--ros-args` form) as
 /// one config layer: dotted keys name nested maps, values are YAML scalars or flow lists.
 pub fn overrides_layer(assignments: &[String]) -> Result<Layer<'static>, ConfigError> {

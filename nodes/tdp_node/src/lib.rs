@@ -15,7 +15,8 @@ pub mod raw;
 pub mod runtime;
 
 pub use config::{
-    load_yaml, overrides_layer, parse_yaml, parse_yaml_layers, ConfigError, Layer, NodeSettings,
+    load_layered, load_yaml, overrides_layer, parse_yaml, parse_yaml_layers, ConfigError, Layer,
+    NodeSettings,
 };
 pub use qos::QosSpec;
 pub use raw::{RawPayload, RawPublisher, RawSubscription};

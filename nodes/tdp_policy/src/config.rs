@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 use tdp_geometry::fr3::JOINTS;
-use tdp_node::{ConfigError, Layer, NodeSettings};
+use tdp_node::{ConfigError, NodeSettings};
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -22,6 +22,7 @@ pub struct Topics {
     pub action_chunk: String,
     pub markers: String,
     pub status: String,
+    pub step: String,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -177,24 +178,12 @@ impl PolicyNodeConfig {
 
     /// The defaults, then `file`, then `-p key:=value` overrides.
     pub fn layered(file: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
-        let mut layers = vec![Layer {
-            text: DEFAULTS.into(),
-            source_name: "config/tdp_policy.yaml (embedded)".into(),
-        }];
-        if let Some(path) = file {
-            let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-                path: path.into(),
-                source,
-            })?;
-            layers.push(Layer {
-                text: text.into(),
-                source_name: path.display().to_string(),
-            });
-        }
-        if !overrides.is_empty() {
-            layers.push(tdp_node::overrides_layer(overrides)?);
-        }
-        tdp_node::parse_yaml_layers(&layers)
+        tdp_node::load_layered(
+            DEFAULTS,
+            "config/tdp_policy.yaml (embedded)",
+            file,
+            overrides,
+        )
     }
 
     pub fn validate(self) -> Result<Validated, ConfigError> {

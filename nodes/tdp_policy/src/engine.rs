@@ -20,7 +20,7 @@ use tdp_geometry::{markers, Cell, VoxelGrid};
 use tdp_model::policy::{Camera, ObsFeatures, Policy};
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{ColorRGBA, Header};
-use tdp_msgs::tdp_msgs::msg::{ActionChunk, SubTask, VoxelTrajectory};
+use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, SubTask, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_msgs::visualization_msgs::msg::MarkerArray;
 
@@ -56,6 +56,8 @@ pub enum Output {
     Gripper(GripperGoal),
     /// One JSON object (std_msgs/String on the status topic).
     Status(String),
+    /// What became of one front image, after everything it caused (lockstep evaluation).
+    Step(PolicyStep),
 }
 
 /// The ROS clock (system or sim time) in nanoseconds.
@@ -265,21 +267,7 @@ impl Engine {
     /// Timers: due gripper goals, the image watchdog, the status once a second.
     pub fn tick(&mut self) -> Vec<Output> {
         let now = self.now();
-        let mut out = Vec::new();
-        if self.hand.scheduled().is_some() {
-            match self.gate(now) {
-                Ok(()) => {
-                    if let Some(goal) = self.hand.due_goal(now) {
-                        self.stats.gripper_goals += 1;
-                        out.push(Output::Gripper(goal));
-                    }
-                }
-                Err(r) => {
-                    self.hand.cancel_scheduled();
-                    self.refuse(r);
-                }
-            }
-        }
+        let mut out: Vec<Output> = self.due_gripper_goal(now).into_iter().collect();
         // A stream that stops means no trigger (or a chunk waiting for its wrist frame):
         // the watchdog still has to notice, once per outage.
         if self.frames[0].newest().is_some() {
@@ -382,8 +370,11 @@ impl Engine {
                 if self.bad_inputs.get(what) != Some(&e) {
                     tracing::error!("{e}");
                 }
-                self.bad_inputs.insert(what, e);
-                return Vec::new();
+                self.bad_inputs.insert(what, e.clone());
+                return match camera {
+                    Camera::Front => vec![self.step(stamp, &[], Some(e))],
+                    Camera::Wrist => Vec::new(),
+                };
             }
         };
         let cam = camera as usize;
@@ -401,25 +392,84 @@ impl Engine {
             self.to_encode.push_back((camera, stamp));
         }
         let tol = self.image_tolerance_ns();
+        // A front frame still waiting for its wrist frame is answered when the next front
+        // frame replaces it.
+        let mut out: Vec<Output> = match camera {
+            Camera::Front => self
+                .waiting_for_wrist
+                .take()
+                .map(|t| self.step(t, &[], Some("its wrist frame never came".into())))
+                .into_iter()
+                .collect(),
+            Camera::Wrist => Vec::new(),
+        };
         match camera {
             Camera::Front if self.next_obs_ns.is_none_or(|n| stamp >= n) => {
                 // The wrist frame of this instant may still be on its way: wait for it
                 // (until the next front frame) rather than refuse.
                 if self.frames[1].nearest(stamp, tol).is_some() {
-                    self.waiting_for_wrist = None;
-                    return self.chunk(stamp);
+                    out.extend(self.chunk_and_step(stamp));
+                } else {
+                    self.waiting_for_wrist = Some(stamp);
                 }
-                self.waiting_for_wrist = Some(stamp);
             }
             Camera::Wrist => {
                 if let Some(t) = self.waiting_for_wrist.filter(|t| (stamp - t).abs() <= tol) {
                     self.waiting_for_wrist = None;
-                    return self.chunk(t);
+                    out.extend(self.chunk_and_step(t));
                 }
             }
-            Camera::Front => {}
+            Camera::Front => {
+                // Goals that fell due since the last tick go out with this frame, so
+                // that what a frame caused is complete when it is answered.
+                let now = self.now();
+                out.extend(self.due_gripper_goal(now));
+                let step = self.step(stamp, &out, None);
+                out.push(step);
+            }
         }
-        Vec::new()
+        out
+    }
+
+    /// [`Self::chunk`] for front frame `t`, then its [`PolicyStep`].
+    fn chunk_and_step(&mut self, t: i64) -> Vec<Output> {
+        let refusals_before = self.stats.refusals.values().sum::<u64>();
+        let mut out = self.chunk(t);
+        let refused = self.stats.refusals.values().sum::<u64>() > refusals_before;
+        let refusal = refused.then(|| self.stats.last_refusal.clone().unwrap_or_default());
+        let step = self.step(t, &out, refusal);
+        out.push(step);
+        out
+    }
+
+    /// The answer to front frame `stamp`, given what it caused (`out`).
+    fn step(&self, stamp: i64, out: &[Output], refusal: Option<String>) -> Output {
+        let commanded = out.iter().any(|o| matches!(o, Output::Trajectory(_)));
+        Output::Step(PolicyStep {
+            header: self.header(stamp),
+            ready: self.enabled && (self.trajectory.is_some() || !self.policy.needs_trajectory()),
+            chunk_computed: out.iter().any(|o| matches!(o, Output::Chunk(_))),
+            commanded,
+            gripper_goals_sent: self.stats.gripper_goals,
+            refusal: if commanded {
+                String::new()
+            } else {
+                refusal.unwrap_or_default()
+            },
+        })
+    }
+
+    /// A scheduled gripper goal that is due at `now` and may be sent.
+    fn due_gripper_goal(&mut self, now: i64) -> Option<Output> {
+        self.hand.scheduled()?;
+        match self.gate(now) {
+            Ok(()) => self.tick_gripper_now(now),
+            Err(r) => {
+                self.hand.cancel_scheduled();
+                self.refuse(r);
+                None
+            }
+        }
     }
 
     /// Whether a frame can be one of the next chunk's observation steps other than the

@@ -17,7 +17,7 @@ use tdp_msgs::franka_msgs::action::{GraspFeedback, GraspGoal, GraspResult, MoveG
 use tdp_msgs::franka_msgs::msg::GraspEpsilon;
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{Bool, String as RosString};
-use tdp_msgs::tdp_msgs::msg::{ActionChunk, SubTask, VoxelTrajectory};
+use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, SubTask, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_msgs::visualization_msgs::msg::MarkerArray;
 use tdp_node::{qos, NodeRuntime, Shutdown};
@@ -242,6 +242,7 @@ pub async fn run(
     let markers_pub =
         node.publisher::<MarkerArray>(&topics.markers, reliable(&node, &topics.markers))?;
     let status_pub = node.publisher::<RosString>(&topics.status, latched(&node, &topics.status))?;
+    let step_pub = node.publisher::<PolicyStep>(&topics.step, reliable(&node, &topics.step))?;
 
     let action_name = |topic: &str| {
         let resolved = v.config.node.resolve_topic(topic);
@@ -367,6 +368,7 @@ pub async fn run(
                         Output::Chunk(m) => chunk_pub.publish(m).map_err(|e| format!("{e:?}")),
                         Output::Markers(m) => markers_pub.publish(m).map_err(|e| format!("{e:?}")),
                         Output::Status(s) => status_pub.publish(RosString { data: s }).map_err(|e| format!("{e:?}")),
+                        Output::Step(m) => step_pub.publish(m).map_err(|e| format!("{e:?}")),
                         Output::Gripper(g) => goal_tx.send(g).map_err(|e| e.to_string()),
                     };
                     if let Err(e) = r {
@@ -395,6 +397,7 @@ pub async fn run(
         chunk_pub,
         markers_pub,
         status_pub,
+        step_pub,
     ));
     node.close().await;
     Ok(())

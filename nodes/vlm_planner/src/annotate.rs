@@ -228,7 +228,9 @@ fn label(img: &mut RgbImage, x: i64, y: i64, s: &str, scale: u32) {
     text(img, x, y, s, scale, WHITE);
 }
 
-fn text(img: &mut RgbImage, x: i64, y: i64, s: &str, scale: u32, c: [u8; 3]) {
+/// 8x8 bitmap text (font8x8) at `scale`, clipped to the image: the one text drawer
+/// (prompt images, evaluation plots).
+pub fn text(img: &mut RgbImage, x: i64, y: i64, s: &str, scale: u32, c: [u8; 3]) {
     let sc = i64::from(scale);
     for (n, ch) in s.chars().enumerate() {
         let glyph = font8x8::legacy::BASIC_LEGACY

@@ -177,7 +177,18 @@ impl PlannerConfig {
     }
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        tdp_node::load_yaml(path)
+        Self::layered(Some(path), &[])
+    }
+
+    /// The shipped defaults, `path` layered over them (only what differs), then ROS-style
+    /// `overrides` (`mode:=oracle`).
+    pub fn layered(path: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        tdp_node::load_layered(
+            include_str!("../../../config/vlm_planner.yaml"),
+            "config/vlm_planner.yaml (embedded)",
+            path,
+            overrides,
+        )
     }
 
     pub fn validate(self) -> Result<Validated, ConfigError> {

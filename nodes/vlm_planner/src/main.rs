@@ -13,9 +13,13 @@ use vlm_planner::config::PlannerConfig;
 #[derive(Debug, Parser)]
 #[command(version)]
 struct Args {
-    /// Config file (default: the shipped config/vlm_planner.yaml, embedded).
+    /// Config file, layered over the shipped config/vlm_planner.yaml (give only what
+    /// differs).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// ROS-style parameter overrides, e.g. `-p mode:=oracle`.
+    #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
+    params: Vec<String>,
     /// Check the config (and the prompt files it names) and exit.
     #[arg(long)]
     check: bool,
@@ -24,10 +28,7 @@ struct Args {
 fn main() -> ExitCode {
     let rosout = tdp_node::logging::init();
     let args = Args::parse();
-    let config = match &args.config {
-        Some(path) => PlannerConfig::load(path),
-        None => Ok(PlannerConfig::embedded()),
-    };
+    let config = PlannerConfig::layered(args.config.as_deref(), &args.params);
     let validated = match config.and_then(PlannerConfig::validate) {
         Ok(v) => v,
         Err(e) => {

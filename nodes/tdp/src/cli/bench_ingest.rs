@@ -72,10 +72,13 @@ pub fn run(a: IngestArgs) -> anyhow::Result<ExitCode> {
         let policy = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
         let out2 = ingest.on_front_depth(&depth_msg)?;
+        let [Output::TopDownDue(job)] = out2.as_slice() else {
+            anyhow::bail!("the depth frame completed no pair");
+        };
+        job.compute()?;
         let view = t.elapsed().as_secs_f64() * 1e3;
         anyhow::ensure!(
-            matches!(out.as_slice(), [Output::FrontImage(_)])
-                && matches!(out2.as_slice(), [Output::TopDown { .. }]),
+            matches!(out.as_slice(), [Output::FrontImage(_)]),
             "unexpected outputs"
         );
         if run >= 5 {
@@ -144,8 +147,13 @@ fn stream(a: &IngestArgs, color: &Image, depth: &Image, info: &CameraInfo) -> an
         c.header.stamp.nanosec = (stamp_ns % 1_000_000_000) as u32;
         d.header.stamp = c.header.stamp.clone();
         ingest.on_front_color(&c)?;
-        let out = ingest.on_front_depth(&d)?;
-        views += out.len() as u32;
+        // Inline here: the stream's CPU cost is what matters, whichever thread pays it.
+        for out in ingest.on_front_depth(&d)? {
+            if let Output::TopDownDue(job) = out {
+                job.compute()?;
+                views += 1;
+            }
+        }
         pair_ms.push(t.elapsed().as_secs_f64() * 1e3);
         k += 1;
     }

@@ -69,9 +69,29 @@ pub struct OfflineArgs {
     device: DeviceArg,
 }
 
-pub fn run(c: EvalCommand) -> anyhow::Result<ExitCode> {
-    match c {
-        EvalCommand::Offline(a) => offline(a),
+/// Closed loop in the twin (`tdp eval --task T --run RUN`): every episode runs the
+/// deployed nodes (franka_sim, camera_ingest, vlm_planner, tdp_policy) as separate
+/// processes over DDS and is judged by the twin, per sub-task and per episode.
+///
+/// The results (DIR/results.md, results.json, success.png): success per sub-task in order
+/// ("Pick 1st", "Place 1st", ...; a sub-task counts only if every earlier one succeeded)
+/// and per complete episode, each as k/N with a 95 % Wilson interval; a cause for every
+/// failed episode; chunk latency p50/p99 (newest frame -> chunk ready in tdp_policy) and
+/// hand-over seams. In lockstep (the default) the same arguments give the same outcomes
+/// on any machine load; run it inside ../shared/tools/netns-run here.
+#[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct EvalArgs {
+    #[command(subcommand)]
+    command: Option<EvalCommand>,
+    #[command(flatten)]
+    twin: super::eval_twin::TwinArgs,
+}
+
+pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    match a.command {
+        Some(EvalCommand::Offline(o)) => offline(o),
+        None => super::eval_twin::run(a.twin),
     }
 }
 

@@ -11,6 +11,8 @@ mod bench_policy_node;
 mod bench_sim;
 mod dataset;
 mod eval;
+mod eval_report;
+mod eval_twin;
 mod plan;
 mod sample;
 mod sim;
@@ -54,9 +56,10 @@ enum Command {
     /// Look at a demonstration dataset: episodes, sub-tasks, voxel paths.
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
-    /// Evaluate a trained policy: open-loop action error on recorded demonstrations.
-    #[command(subcommand)]
-    Eval(eval::EvalCommand),
+    /// Evaluate a trained policy: closed-loop success in the twin over DDS, per sub-task
+    /// like the paper's tables (`tdp eval --task T --run RUN`), or open-loop action error
+    /// on recorded demonstrations (`tdp eval offline`).
+    Eval(eval::EvalArgs),
     /// Benchmarks that compare us with a reference implementation on this machine.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -71,7 +74,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Sim(c) => sim::run(c),
         Command::Train(a) => train::run(a),
         Command::Dataset(c) => dataset::run(c),
-        Command::Eval(c) => eval::run(c),
+        Command::Eval(a) => eval::run(a),
         Command::Bench(c) => bench::run(c),
     }
 }

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::{ArgGroup, Args, ValueEnum};
@@ -124,6 +125,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
             bar.println(line);
         }
     };
+    const PROGRESS_EVERY: usize = 100;
     let mut last_val = None;
     let summary = train(&cfg, &text, &ds, &run, length, device, &mut |e| match e {
         Event::Start {
@@ -150,16 +152,24 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
         }
         Event::Step {
             step,
+            total_steps,
             loss,
             lr,
             samples_per_s,
-            ..
         } => {
             bar.set_position(*step as u64);
             let val = last_val.map_or(String::new(), |v: f64| format!("  val {v:.4}"));
-            bar.set_message(format!(
-                "loss {loss:.4}{val}  lr {lr:.2e}  {samples_per_s:.1} samples/s"
-            ));
+            let message = format!("loss {loss:.4}{val}  lr {lr:.2e}  {samples_per_s:.1} samples/s");
+            // No terminal (a log file): a line every PROGRESS_EVERY steps instead of the bar.
+            if bar.is_hidden() && (*step % PROGRESS_EVERY == 0 || step == total_steps) {
+                let steps_per_s = samples_per_s / cfg.train.batch_size as f64;
+                let eta_s = (total_steps - step) as f64 / steps_per_s.max(1e-9);
+                println!(
+                    "step {step}/{total_steps}: {message}, eta {}",
+                    humantime::format_duration(Duration::from_secs(eta_s as u64))
+                );
+            }
+            bar.set_message(message);
         }
         Event::Validation { step, loss } => {
             last_val = Some(*loss);

@@ -1,0 +1,381 @@
+//! `tdp eval`'s results: per sub-task and per episode success as k/N with 95 % Wilson
+//! intervals (the paper's long-horizon table), failure causes, chunk latency and seams;
+//! written as results.json, results.md and success.png.
+
+use std::path::Path;
+use std::time::Duration;
+
+use image::{Rgb, RgbImage};
+use serde::Serialize;
+
+use super::eval_twin::Protocol;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SubTaskOutcome {
+    /// "Pick 1st", "Place 1st", ...
+    pub label: String,
+    pub description: String,
+    /// Succeeded, and every earlier sub-task did.
+    pub success: bool,
+    /// The twin judged it (its gripper event happened) before the episode ended.
+    pub judged: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeResult {
+    pub run: String,
+    pub seed: u64,
+    /// The run's demonstrations used this seed (only with --allow-training-seeds).
+    pub training_seed: bool,
+    pub subtasks: Vec<SubTaskOutcome>,
+    pub success: bool,
+    pub cause: Option<String>,
+    pub sim_s: f64,
+    pub wall_s: f64,
+    pub chunks: u64,
+    pub commands: u64,
+    pub answered_frames: u64,
+    /// Per chunk: newest frame's arrival -> chunk ready in tdp_policy [ms] (wall clock).
+    pub latency_ms: Vec<f64>,
+    /// Per hand-over: the new chunk's first point against the running spline [rad].
+    pub seams_rad: Vec<f64>,
+    /// tdp_policy's refusal counts by kind (its last status).
+    pub refusals: std::collections::BTreeMap<String, u64>,
+    /// Frames the twin stopped waiting for (lockstep): > 0 means not deterministic.
+    pub lockstep_timeouts: usize,
+    /// A fingerprint of every commanded trajectory (stamps and positions): equal for
+    /// equal episodes.
+    pub commands_fingerprint: String,
+    pub log_dir: String,
+}
+
+/// k successes of n: the rate and its 95 % Wilson score interval.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Rate {
+    pub k: usize,
+    pub n: usize,
+    pub rate: f64,
+    pub low: f64,
+    pub high: f64,
+}
+
+impl Rate {
+    pub fn new(k: usize, n: usize) -> Self {
+        let (low, high) = wilson(k, n);
+        Self {
+            k,
+            n,
+            rate: if n == 0 { 0.0 } else { k as f64 / n as f64 },
+            low,
+            high,
+        }
+    }
+}
+
+/// The 95 % Wilson score interval of k successes in n trials.
+pub fn wilson(k: usize, n: usize) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let z = 1.959_963_984_540_054_f64;
+    let (n, p) = (n as f64, k as f64 / n as f64);
+    let denominator = 1.0 + z * z / n;
+    let centre = (p + z * z / (2.0 * n)) / denominator;
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denominator;
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+fn percentile(v: &[f64], p: f64) -> Option<f64> {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return None;
+    }
+    s.sort_by(f64::total_cmp);
+    Some(s[((s.len() - 1) as f64 * p).round() as usize])
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub run: String,
+    /// Per sub-task in order, then "Complete".
+    pub subtasks: Vec<(String, Rate)>,
+    pub complete: Rate,
+    pub latency_ms_p50: Option<f64>,
+    pub latency_ms_p99: Option<f64>,
+    pub seam_rad_p50: Option<f64>,
+    pub seam_rad_max: Option<f64>,
+    pub chunks: u64,
+    pub lockstep_timeouts: usize,
+    pub failures: Vec<(u64, String)>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub protocol: Protocol,
+    pub wall_s: f64,
+    pub runs: Vec<RunSummary>,
+    pub episodes: Vec<EpisodeResult>,
+}
+
+impl Report {
+    pub fn new(
+        protocol: Protocol,
+        labels: &[String],
+        episodes: Vec<EpisodeResult>,
+        wall: Duration,
+    ) -> Self {
+        let mut names: Vec<String> = Vec::new();
+        for e in &episodes {
+            if !names.contains(&e.run) {
+                names.push(e.run.clone());
+            }
+        }
+        let runs = names
+            .iter()
+            .map(|name| {
+                let mine: Vec<&EpisodeResult> =
+                    episodes.iter().filter(|e| &e.run == name).collect();
+                let n = mine.len();
+                let subtasks = labels
+                    .iter()
+                    .enumerate()
+                    .map(|(i, l)| {
+                        let k = mine
+                            .iter()
+                            .filter(|e| e.subtasks.get(i).is_some_and(|s| s.success))
+                            .count();
+                        (l.clone(), Rate::new(k, n))
+                    })
+                    .collect();
+                let latency: Vec<f64> = mine.iter().flat_map(|e| e.latency_ms.clone()).collect();
+                let seams: Vec<f64> = mine.iter().flat_map(|e| e.seams_rad.clone()).collect();
+                RunSummary {
+                    run: name.clone(),
+                    subtasks,
+                    complete: Rate::new(mine.iter().filter(|e| e.success).count(), n),
+                    latency_ms_p50: percentile(&latency, 0.5),
+                    latency_ms_p99: percentile(&latency, 0.99),
+                    seam_rad_p50: percentile(&seams, 0.5),
+                    seam_rad_max: percentile(&seams, 1.0),
+                    chunks: mine.iter().map(|e| e.chunks).sum(),
+                    lockstep_timeouts: mine.iter().map(|e| e.lockstep_timeouts).sum(),
+                    failures: mine
+                        .iter()
+                        .filter_map(|e| e.cause.clone().map(|c| (e.seed, c)))
+                        .collect(),
+                }
+            })
+            .collect();
+        Self {
+            protocol,
+            wall_s: wall.as_secs_f64(),
+            runs,
+            episodes,
+        }
+    }
+
+    pub fn markdown(&self) -> String {
+        let p = &self.protocol;
+        let mut s = String::new();
+        let first = p.seeds.first().copied().unwrap_or(0);
+        let last = p.seeds.last().copied().unwrap_or(0);
+        s.push_str(&format!(
+            "## tdp eval: {} ({} planner), seeds {first}..={last}\n\n",
+            p.task,
+            format!("{:?}", p.planner).to_lowercase()
+        ));
+        s.push_str(&format!(
+            "{} episodes per run, {} s sim-time limit each, {}; camera noise sigma {}{}{}. Wall time {:.0} s.\n\n",
+            p.seeds.len(),
+            p.time_limit_s,
+            if p.lockstep {
+                format!("lockstep (deterministic), {:.0} ms inference latency charged", p.latency_ms)
+            } else {
+                "real time (outcomes depend on machine load)".into()
+            },
+            p.noise_sigma,
+            if p.variations.is_empty() {
+                String::new()
+            } else {
+                format!(", variations {}", p.variations.join(", "))
+            },
+            p.noise_scale
+                .map(|x| format!(", diffusion noise scale {x}"))
+                .unwrap_or_default(),
+            self.wall_s
+        ));
+        let labels: Vec<String> = self
+            .runs
+            .first()
+            .map(|r| r.subtasks.iter().map(|(l, _)| l.clone()).collect())
+            .unwrap_or_default();
+        s.push_str("| run |");
+        for l in &labels {
+            s.push_str(&format!(" {l} |"));
+        }
+        s.push_str(" Complete | chunk ms p50 / p99 | seam rad p50 / max |\n|---|");
+        for _ in &labels {
+            s.push_str("---|");
+        }
+        s.push_str("---|---|---|\n");
+        let cell = |r: &Rate| {
+            format!(
+                "{}/{} = {:.2} [{:.2}, {:.2}]",
+                r.k, r.n, r.rate, r.low, r.high
+            )
+        };
+        let opt = |x: Option<f64>, d: usize| x.map(|v| format!("{v:.d$}")).unwrap_or("-".into());
+        for r in &self.runs {
+            s.push_str(&format!("| {} |", r.run));
+            for (_, rate) in &r.subtasks {
+                s.push_str(&format!(" {} |", cell(rate)));
+            }
+            s.push_str(&format!(
+                " {} | {} / {} | {} / {} |\n",
+                cell(&r.complete),
+                opt(r.latency_ms_p50, 1),
+                opt(r.latency_ms_p99, 1),
+                opt(r.seam_rad_p50, 3),
+                opt(r.seam_rad_max, 3)
+            ));
+        }
+        s.push_str("\nSuccess as k/N = rate [95 % Wilson interval]; a sub-task counts only if every earlier one succeeded.\n");
+        for r in &self.runs {
+            if r.lockstep_timeouts > 0 {
+                s.push_str(&format!(
+                    "\n**{}: {} lockstep timeouts** (the twin went on without the policy's answer): those episodes are not deterministic.\n",
+                    r.run, r.lockstep_timeouts
+                ));
+            }
+            if !r.failures.is_empty() {
+                s.push_str(&format!("\nFailures of {}:\n", r.run));
+                for (seed, cause) in &r.failures {
+                    s.push_str(&format!("- seed {seed}: {cause}\n"));
+                }
+            }
+        }
+        s
+    }
+
+    pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
+        std::fs::write(
+            dir.join("results.json"),
+            serde_json::to_string_pretty(self)?,
+        )?;
+        std::fs::write(dir.join("results.md"), self.markdown())?;
+        self.plot()
+            .save(dir.join("success.png"))
+            .map_err(|e| anyhow::anyhow!("success.png: {e}"))?;
+        Ok(())
+    }
+
+    /// Bars per sub-task and "Complete", one colour per run, with the Wilson intervals.
+    fn plot(&self) -> RgbImage {
+        const PALETTE: [[u8; 3]; 4] =
+            [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]];
+        let groups: Vec<String> = self
+            .runs
+            .first()
+            .map(|r| {
+                r.subtasks
+                    .iter()
+                    .map(|(l, _)| l.clone())
+                    .chain(["Complete".to_string()])
+                    .collect()
+            })
+            .unwrap_or_default();
+        let (w, h) = (120 + 110 * groups.len() as u32, 360u32);
+        let (left, bottom, top) = (50u32, 300u32, 40u32);
+        let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+        let y_of = |r: f64| bottom as f64 - r * (bottom - top) as f64;
+        for tick in 0..=4 {
+            let y = y_of(tick as f64 / 4.0) as u32;
+            for x in left..w - 10 {
+                img.put_pixel(x, y, Rgb([220, 220, 220]));
+            }
+            text(
+                &mut img,
+                8,
+                y.saturating_sub(4),
+                &format!("{:.2}", tick as f64 / 4.0),
+                Rgb([80, 80, 80]),
+            );
+        }
+        let n_runs = self.runs.len().max(1) as u32;
+        let bar_w = (90 / n_runs).max(6);
+        for (g, label) in groups.iter().enumerate() {
+            let x0 = left + 15 + g as u32 * 110;
+            for (r, run) in self.runs.iter().enumerate() {
+                let rate = if g < run.subtasks.len() {
+                    run.subtasks[g].1
+                } else {
+                    run.complete
+                };
+                let c = Rgb(PALETTE[r % PALETTE.len()]);
+                let xa = x0 + r as u32 * bar_w;
+                let y = y_of(rate.rate) as u32;
+                for x in xa..xa + bar_w - 2 {
+                    for yy in y..bottom {
+                        img.put_pixel(x, yy, c);
+                    }
+                }
+                // The interval: a black whisker.
+                let xm = xa + (bar_w - 2) / 2;
+                let (ylo, yhi) = (y_of(rate.low) as u32, y_of(rate.high) as u32);
+                for yy in yhi..=ylo.min(h - 1) {
+                    img.put_pixel(xm, yy, Rgb([0, 0, 0]));
+                }
+                for x in xm.saturating_sub(3)..=xm + 3 {
+                    img.put_pixel(x, yhi, Rgb([0, 0, 0]));
+                    img.put_pixel(x, ylo.min(h - 1), Rgb([0, 0, 0]));
+                }
+            }
+            text(&mut img, x0, bottom + 8, label, Rgb([0, 0, 0]));
+        }
+        for (r, run) in self.runs.iter().enumerate() {
+            let c = Rgb(PALETTE[r % PALETTE.len()]);
+            let y = bottom + 30 + 12 * r as u32;
+            if y + 8 < h {
+                for x in left..left + 10 {
+                    for yy in y..y + 8 {
+                        img.put_pixel(x, yy, c);
+                    }
+                }
+                text(&mut img, left + 16, y, &run.run, Rgb([0, 0, 0]));
+            }
+        }
+        let title = format!(
+            "{}: success (95% Wilson intervals), {} episodes",
+            self.protocol.task,
+            self.protocol.seeds.len()
+        );
+        text(&mut img, left, 12, &title, Rgb([0, 0, 0]));
+        img
+    }
+}
+
+fn text(img: &mut RgbImage, x: u32, y: u32, s: &str, c: Rgb<u8>) {
+    vlm_planner::annotate::text(img, i64::from(x), i64::from(y), s, 1, c.0);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_intervals_match_published_values() {
+        // Wilson (1927) / Newcombe (1998) Table I: 81/263 -> 0.2553..0.3662; 0/10 -> 0..0.2775.
+        let (lo, hi) = wilson(81, 263);
+        assert!(
+            (lo - 0.2553).abs() < 5e-4 && (hi - 0.3662).abs() < 5e-4,
+            "{lo} {hi}"
+        );
+        let (lo, hi) = wilson(0, 10);
+        assert!(lo.abs() < 1e-12 && (hi - 0.2775).abs() < 5e-4, "{lo} {hi}");
+        let (lo, hi) = wilson(10, 10);
+        assert!(
+            (lo - 0.7225).abs() < 5e-4 && (hi - 1.0).abs() < 1e-12,
+            "{lo} {hi}"
+        );
+    }
+}

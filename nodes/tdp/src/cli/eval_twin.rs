@@ -1,0 +1,765 @@
+//! `tdp eval`: closed-loop success in the twin, over DDS, the way the paper reports it.
+//!
+//! Per episode the deployed binaries run as separate processes: `franka_sim` (task,
+//! seed, lockstep), `camera_ingest` (policy images at the run's own size), `vlm_planner`
+//! (the chosen mode) and `tdp_policy` (the run). This process watches the ROS graph:
+//! the twin's sub-task results and sim clock, the policy's chunks, commands, answers and
+//! status. An episode ends when every sub-task is judged, when one fails (later ones
+//! cannot count), or at the time limit; then every node is stopped with SIGINT.
+//!
+//! Determinism: in lockstep (the default) the twin waits for the policy's answer to each
+//! camera frame and charges a fixed inference latency, so the same run, task, seeds and
+//! flags give the same outcomes on an idle and a loaded machine. `--realtime` runs the
+//! world on the wall clock instead (the deployed timing; outcomes then vary with load).
+
+use std::collections::BTreeMap;
+use std::hash::{Hash, Hasher};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use clap::{Args, ValueEnum};
+use franka_sim::tasks::{Episode, GripperEvent, TaskKind, Variations};
+use futures::StreamExt;
+use serde::{Deserialize, Serialize};
+use tdp_model::checkpoint::{load_json, RunDir, RunInfo};
+use tdp_msgs::rosgraph_msgs::msg::Clock;
+use tdp_msgs::std_msgs::msg::String as RosString;
+use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep};
+use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
+use tdp_node::{NodeRuntime, NodeSettings};
+use tdp_policy::command::{seam, Sent};
+use tdp_policy::inputs::stamp_ns;
+use tdp_rosbag::QosProfile;
+
+use super::eval_report::{self, EpisodeResult, SubTaskOutcome};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlannerArg {
+    /// The twin's ground truth (the paper's "TDP"): its sub-task and expert path.
+    Oracle,
+    /// Answers recorded earlier from a VLM (`--cache DIR`), no server needed.
+    Replay,
+    /// A live OpenAI-compatible VLM (config/vlm_planner.yaml's vlm: section, the key from
+    /// OPENAI_API_KEY): the paper's "VLM-TDP".
+    Vlm,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum VariationArg {
+    /// Blocks of 3 cm instead of 4 cm.
+    SmallBlocks,
+    /// Blocks of 5 cm.
+    LargeBlocks,
+    /// Block colours drawn at random (object texture).
+    BlockColour,
+    /// The table's colour jittered (background).
+    TableColour,
+}
+
+#[derive(Debug, Args)]
+pub struct TwinArgs {
+    /// Task: stack1, stack2, stack4, bowl1, bowl2, bowl3.
+    #[arg(long)]
+    task: Option<String>,
+    /// `tdp train` run directories; several are evaluated on the same seeds, side by
+    /// side in the results.
+    #[arg(long = "run", num_args = 1..)]
+    runs: Vec<PathBuf>,
+    /// Where the sub-tasks and voxel paths come from.
+    #[arg(long, value_enum, default_value = "oracle")]
+    planner: PlannerArg,
+    /// Replay cache directory (with --planner replay).
+    #[arg(long)]
+    cache: Option<PathBuf>,
+    /// Episodes per run.
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// First evaluation seed (episode k uses SEED + k). The default is far from the
+    /// seeds `tdp sim record` starts at.
+    #[arg(long, default_value_t = 100_000)]
+    seed: u64,
+    /// Output directory: results.json, results.md, success.png, one folder per episode
+    /// with every node's log.
+    #[arg(long, default_value = "runs/eval")]
+    out: PathBuf,
+    /// Sim seconds an episode may take (default: 20 s per sub-task of the task).
+    #[arg(long)]
+    time_limit_s: Option<f64>,
+    /// Inference latency charged in lockstep [ms]: a trajectory computed from the frame
+    /// at time t takes effect at t + this. `tdp bench policy --config RUN/config.yaml`
+    /// measures the real one on this machine.
+    #[arg(long, default_value_t = 80.0)]
+    latency_ms: f64,
+    /// Run the world on the wall clock (deployed timing, real inference latency) instead
+    /// of lockstep; outcomes then depend on the machine's load.
+    #[arg(long)]
+    realtime: bool,
+    /// Gaussian noise on the twin's camera images (sigma on [0, 1]).
+    #[arg(long, default_value_t = 0.0)]
+    noise: f32,
+    /// Colosseum-style scene variations (repeatable).
+    #[arg(long, value_enum)]
+    variation: Vec<VariationArg>,
+    /// Scale of the policy's initial diffusion noise (tdp_policy's sampling.noise_scale;
+    /// 0 = deterministic DDIM from zeros).
+    #[arg(long)]
+    noise_scale: Option<f64>,
+    /// Keep each episode's rosbag2 recording (every topic) in its folder.
+    #[arg(long)]
+    record: bool,
+    /// Evaluate seeds the run's demonstrations used (marked in the results) instead of
+    /// refusing them.
+    #[arg(long)]
+    allow_training_seeds: bool,
+    /// DDS domain of the evaluation's processes.
+    #[arg(long, default_value_t = 71)]
+    domain: u16,
+}
+
+/// A node process with its log file.
+struct NodeProcess {
+    name: &'static str,
+    child: Child,
+    log: PathBuf,
+}
+
+/// The nodes of one episode; stopped (SIGINT, then SIGKILL) when dropped.
+struct Nodes(Vec<NodeProcess>);
+
+impl Nodes {
+    fn spawn(
+        &mut self,
+        name: &'static str,
+        args: &[String],
+        dir: &Path,
+        domain: u16,
+    ) -> anyhow::Result<()> {
+        let exe = std::env::current_exe()?.with_file_name(name);
+        if !exe.exists() {
+            bail!(
+                "{} not found: build the nodes (cargo build --release)",
+                exe.display()
+            );
+        }
+        let log = dir.join(format!("{name}.log"));
+        let file = std::fs::File::create(&log)?;
+        let child = Command::new(&exe)
+            .args(args)
+            .env("ROS_DOMAIN_ID", domain.to_string())
+            .stdin(Stdio::null())
+            .stdout(file.try_clone()?)
+            .stderr(file)
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
+        self.0.push(NodeProcess { name, child, log });
+        Ok(())
+    }
+
+    /// The first node that has exited, with its status and log.
+    fn died(&mut self) -> Option<String> {
+        for n in &mut self.0 {
+            if let Ok(Some(status)) = n.child.try_wait() {
+                return Some(format!(
+                    "{} exited ({status}) during the episode; its log: {}\n{}",
+                    n.name,
+                    n.log.display(),
+                    log_tail(&n.log, 15)
+                ));
+            }
+        }
+        None
+    }
+
+    /// SIGINT to every node, newest first; SIGKILL after `grace`. Returns the nodes that
+    /// had to be killed or did not exit cleanly.
+    fn stop(&mut self, grace: Duration) -> Vec<String> {
+        let mut bad = Vec::new();
+        for n in self.0.iter().rev() {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe { libc::kill(n.child.id() as i32, libc::SIGINT) };
+        }
+        let deadline = Instant::now() + grace;
+        for n in self.0.iter_mut().rev() {
+            loop {
+                match n.child.try_wait() {
+                    Ok(Some(s)) => {
+                        if !s.success() {
+                            bad.push(format!("{} exited with {s} after SIGINT", n.name));
+                        }
+                        break;
+                    }
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(50))
+                    }
+                    _ => {
+                        let _ = n.child.kill();
+                        let _ = n.child.wait();
+                        bad.push(format!("{} did not stop on SIGINT: killed", n.name));
+                        break;
+                    }
+                }
+            }
+        }
+        self.0.clear();
+        bad
+    }
+}
+
+impl Drop for Nodes {
+    fn drop(&mut self) {
+        self.stop(Duration::from_secs(5));
+    }
+}
+
+fn log_tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+/// What this evaluation is: everything that decides the outcomes.
+#[derive(Debug, Clone, Serialize)]
+pub struct Protocol {
+    pub task: String,
+    pub planner: PlannerArg,
+    pub seeds: Vec<u64>,
+    pub time_limit_s: f64,
+    pub lockstep: bool,
+    pub latency_ms: f64,
+    pub noise_sigma: f32,
+    pub variations: Vec<String>,
+    pub noise_scale: Option<f64>,
+}
+
+/// One evaluated run.
+struct RunSpec {
+    dir: PathBuf,
+    name: String,
+    policy_image: (u32, u32),
+    demo_seeds: Vec<u64>,
+}
+
+fn variation_overrides(vars: &[VariationArg]) -> (Variations, Vec<String>) {
+    let mut v = Variations::default();
+    let mut params = Vec::new();
+    for var in vars {
+        match var {
+            VariationArg::SmallBlocks => v.block_size_m = [0.03, 0.03],
+            VariationArg::LargeBlocks => v.block_size_m = [0.05, 0.05],
+            VariationArg::BlockColour => v.random_block_colors = true,
+            VariationArg::TableColour => v.table_color_jitter = 0.3,
+        }
+    }
+    params.push(format!(
+        "variations.block_size_m:=[{}, {}]",
+        v.block_size_m[0], v.block_size_m[1]
+    ));
+    params.push(format!(
+        "variations.random_block_colors:={}",
+        v.random_block_colors
+    ));
+    params.push(format!(
+        "variations.table_color_jitter:={}",
+        v.table_color_jitter
+    ));
+    (v, params)
+}
+
+fn ordinal(n: usize) -> String {
+    match n {
+        1 => "1st".into(),
+        2 => "2nd".into(),
+        3 => "3rd".into(),
+        n => format!("{n}th"),
+    }
+}
+
+/// The paper's column names: "Pick 1st", "Place 1st", "Pick 2nd", ...
+pub fn subtask_labels(episode: &Episode) -> Vec<String> {
+    let mut picks = 0;
+    let mut places = 0;
+    episode
+        .subtasks
+        .iter()
+        .map(|s| match s.ends_with {
+            GripperEvent::Close => {
+                picks += 1;
+                format!("Pick {}", ordinal(picks))
+            }
+            GripperEvent::Open => {
+                places += 1;
+                format!("Place {}", ordinal(places))
+            }
+        })
+        .collect()
+}
+
+pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
+    let Some(task_name) = a.task.clone() else {
+        bail!("tdp eval needs --task (and --run); `tdp eval offline` is the open-loop check");
+    };
+    if a.runs.is_empty() {
+        bail!("tdp eval needs at least one --run RUN (a `tdp train` run directory)");
+    }
+    if std::env::var("TDP_NETNS").as_deref() != Ok("1") {
+        bail!(
+            "tdp eval starts the twin, which publishes the real drivers' topic names: run it \
+             inside a private network namespace (here: ../shared/tools/netns-run tdp eval ...)"
+        );
+    }
+    let task: TaskKind = task_name.parse().map_err(anyhow::Error::msg)?;
+    if a.planner == PlannerArg::Replay && a.cache.is_none() {
+        bail!("--planner replay needs --cache DIR (recorded with the planner's cache.record)");
+    }
+    if !(a.latency_ms >= 0.0 && a.latency_ms < 1000.0) {
+        bail!("--latency-ms {} is not in [0, 1000)", a.latency_ms);
+    }
+    let (variations, variation_params) = variation_overrides(&a.variation);
+    let probe = Episode::generate(task, a.seed, &variations);
+    let labels = subtask_labels(&probe);
+    let time_limit_s = a.time_limit_s.unwrap_or(20.0 * probe.subtasks.len() as f64);
+    let seeds: Vec<u64> = (0..a.episodes as u64).map(|k| a.seed + k).collect();
+
+    let mut runs = Vec::new();
+    for dir in &a.runs {
+        let run = RunDir::new(dir);
+        let cfg = tdp_model::TdpConfig::load(&run.config())
+            .with_context(|| format!("{}: not a `tdp train` run", dir.display()))?;
+        let info: RunInfo =
+            load_json(&run.info()).with_context(|| format!("{}: run.json", dir.display()))?;
+        let img = cfg.dataset.policy_image;
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| dir.display().to_string());
+        let used: Vec<u64> = seeds
+            .iter()
+            .copied()
+            .filter(|s| info.demo_seeds.contains(s))
+            .collect();
+        if !used.is_empty() && !a.allow_training_seeds {
+            bail!(
+                "{name} was trained on demos of seeds {used:?}: evaluate on held-out seeds \
+                 (another --seed) or pass --allow-training-seeds to mark them"
+            );
+        }
+        if info.demo_seeds.is_empty() {
+            eprintln!(
+                "note: {name}'s run.json names no demo seeds (trained before seeds were kept); \
+                 held-out seeds cannot be checked"
+            );
+        }
+        runs.push(RunSpec {
+            dir: dir.clone(),
+            name,
+            policy_image: (img.width_px, img.height_px),
+            demo_seeds: info.demo_seeds.clone(),
+        });
+    }
+    let protocol = Protocol {
+        task: task_name.clone(),
+        planner: a.planner,
+        seeds: seeds.clone(),
+        time_limit_s,
+        lockstep: !a.realtime,
+        latency_ms: a.latency_ms,
+        noise_sigma: a.noise,
+        variations: a.variation.iter().map(|v| format!("{v:?}")).collect(),
+        noise_scale: a.noise_scale,
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    eprintln!(
+        "tdp eval: {task_name}, {} run(s) x {} episodes (seeds {}..={}), planner {:?}, {} s limit per episode (sim time), {}",
+        runs.len(),
+        a.episodes,
+        a.seed,
+        a.seed + a.episodes.saturating_sub(1) as u64,
+        a.planner,
+        time_limit_s,
+        if a.realtime {
+            "real time".to_string()
+        } else {
+            format!("lockstep with {:.0} ms charged latency", a.latency_ms)
+        }
+    );
+
+    let total = runs.len() * seeds.len();
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} episodes, {msg} [{elapsed_precise}, {eta} left]",
+        )
+        .expect("a valid template"),
+    );
+    let started = Instant::now();
+    let mut results: Vec<EpisodeResult> = Vec::new();
+    for run in &runs {
+        let mut successes = 0;
+        for (k, &seed) in seeds.iter().enumerate() {
+            let dir = a.out.join(&run.name).join(format!("episode_{seed}"));
+            std::fs::create_dir_all(&dir)?;
+            let episode = Episode::generate(task, seed, &variations);
+            let mut result = run_episode(
+                &a,
+                &protocol,
+                run,
+                &episode,
+                &labels,
+                &variation_params,
+                &dir,
+            )?;
+            result.training_seed = run.demo_seeds.contains(&seed);
+            successes += result.success as usize;
+            std::fs::write(
+                dir.join("result.json"),
+                serde_json::to_string_pretty(&result)?,
+            )?;
+            if !bar.is_hidden() {
+                bar.set_message(format!("{}: {successes}/{} complete", run.name, k + 1));
+            } else {
+                eprintln!(
+                    "{} seed {seed}: {} ({:.1} s sim, {:.1} s wall){}",
+                    run.name,
+                    if result.success { "success" } else { "failure" },
+                    result.sim_s,
+                    result.wall_s,
+                    result
+                        .cause
+                        .as_ref()
+                        .map(|c| format!(": {c}"))
+                        .unwrap_or_default()
+                );
+            }
+            bar.inc(1);
+            results.push(result);
+        }
+    }
+    bar.finish_and_clear();
+    let report = eval_report::Report::new(protocol, &labels, results, started.elapsed());
+    report.write(&a.out)?;
+    print!("{}", report.markdown());
+    eprintln!(
+        "wrote {}, {}, {}",
+        a.out.join("results.json").display(),
+        a.out.join("results.md").display(),
+        a.out.join("success.png").display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// What the watcher saw of one episode.
+#[derive(Default)]
+struct Seen {
+    results: BTreeMap<usize, bool>,
+    sim_s: f64,
+    latency_ms: Vec<f64>,
+    chunks: u64,
+    steps: u64,
+    commanded: u64,
+    trajectories: Vec<JointTrajectory>,
+    status: Option<serde_json::Value>,
+}
+
+/// `/sim/subtask_result`'s JSON: (sub-task, success, sim time [s]).
+fn subtask_result(text: &str) -> Option<(usize, bool, f64)> {
+    let v: serde_json::Value = serde_json::from_str(text).ok()?;
+    Some((
+        v["subtask"].as_u64()? as usize,
+        v["success"].as_bool()?,
+        v["t_s"].as_f64()?,
+    ))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_episode(
+    a: &TwinArgs,
+    protocol: &Protocol,
+    run: &RunSpec,
+    episode: &Episode,
+    labels: &[String],
+    variation_params: &[String],
+    dir: &Path,
+) -> anyhow::Result<EpisodeResult> {
+    let wall = Instant::now();
+    let mut nodes = Nodes(Vec::new());
+    let p = |s: &str| ["-p".to_string(), s.to_string()];
+    let mut sim_args: Vec<String> = vec![
+        "--task".into(),
+        protocol.task.clone(),
+        "--seed".into(),
+        episode.seed.to_string(),
+    ];
+    if protocol.lockstep {
+        sim_args.push("--lockstep".into());
+        sim_args.extend(p(&format!(
+            "physics.lockstep_latency_s:={}",
+            protocol.latency_ms / 1e3
+        )));
+    }
+    sim_args.extend(p(&format!("cameras.noise_sigma:={}", protocol.noise_sigma)));
+    for v in variation_params {
+        sim_args.extend(p(v));
+    }
+    nodes.spawn("franka_sim", &sim_args, dir, a.domain)?;
+    // The policy images at the size the run was trained on.
+    let (w, h) = run.policy_image;
+    let mut ingest_args = Vec::new();
+    ingest_args.extend(p(&format!("policy_image.width_px:={w}")));
+    ingest_args.extend(p(&format!("policy_image.height_px:={h}")));
+    nodes.spawn("camera_ingest", &ingest_args, dir, a.domain)?;
+    let mut planner_args = Vec::new();
+    match protocol.planner {
+        PlannerArg::Oracle => planner_args.extend(p("mode:=oracle")),
+        PlannerArg::Vlm => planner_args.extend(p("mode:=vlm")),
+        PlannerArg::Replay => {
+            planner_args.extend(p("mode:=replay"));
+            let cache = a.cache.as_ref().expect("checked");
+            planner_args.extend(p(&format!(
+                "cache.dir:={}",
+                serde_json::to_string(&cache.display().to_string())?
+            )));
+        }
+    }
+    nodes.spawn("vlm_planner", &planner_args, dir, a.domain)?;
+    let mut policy_args: Vec<String> = vec!["--checkpoint".into(), run.dir.display().to_string()];
+    policy_args.extend(p("node.use_sim_time:=true"));
+    policy_args.extend(p("enable.at_start:=true"));
+    if let Some(s) = protocol.noise_scale {
+        policy_args.extend(p(&format!("sampling.noise_scale:={s}")));
+    }
+    nodes.spawn("tdp_policy", &policy_args, dir, a.domain)?;
+    if a.record {
+        let bag = dir.join("episode");
+        let _ = std::fs::remove_dir_all(&bag);
+        nodes.spawn(
+            "tdp",
+            &[
+                "bag".into(),
+                "record".into(),
+                bag.display().to_string(),
+                "--all".into(),
+            ],
+            dir,
+            a.domain,
+        )?;
+    }
+
+    let n_subtasks = episode.subtasks.len();
+    let limit_s = protocol.time_limit_s;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    // Wall-clock guards: no sim time at all (a node never came up), or sim time that
+    // stopped advancing (a node hung).
+    let startup = Duration::from_secs(120);
+    let stalled = Duration::from_secs(90);
+    let watched: anyhow::Result<(Seen, Option<String>)> = runtime.block_on(async {
+        let mut settings = NodeSettings::named("tdp_eval");
+        settings.domain_id = Some(a.domain);
+        settings.rosout = false;
+        let mut rt = NodeRuntime::start(settings)?;
+        let reliable = QosProfile::ros_default();
+        let results = rt.subscription::<RosString>("/sim/subtask_result", reliable)?;
+        let clock = rt.subscription::<Clock>("/clock", QosProfile::sensor_data())?;
+        let chunks = rt.subscription::<ActionChunk>("/tdp/action_chunk", reliable)?;
+        let steps = rt.subscription::<PolicyStep>("/tdp/policy/step", reliable)?;
+        let commands = rt.subscription::<JointTrajectory>(
+            "/fr3_arm_controller/joint_trajectory",
+            reliable,
+        )?;
+        let status = rt.subscription::<RosString>("/tdp/policy/status", tdp_node::qos::latched())?;
+        let mut seen = Seen::default();
+        let mut problem = None;
+        {
+            let mut results_s = std::pin::pin!(results.async_stream());
+            let mut clock_s = std::pin::pin!(clock.async_stream());
+            let mut chunks_s = std::pin::pin!(chunks.async_stream());
+            let mut steps_s = std::pin::pin!(steps.async_stream());
+            let mut commands_s = std::pin::pin!(commands.async_stream());
+            let mut status_s = std::pin::pin!(status.async_stream());
+            let mut check = tokio::time::interval(Duration::from_millis(250));
+            let mut last_advance = (0.0f64, Instant::now());
+            loop {
+                tokio::select! {
+                    Some(Ok((m, _))) = results_s.next() => {
+                        // Judged within the limit only: the world may run on a little
+                        // while this loop notices the limit.
+                        if let Some((i, ok, _)) = subtask_result(&m.data).filter(|r| r.2 <= limit_s) {
+                            seen.results.insert(i, ok);
+                        }
+                    }
+                    Some(Ok((m, _))) = clock_s.next() => {
+                        seen.sim_s = seen.sim_s.max(stamp_ns(&m.clock) as f64 * 1e-9);
+                    }
+                    Some(Ok((m, _))) = chunks_s.next() => {
+                        seen.chunks += 1;
+                        seen.latency_ms.push(m.inference_ms);
+                    }
+                    Some(Ok((m, _))) = steps_s.next() => {
+                        seen.steps += 1;
+                        seen.commanded += m.commanded as u64;
+                    }
+                    Some(Ok((m, _))) = commands_s.next() => {
+                        if (stamp_ns(&m.header.stamp) as f64) < limit_s * 1e9 {
+                            seen.trajectories.push(m);
+                        }
+                    }
+                    Some(Ok((m, _))) = status_s.next() => {
+                        seen.status = serde_json::from_str(&m.data).ok();
+                    }
+                    _ = check.tick() => {
+                        let judged = seen.results.len();
+                        let failed = seen.results.values().any(|ok| !ok);
+                        if judged >= n_subtasks || failed || seen.sim_s >= limit_s {
+                            break;
+                        }
+                        if let Some(d) = nodes.died() {
+                            problem = Some(d);
+                            break;
+                        }
+                        if seen.sim_s > last_advance.0 {
+                            last_advance = (seen.sim_s, Instant::now());
+                        }
+                        if seen.sim_s == 0.0 && last_advance.1.elapsed() > startup {
+                            problem = Some(format!("no sim time after {startup:?}: the nodes did not come up (logs in {})", dir.display()));
+                            break;
+                        }
+                        if seen.sim_s > 0.0 && last_advance.1.elapsed() > stalled {
+                            problem = Some(format!(
+                                "sim time stopped at {:.2} s for {stalled:?}: franka_sim waits on tdp_policy's answer (lockstep) or a node hung (logs in {})",
+                                seen.sim_s, dir.display()
+                            ));
+                            break;
+                        }
+                    }
+                }
+            }
+        }
+        rt.close().await;
+        Ok((seen, problem))
+    });
+    let (seen, problem) = watched?;
+    let stop_problems = nodes.stop(Duration::from_secs(10));
+    if let Some(p) = problem {
+        bail!("{} seed {}: {p}", run.name, episode.seed);
+    }
+    if !stop_problems.is_empty() {
+        eprintln!(
+            "warning: {} seed {}: {} (logs in {})",
+            run.name,
+            episode.seed,
+            stop_problems.join("; "),
+            dir.display()
+        );
+    }
+    let lockstep_timeouts = std::fs::read_to_string(dir.join("franka_sim.log"))
+        .unwrap_or_default()
+        .matches("lockstep timeout")
+        .count();
+
+    // Sub-tasks in order: one counts only if every earlier one succeeded.
+    let mut all_ok = true;
+    let subtasks: Vec<SubTaskOutcome> = episode
+        .subtasks
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let judged = seen.results.get(&i).copied();
+            let ok = all_ok && judged == Some(true);
+            all_ok = ok;
+            SubTaskOutcome {
+                label: labels[i].clone(),
+                description: s.description.clone(),
+                success: ok,
+                judged: judged.is_some(),
+            }
+        })
+        .collect();
+    let success = all_ok;
+    let refusals: BTreeMap<String, u64> = seen
+        .status
+        .as_ref()
+        .and_then(|s| s["refusals"].as_object())
+        .map(|m| {
+            m.iter()
+                .filter_map(|(k, v)| Some((k.clone(), v.as_u64()?)))
+                .collect()
+        })
+        .unwrap_or_default();
+    let cause = (!success).then(|| {
+        let first_bad = subtasks.iter().position(|s| !s.success).unwrap_or(0);
+        let s = &subtasks[first_bad];
+        let refused: u64 = refusals
+            .iter()
+            .filter(|(k, _)| k.as_str() != "no trajectory")
+            .map(|(_, v)| v)
+            .sum();
+        let refusal_note = if refused > 0 {
+            format!(
+                "; commands refused: {}",
+                refusals
+                    .iter()
+                    .map(|(k, v)| format!("{k} {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        } else {
+            String::new()
+        };
+        if s.judged {
+            let what = if s.label.starts_with("Pick") {
+                "grasp missed"
+            } else {
+                "wrong place or dropped"
+            };
+            format!(
+                "{} failed ({what}: \"{}\"){refusal_note}",
+                s.label, s.description
+            )
+        } else {
+            format!(
+                "timed out at {:.0} s in {} (\"{}\"){refusal_note}",
+                limit_s, s.label, s.description
+            )
+        }
+    });
+    // Seams between consecutive commands, and one fingerprint of everything commanded.
+    let sent: Vec<Sent> = seen
+        .trajectories
+        .iter()
+        .filter_map(Sent::from_trajectory)
+        .collect();
+    let seams_rad: Vec<f64> = sent.windows(2).map(|w| seam(&w[0], &w[1]).0).collect();
+    let mut hasher = std::collections::hash_map::DefaultHasher::new();
+    for t in &seen.trajectories {
+        stamp_ns(&t.header.stamp).hash(&mut hasher);
+        for p in &t.points {
+            for x in &p.positions {
+                x.to_bits().hash(&mut hasher);
+            }
+        }
+    }
+    Ok(EpisodeResult {
+        run: run.name.clone(),
+        seed: episode.seed,
+        training_seed: false,
+        subtasks,
+        success,
+        cause,
+        sim_s: seen.sim_s,
+        wall_s: wall.elapsed().as_secs_f64(),
+        chunks: seen.chunks,
+        commands: seen.trajectories.len() as u64,
+        answered_frames: seen.steps,
+        latency_ms: seen.latency_ms,
+        seams_rad,
+        refusals,
+        lockstep_timeouts,
+        commands_fingerprint: format!("{:016x}", hasher.finish()),
+        log_dir: dir.display().to_string(),
+    })
+}
