@@ -10,5 +10,7 @@ bool chunk_computed
 bool commanded
 # franka_gripper goals sent since the node started (cumulative).
 uint64 gripper_goals_sent
-# Why nothing was commanded ("" when commanded, or when this image triggered no chunk).
+# Why nothing was commanded ("" when commanded, or when this image triggered no chunk),
+# and the refusal's kind as /tdp/policy/status counts it (e.g. "too_fast").
 string refusal
+string refusal_kind

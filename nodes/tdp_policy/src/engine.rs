@@ -90,6 +90,7 @@ pub struct Stats {
     pub refusals: BTreeMap<&'static str, u64>,
     pub input_errors: BTreeMap<&'static str, u64>,
     pub last_refusal: Option<String>,
+    pub last_refusal_kind: Option<&'static str>,
     pub clamped_targets: u64,
     pub gripper_goals: u64,
     pub gripper_failures: u64,
@@ -141,8 +142,9 @@ pub struct Engine {
     trajectory: Option<(VoxelTrajectory, Vec<Cell>)>,
     subtask: Option<SubTask>,
     next_obs_ns: Option<i64>,
-    /// A front frame that is due for a chunk, waiting for its wrist frame.
-    waiting_for_wrist: Option<i64>,
+    /// A front frame that is due for a chunk, waiting for the wrist frame and the arm
+    /// state of its instant (they travel on other topics and may arrive after it).
+    waiting: Option<i64>,
     previous: Option<Sent>,
     hand: GripperCommander,
     trouble: Option<&'static str>,
@@ -191,7 +193,7 @@ impl Engine {
             trajectory: None,
             subtask: None,
             next_obs_ns: None,
-            waiting_for_wrist: None,
+            waiting: None,
             previous: None,
             trouble: None,
             stale_flagged: false,
@@ -218,7 +220,7 @@ impl Engine {
             Input::ArmState(msg) => {
                 let r = self.on_arm(&msg);
                 self.input_result("arm joint state", r);
-                Vec::new()
+                self.chunk_if_complete()
             }
             Input::GripperState(msg) => {
                 let r = self.on_gripper(&msg);
@@ -372,7 +374,7 @@ impl Engine {
                 }
                 self.bad_inputs.insert(what, e.clone());
                 return match camera {
-                    Camera::Front => vec![self.step(stamp, &[], Some(e))],
+                    Camera::Front => vec![self.step(stamp, &[], Some((e, "bad_input")))],
                     Camera::Wrist => Vec::new(),
                 };
             }
@@ -391,34 +393,31 @@ impl Engine {
             // critical path (and never ahead of newer inputs).
             self.to_encode.push_back((camera, stamp));
         }
-        let tol = self.image_tolerance_ns();
-        // A front frame still waiting for its wrist frame is answered when the next front
-        // frame replaces it.
+        // A front frame still waiting for its instant's inputs is answered when the next
+        // front frame replaces it.
         let mut out: Vec<Output> = match camera {
             Camera::Front => self
-                .waiting_for_wrist
+                .waiting
                 .take()
-                .map(|t| self.step(t, &[], Some("its wrist frame never came".into())))
+                .map(|t| {
+                    let why = (
+                        "its wrist frame or arm state never came".to_string(),
+                        "no_observation",
+                    );
+                    self.step(t, &[], Some(why))
+                })
                 .into_iter()
                 .collect(),
             Camera::Wrist => Vec::new(),
         };
         match camera {
             Camera::Front if self.next_obs_ns.is_none_or(|n| stamp >= n) => {
-                // The wrist frame of this instant may still be on its way: wait for it
-                // (until the next front frame) rather than refuse.
-                if self.frames[1].nearest(stamp, tol).is_some() {
-                    out.extend(self.chunk_and_step(stamp));
-                } else {
-                    self.waiting_for_wrist = Some(stamp);
-                }
+                // The wrist frame and arm state of this instant may still be on their way:
+                // wait for them (until the next front frame) rather than refuse.
+                self.waiting = Some(stamp);
+                out.extend(self.chunk_if_complete());
             }
-            Camera::Wrist => {
-                if let Some(t) = self.waiting_for_wrist.filter(|t| (stamp - t).abs() <= tol) {
-                    self.waiting_for_wrist = None;
-                    out.extend(self.chunk_and_step(t));
-                }
-            }
+            Camera::Wrist => out.extend(self.chunk_if_complete()),
             Camera::Front => {
                 // Goals that fell due since the last tick go out with this frame, so
                 // that what a frame caused is complete when it is answered.
@@ -431,31 +430,56 @@ impl Engine {
         out
     }
 
+    /// The chunk of the waiting front frame once its wrist frame (within tolerance) and an
+    /// arm state at or after it are here. On a robot the 1 kHz arm state is always ahead
+    /// of a camera frame; in the twin both carry the same stamp and race.
+    fn chunk_if_complete(&mut self) -> Vec<Output> {
+        let Some(t) = self.waiting else {
+            return Vec::new();
+        };
+        let wrist = self.frames[1]
+            .nearest(t, self.image_tolerance_ns())
+            .is_some();
+        let arm = self.arm.newest().is_some_and(|(s, _)| *s >= t);
+        if !(wrist && arm) {
+            return Vec::new();
+        }
+        self.waiting = None;
+        self.chunk_and_step(t)
+    }
+
     /// [`Self::chunk`] for front frame `t`, then its [`PolicyStep`].
     fn chunk_and_step(&mut self, t: i64) -> Vec<Output> {
         let refusals_before = self.stats.refusals.values().sum::<u64>();
         let mut out = self.chunk(t);
         let refused = self.stats.refusals.values().sum::<u64>() > refusals_before;
-        let refusal = refused.then(|| self.stats.last_refusal.clone().unwrap_or_default());
+        let refusal = refused.then(|| {
+            (
+                self.stats.last_refusal.clone().unwrap_or_default(),
+                self.stats.last_refusal_kind.unwrap_or_default(),
+            )
+        });
         let step = self.step(t, &out, refusal);
         out.push(step);
         out
     }
 
-    /// The answer to front frame `stamp`, given what it caused (`out`).
-    fn step(&self, stamp: i64, out: &[Output], refusal: Option<String>) -> Output {
+    /// The answer to front frame `stamp`, given what it caused (`out`) and, when nothing
+    /// was commanded, why (text, kind).
+    fn step(&self, stamp: i64, out: &[Output], refusal: Option<(String, &str)>) -> Output {
         let commanded = out.iter().any(|o| matches!(o, Output::Trajectory(_)));
+        let (refusal, refusal_kind) = match refusal {
+            Some((text, kind)) if !commanded => (text, kind.to_string()),
+            _ => (String::new(), String::new()),
+        };
         Output::Step(PolicyStep {
             header: self.header(stamp),
             ready: self.enabled && (self.trajectory.is_some() || !self.policy.needs_trajectory()),
             chunk_computed: out.iter().any(|o| matches!(o, Output::Chunk(_))),
             commanded,
             gripper_goals_sent: self.stats.gripper_goals,
-            refusal: if commanded {
-                String::new()
-            } else {
-                refusal.unwrap_or_default()
-            },
+            refusal,
+            refusal_kind,
         })
     }
 
@@ -855,6 +879,7 @@ impl Engine {
             self.trouble = Some(kind);
         }
         self.stats.last_refusal = Some(text);
+        self.stats.last_refusal_kind = Some(kind);
     }
 
     fn conditioned_on(&self) -> String {

@@ -327,21 +327,31 @@ pub async fn run(
         let use_sim_time = v.config.node.use_sim_time;
         let warn = |topic: &str, e: &dyn std::fmt::Debug| tracing::warn!("{topic}: {e:?}");
         loop {
+            // Biased: outputs first (commands are due), then states before images, so a
+            // joint state and the camera frame of the same instant that are both waiting
+            // reach the engine in that order.
             let input = tokio::select! {
+                biased;
                 _ = shutdown.token.cancelled() => break,
                 _ = &mut gripper_task => break,
                 _ = clock_tick.tick(), if use_sim_time => {
                     sim_ns.store(node.node.time_now().to_nanos(), Ordering::Relaxed);
                     continue;
                 }
-                Some(m) = front_s.next() => match m {
-                    Ok((msg, _)) => Input::Image(Camera::Front, msg, std::time::Instant::now()),
-                    Err(e) => { warn(&topics.front_image, &e); continue }
-                },
-                Some(m) = wrist_s.next() => match m {
-                    Ok((msg, _)) => Input::Image(Camera::Wrist, msg, std::time::Instant::now()),
-                    Err(e) => { warn(&topics.wrist_image, &e); continue }
-                },
+                Some(o) = out_rx.recv() => {
+                    let r = match o {
+                        Output::Trajectory(m) => trajectory_pub.publish(m).map_err(|e| format!("{e:?}")),
+                        Output::Chunk(m) => chunk_pub.publish(m).map_err(|e| format!("{e:?}")),
+                        Output::Markers(m) => markers_pub.publish(m).map_err(|e| format!("{e:?}")),
+                        Output::Status(s) => status_pub.publish(RosString { data: s }).map_err(|e| format!("{e:?}")),
+                        Output::Step(m) => step_pub.publish(m).map_err(|e| format!("{e:?}")),
+                        Output::Gripper(g) => goal_tx.send(g).map_err(|e| e.to_string()),
+                    };
+                    if let Err(e) = r {
+                        tracing::warn!("publish failed: {e}");
+                    }
+                    continue;
+                }
                 Some(m) = arm_s.next() => match m {
                     Ok((msg, _)) => Input::ArmState(msg),
                     Err(e) => { warn(&topics.arm_joint_states, &e); continue }
@@ -362,20 +372,14 @@ pub async fn run(
                     Ok((msg, _)) => Input::Enable(msg.data),
                     Err(e) => { warn(&topics.enable, &e); continue }
                 },
-                Some(o) = out_rx.recv() => {
-                    let r = match o {
-                        Output::Trajectory(m) => trajectory_pub.publish(m).map_err(|e| format!("{e:?}")),
-                        Output::Chunk(m) => chunk_pub.publish(m).map_err(|e| format!("{e:?}")),
-                        Output::Markers(m) => markers_pub.publish(m).map_err(|e| format!("{e:?}")),
-                        Output::Status(s) => status_pub.publish(RosString { data: s }).map_err(|e| format!("{e:?}")),
-                        Output::Step(m) => step_pub.publish(m).map_err(|e| format!("{e:?}")),
-                        Output::Gripper(g) => goal_tx.send(g).map_err(|e| e.to_string()),
-                    };
-                    if let Err(e) = r {
-                        tracing::warn!("publish failed: {e}");
-                    }
-                    continue;
-                }
+                Some(m) = front_s.next() => match m {
+                    Ok((msg, _)) => Input::Image(Camera::Front, msg, std::time::Instant::now()),
+                    Err(e) => { warn(&topics.front_image, &e); continue }
+                },
+                Some(m) = wrist_s.next() => match m {
+                    Ok((msg, _)) => Input::Image(Camera::Wrist, msg, std::time::Instant::now()),
+                    Err(e) => { warn(&topics.wrist_image, &e); continue }
+                },
             };
             if in_tx.send(input).is_err() {
                 tracing::error!("the engine thread stopped");

@@ -39,7 +39,7 @@ pub struct EpisodeResult {
     pub latency_ms: Vec<f64>,
     /// Per hand-over: the new chunk's first point against the running spline [rad].
     pub seams_rad: Vec<f64>,
-    /// tdp_policy's refusal counts by kind (its last status).
+    /// tdp_policy's refusals by kind, from its answers once it was ready.
     pub refusals: std::collections::BTreeMap<String, u64>,
     /// Frames the twin stopped waiting for (lockstep): > 0 means not deterministic.
     pub lockstep_timeouts: usize,

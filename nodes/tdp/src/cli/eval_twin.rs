@@ -460,7 +460,10 @@ struct Seen {
     steps: u64,
     commanded: u64,
     trajectories: Vec<JointTrajectory>,
-    status: Option<serde_json::Value>,
+    /// Refusals by kind, from the policy's answers after the first ready one (what
+    /// happened before, while the nodes were starting, depends on timing).
+    refusals: BTreeMap<String, u64>,
+    ready: bool,
 }
 
 /// `/sim/subtask_result`'s JSON: (sub-task, success, sim time [s]).
@@ -571,7 +574,6 @@ fn run_episode(
             "/fr3_arm_controller/joint_trajectory",
             reliable,
         )?;
-        let status = rt.subscription::<RosString>("/tdp/policy/status", tdp_node::qos::latched())?;
         let mut seen = Seen::default();
         let mut problem = None;
         {
@@ -580,7 +582,6 @@ fn run_episode(
             let mut chunks_s = std::pin::pin!(chunks.async_stream());
             let mut steps_s = std::pin::pin!(steps.async_stream());
             let mut commands_s = std::pin::pin!(commands.async_stream());
-            let mut status_s = std::pin::pin!(status.async_stream());
             let mut check = tokio::time::interval(Duration::from_millis(250));
             let mut last_advance = (0.0f64, Instant::now());
             loop {
@@ -600,16 +601,22 @@ fn run_episode(
                         seen.latency_ms.push(m.inference_ms);
                     }
                     Some(Ok((m, _))) = steps_s.next() => {
-                        seen.steps += 1;
-                        seen.commanded += m.commanded as u64;
+                        // From the frame after the first ready one: what the first
+                        // ready frame says depends on how the nodes' start-up raced.
+                        let counted = seen.ready;
+                        seen.ready |= m.ready;
+                        if counted {
+                            seen.steps += 1;
+                            seen.commanded += m.commanded as u64;
+                            if !m.refusal_kind.is_empty() {
+                                *seen.refusals.entry(m.refusal_kind).or_default() += 1;
+                            }
+                        }
                     }
                     Some(Ok((m, _))) = commands_s.next() => {
                         if (stamp_ns(&m.header.stamp) as f64) < limit_s * 1e9 {
                             seen.trajectories.push(m);
                         }
-                    }
-                    Some(Ok((m, _))) = status_s.next() => {
-                        seen.status = serde_json::from_str(&m.data).ok();
                     }
                     _ = check.tick() => {
                         let judged = seen.results.len();
@@ -639,6 +646,8 @@ fn run_episode(
                 }
             }
         }
+        // Entities before the node, so the DDS teardown finds each one to remove.
+        drop((results, clock, chunks, steps, commands));
         rt.close().await;
         Ok((seen, problem))
     });
@@ -680,22 +689,13 @@ fn run_episode(
         })
         .collect();
     let success = all_ok;
-    let refusals: BTreeMap<String, u64> = seen
-        .status
-        .as_ref()
-        .and_then(|s| s["refusals"].as_object())
-        .map(|m| {
-            m.iter()
-                .filter_map(|(k, v)| Some((k.clone(), v.as_u64()?)))
-                .collect()
-        })
-        .unwrap_or_default();
+    let refusals = seen.refusals.clone();
     let cause = (!success).then(|| {
         let first_bad = subtasks.iter().position(|s| !s.success).unwrap_or(0);
         let s = &subtasks[first_bad];
         let refused: u64 = refusals
             .iter()
-            .filter(|(k, _)| k.as_str() != "no trajectory")
+            .filter(|(k, _)| k.as_str() != "disabled")
             .map(|(_, v)| v)
             .sum();
         let refusal_note = if refused > 0 {
