@@ -8,8 +8,10 @@ bool ready
 bool chunk_computed
 # A JointTrajectory stamped header.stamp was published.
 bool commanded
-# franka_gripper goals sent since the node started (cumulative).
+# franka_gripper goals sent, and goals whose result came back, since the node started
+# (cumulative; the answer is published again when a result comes back).
 uint64 gripper_goals_sent
+uint64 gripper_goals_done
 # Why nothing was commanded ("" when commanded, or when this image triggered no chunk),
 # and the refusal's kind as /tdp/policy/status counts it (e.g. "too_fast").
 string refusal

@@ -39,6 +39,11 @@ pub struct Lockstep<G> {
     trajectories: Vec<JointTrajectory>,
     goals: Vec<G>,
     goals_received: u64,
+    /// Gripper goals the world finished; after each the world holds until the policy
+    /// says it has the result (since when, for the timeout), so its next decisions do
+    /// not depend on when the result happened to arrive.
+    goals_done: u64,
+    results_pending: Option<Instant>,
     pub timeouts: u64,
 }
 
@@ -53,6 +58,8 @@ impl<G> Lockstep<G> {
             trajectories: Vec::new(),
             goals: Vec::new(),
             goals_received: 0,
+            goals_done: 0,
+            results_pending: None,
             timeouts: 0,
         }
     }
@@ -65,6 +72,37 @@ impl<G> Lockstep<G> {
     pub fn frame_sent(&mut self, stamp_ns: i64, t_s: f64) {
         let now = Instant::now();
         self.waiting = Some((stamp_ns, t_s, now, now));
+    }
+
+    /// A gripper goal finished in the world (its result goes back to the policy).
+    pub fn on_goal_done(&mut self) {
+        self.goals_done += 1;
+        self.results_pending.get_or_insert_with(Instant::now);
+    }
+
+    /// Whether the world must hold for the policy to receive a gripper result; `Err` with
+    /// why once the timeout passed (the world then goes on).
+    pub fn hold_for_results(&mut self) -> Result<bool, String> {
+        let Some(since) = self.results_pending else {
+            return Ok(false);
+        };
+        if self
+            .answers
+            .iter()
+            .any(|a| a.gripper_goals_done >= self.goals_done)
+        {
+            self.results_pending = None;
+            return Ok(false);
+        }
+        if since.elapsed() > self.timeout {
+            self.results_pending = None;
+            self.timeouts += 1;
+            return Err(format!(
+                "the policy never confirmed gripper result {}",
+                self.goals_done
+            ));
+        }
+        Ok(true)
     }
 
     pub fn on_answer(&mut self, step: PolicyStep) {

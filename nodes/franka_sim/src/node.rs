@@ -146,6 +146,16 @@ fn sim_thread(
                 (Incoming::Step(_), None) => {}
             }
         }
+        if let Some(l) = &mut lockstep {
+            match l.hold_for_results() {
+                Ok(true) => {
+                    std::thread::sleep(Duration::from_micros(200));
+                    continue;
+                }
+                Ok(false) => {}
+                Err(why) => tracing::warn!("lockstep timeout ({} so far): {why}; the world goes on, this episode is not deterministic", l.timeouts),
+            }
+        }
         if let Some(l) = lockstep.as_mut().filter(|l| l.waiting()) {
             if l.resend_due() {
                 for m in &last_frame {
@@ -176,6 +186,9 @@ fn sim_thread(
         for e in cell.step() {
             match e {
                 CellEvent::GripperDone(o) => {
+                    if let Some(l) = &mut lockstep {
+                        l.on_goal_done();
+                    }
                     tracing::info!(
                         "gripper goal {} done: success {} {}",
                         o.goal_id,

@@ -93,6 +93,8 @@ pub struct Stats {
     pub last_refusal_kind: Option<&'static str>,
     pub clamped_targets: u64,
     pub gripper_goals: u64,
+    /// Goals whose result came back.
+    pub gripper_done: u64,
     pub gripper_failures: u64,
     /// The last [`RECENT`] chunks' newest-frame arrival → chunk ready [ms], and its
     /// parts: waiting in the queue before the chunk started, encoding frames not encoded
@@ -151,6 +153,8 @@ pub struct Engine {
     stale_flagged: bool,
     chunk_index: i64,
     last_status_ns: Option<i64>,
+    /// The last [`PolicyStep`] answer, sent again when a gripper result comes back.
+    last_step: Option<PolicyStep>,
     pub stats: Stats,
 }
 
@@ -199,6 +203,7 @@ impl Engine {
             stale_flagged: false,
             chunk_index: 0,
             last_status_ns: None,
+            last_step: None,
             stats: Stats::default(),
         })
     }
@@ -244,8 +249,10 @@ impl Engine {
                 vec![Output::Status(self.status_json(self.now()))]
             }
             Input::GripperDone { goal, result } => {
-                let now = self.now();
+                let newest = self.frames[0].newest().map_or(0, |f| f.0);
+                let now = self.now_at_frame(newest);
                 self.hand.on_done(now);
+                self.stats.gripper_done += 1;
                 let what = match goal {
                     GripperGoal::Grasp { .. } => "grasp",
                     GripperGoal::Move { .. } => "move",
@@ -261,7 +268,17 @@ impl Engine {
                         tracing::warn!("gripper {what}: {e}");
                     }
                 }
-                Vec::new()
+                // The newest answer again, now counting this result (the twin's lockstep
+                // waits for it, so the next goal's timing does not depend on the load).
+                self.last_step
+                    .clone()
+                    .map(|mut a| {
+                        a.gripper_goals_done = self.stats.gripper_done;
+                        self.last_step = Some(a.clone());
+                        Output::Step(a)
+                    })
+                    .into_iter()
+                    .collect()
             }
         }
     }
@@ -290,6 +307,16 @@ impl Engine {
             out.push(Output::Status(self.status_json(now)));
         }
         out
+    }
+
+    /// The clock while handling the frame stamped `t`: never before it (the frame exists,
+    /// so it is at least that late). On a robot the clock is always ahead already; with
+    /// sim time the local copy of /clock can lag the frame by a few ms, and in the
+    /// twin's lockstep the world is paused at exactly `t`, which makes the safety checks
+    /// that depend on the time (which points are ahead, how long to the first) the same
+    /// on every run.
+    fn now_at_frame(&self, t: i64) -> i64 {
+        self.now().max(t)
     }
 
     fn now(&self) -> i64 {
@@ -421,7 +448,7 @@ impl Engine {
             Camera::Front => {
                 // Goals that fell due since the last tick go out with this frame, so
                 // that what a frame caused is complete when it is answered.
-                let now = self.now();
+                let now = self.now_at_frame(stamp);
                 out.extend(self.due_gripper_goal(now));
                 let step = self.step(stamp, &out, None);
                 out.push(step);
@@ -466,21 +493,24 @@ impl Engine {
 
     /// The answer to front frame `stamp`, given what it caused (`out`) and, when nothing
     /// was commanded, why (text, kind).
-    fn step(&self, stamp: i64, out: &[Output], refusal: Option<(String, &str)>) -> Output {
+    fn step(&mut self, stamp: i64, out: &[Output], refusal: Option<(String, &str)>) -> Output {
         let commanded = out.iter().any(|o| matches!(o, Output::Trajectory(_)));
         let (refusal, refusal_kind) = match refusal {
             Some((text, kind)) if !commanded => (text, kind.to_string()),
             _ => (String::new(), String::new()),
         };
-        Output::Step(PolicyStep {
+        let answer = PolicyStep {
             header: self.header(stamp),
             ready: self.enabled && (self.trajectory.is_some() || !self.policy.needs_trajectory()),
             chunk_computed: out.iter().any(|o| matches!(o, Output::Chunk(_))),
             commanded,
             gripper_goals_sent: self.stats.gripper_goals,
+            gripper_goals_done: self.stats.gripper_done,
             refusal,
             refusal_kind,
-        })
+        };
+        self.last_step = Some(answer.clone());
+        Output::Step(answer)
     }
 
     /// A scheduled gripper goal that is due at `now` and may be sent.
@@ -718,7 +748,7 @@ impl Engine {
         let replan_ns = self.v.config.command.replan_after_steps as i64 * self.dt_ns;
         // A frame a little early still counts as the planned one (camera jitter).
         let slack_ns = self.image_tolerance_ns() / 4;
-        let now = self.now();
+        let now = self.now_at_frame(t);
         let prepared = self.gate(now).or_else(|r| match r {
             // Disabled: still compute, as a preview on the chunk and marker topics.
             Refusal::Disabled => Ok(()),
@@ -770,7 +800,7 @@ impl Engine {
         out.push(Output::Chunk(self.action_chunk(&rows, t, latency_ms)));
         out.push(Output::Markers(self.markers(&rows, &timing, t)));
 
-        let now = self.now();
+        let now = self.now_at_frame(t);
         let result = self.gate(now).and_then(|()| {
             let measured = self.arm.newest().map(|x| x.1).ok_or(Refusal::Stale {
                 what: "joint state",

@@ -13,7 +13,6 @@
 //! world on the wall clock instead (the deployed timing; outcomes then vary with load).
 
 use std::collections::BTreeMap;
-use std::hash::{Hash, Hasher};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
@@ -454,15 +453,17 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
 #[derive(Default)]
 struct Seen {
     results: BTreeMap<usize, bool>,
+    /// Sim time the episode ended at: the judgement that ended it, or the limit.
+    end_s: Option<f64>,
     sim_s: f64,
-    latency_ms: Vec<f64>,
-    chunks: u64,
     steps: u64,
     commanded: u64,
     trajectories: Vec<JointTrajectory>,
-    /// Refusals by kind, from the policy's answers after the first ready one (what
-    /// happened before, while the nodes were starting, depends on timing).
-    refusals: BTreeMap<String, u64>,
+    /// Refusals (observation stamp, kind), from the policy's answers after the first
+    /// ready one (what happened before, while the nodes were starting, depends on timing).
+    refusals: Vec<(i64, String)>,
+    /// Chunks: (observation stamp, arrival -> ready ms).
+    chunk_latency: Vec<(i64, f64)>,
     ready: bool,
 }
 
@@ -589,16 +590,18 @@ fn run_episode(
                     Some(Ok((m, _))) = results_s.next() => {
                         // Judged within the limit only: the world may run on a little
                         // while this loop notices the limit.
-                        if let Some((i, ok, _)) = subtask_result(&m.data).filter(|r| r.2 <= limit_s) {
+                        if let Some((i, ok, t_s)) = subtask_result(&m.data).filter(|r| r.2 <= limit_s) {
                             seen.results.insert(i, ok);
+                            if !ok || seen.results.len() >= n_subtasks {
+                                seen.end_s.get_or_insert(t_s);
+                            }
                         }
                     }
                     Some(Ok((m, _))) = clock_s.next() => {
                         seen.sim_s = seen.sim_s.max(stamp_ns(&m.clock) as f64 * 1e-9);
                     }
                     Some(Ok((m, _))) = chunks_s.next() => {
-                        seen.chunks += 1;
-                        seen.latency_ms.push(m.inference_ms);
+                        seen.chunk_latency.push((stamp_ns(&m.header.stamp), m.inference_ms));
                     }
                     Some(Ok((m, _))) = steps_s.next() => {
                         // From the frame after the first ready one: what the first
@@ -609,15 +612,11 @@ fn run_episode(
                             seen.steps += 1;
                             seen.commanded += m.commanded as u64;
                             if !m.refusal_kind.is_empty() {
-                                *seen.refusals.entry(m.refusal_kind).or_default() += 1;
+                                seen.refusals.push((stamp_ns(&m.header.stamp), m.refusal_kind));
                             }
                         }
                     }
-                    Some(Ok((m, _))) = commands_s.next() => {
-                        if (stamp_ns(&m.header.stamp) as f64) < limit_s * 1e9 {
-                            seen.trajectories.push(m);
-                        }
-                    }
+                    Some(Ok((m, _))) = commands_s.next() => seen.trajectories.push(m),
                     _ = check.tick() => {
                         let judged = seen.results.len();
                         let failed = seen.results.values().any(|ok| !ok);
@@ -651,7 +650,23 @@ fn run_episode(
         rt.close().await;
         Ok((seen, problem))
     });
-    let (seen, problem) = watched?;
+    let (mut seen, problem) = watched?;
+    // What came after the end (the nodes run on until they are stopped) is not part of
+    // the episode: it depends on how quickly they were stopped.
+    let end_ns = seen.end_s.unwrap_or(limit_s) * 1e9;
+    let within = |t_ns: i64| (t_ns as f64) <= end_ns;
+    seen.trajectories
+        .retain(|t| within(stamp_ns(&t.header.stamp)));
+    let mut refusals: BTreeMap<String, u64> = BTreeMap::new();
+    for (_, kind) in seen.refusals.iter().filter(|r| within(r.0)) {
+        *refusals.entry(kind.clone()).or_default() += 1;
+    }
+    let latency_ms: Vec<f64> = seen
+        .chunk_latency
+        .iter()
+        .filter(|c| within(c.0))
+        .map(|c| c.1)
+        .collect();
     let stop_problems = nodes.stop(Duration::from_secs(10));
     if let Some(p) = problem {
         bail!("{} seed {}: {p}", run.name, episode.seed);
@@ -689,7 +704,6 @@ fn run_episode(
         })
         .collect();
     let success = all_ok;
-    let refusals = seen.refusals.clone();
     let cause = (!success).then(|| {
         let first_bad = subtasks.iter().position(|s| !s.success).unwrap_or(0);
         let s = &subtasks[first_bad];
@@ -734,12 +748,18 @@ fn run_episode(
         .filter_map(Sent::from_trajectory)
         .collect();
     let seams_rad: Vec<f64> = sent.windows(2).map(|w| seam(&w[0], &w[1]).0).collect();
-    let mut hasher = std::collections::hash_map::DefaultHasher::new();
+    // FNV-1a over every stamp and position's bits: stable across builds and machines.
+    let mut fingerprint: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |word: u64| {
+        for byte in word.to_le_bytes() {
+            fingerprint = (fingerprint ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
     for t in &seen.trajectories {
-        stamp_ns(&t.header.stamp).hash(&mut hasher);
+        eat(stamp_ns(&t.header.stamp) as u64);
         for p in &t.points {
             for x in &p.positions {
-                x.to_bits().hash(&mut hasher);
+                eat(x.to_bits());
             }
         }
     }
@@ -750,16 +770,16 @@ fn run_episode(
         subtasks,
         success,
         cause,
-        sim_s: seen.sim_s,
+        sim_s: seen.end_s.unwrap_or(seen.sim_s.min(limit_s)),
         wall_s: wall.elapsed().as_secs_f64(),
-        chunks: seen.chunks,
+        chunks: latency_ms.len() as u64,
         commands: seen.trajectories.len() as u64,
         answered_frames: seen.steps,
-        latency_ms: seen.latency_ms,
+        latency_ms,
         seams_rad,
         refusals,
         lockstep_timeouts,
-        commands_fingerprint: format!("{:016x}", hasher.finish()),
+        commands_fingerprint: format!("{fingerprint:016x}"),
         log_dir: dir.display().to_string(),
     })
 }
