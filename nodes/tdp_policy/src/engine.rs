@@ -309,14 +309,22 @@ impl Engine {
         out
     }
 
-    /// The clock while handling the frame stamped `t`: never before it (the frame exists,
-    /// so it is at least that late). On a robot the clock is always ahead already; with
+    /// The clock while handling the frame stamped `t`: not before it (the frame exists,
+    /// so it is at least that late) when the clock lags it by a few ms. On a robot the clock is always ahead already; with
     /// sim time the local copy of /clock can lag the frame by a few ms, and in the
     /// twin's lockstep the world is paused at exactly `t`, which makes the safety checks
     /// that depend on the time (which points are ahead, how long to the first) the same
     /// on every run.
     fn now_at_frame(&self, t: i64) -> i64 {
-        self.now().max(t)
+        // Only a plausible lag is bridged: a frame far ahead is from another clock, which
+        // the freshness checks must still see.
+        const CLOCK_LAG_NS: i64 = 50_000_000;
+        let now = self.now();
+        if t > now && t - now <= CLOCK_LAG_NS {
+            t
+        } else {
+            now
+        }
     }
 
     fn now(&self) -> i64 {
