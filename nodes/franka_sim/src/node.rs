@@ -378,6 +378,34 @@ where
     Ok(())
 }
 
+/// Hands every message of `sub` to the sim thread as `wrap(msg)`; undecodable ones are
+/// logged and dropped.
+fn forward<M>(
+    sub: ros2_client::Subscription<M>,
+    to_sim: std_mpsc::Sender<Incoming>,
+    wrap: fn(M) -> Incoming,
+) -> tokio::task::JoinHandle<()>
+where
+    M: Message + Send + Sync + 'static,
+{
+    tokio::spawn(async move {
+        let stream = sub.async_stream();
+        futures::pin_mut!(stream);
+        while let Some(item) = stream.next().await {
+            match item {
+                Ok((msg, _)) => {
+                    if to_sim.send(wrap(msg)).is_err() {
+                        break;
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!("undecodable {} dropped: {e:?}", std::any::type_name::<M>())
+                }
+            }
+        }
+    })
+}
+
 /// Runs the node until SIGINT/SIGTERM.
 pub async fn run(
     config: SimConfig,
@@ -473,40 +501,14 @@ pub async fn run(
         },
     )?;
 
-    if config.physics.lockstep {
+    let step_task = if config.physics.lockstep {
         let steps =
             rt.subscription::<PolicyStep>(&t.policy_step, rt.qos_for(&t.policy_step, reliable))?;
-        let step_tx = to_sim.clone();
-        tokio::spawn(async move {
-            let stream = steps.async_stream();
-            futures::pin_mut!(stream);
-            while let Some(item) = stream.next().await {
-                match item {
-                    Ok((msg, _)) => {
-                        if step_tx.send(Incoming::Step(msg)).is_err() {
-                            break;
-                        }
-                    }
-                    Err(e) => tracing::warn!("undecodable PolicyStep dropped: {e:?}"),
-                }
-            }
-        });
-    }
-    let traj_tx = to_sim.clone();
-    let traj_task = tokio::spawn(async move {
-        let stream = trajectories.async_stream();
-        futures::pin_mut!(stream);
-        while let Some(item) = stream.next().await {
-            match item {
-                Ok((msg, _info)) => {
-                    if traj_tx.send(Incoming::Trajectory(msg)).is_err() {
-                        break;
-                    }
-                }
-                Err(e) => tracing::warn!("undecodable JointTrajectory dropped: {e:?}"),
-            }
-        }
-    });
+        Some(forward(steps, to_sim.clone(), Incoming::Step))
+    } else {
+        None
+    };
+    let traj_task = forward(trajectories, to_sim.clone(), Incoming::Trajectory);
 
     let publish = async {
         while let Some(m) = from_sim.recv().await {
@@ -579,6 +581,9 @@ pub async fn run(
     }
     let _ = to_sim.send(Incoming::Stop);
     traj_task.abort();
+    if let Some(t) = step_task {
+        t.abort();
+    }
     match sim.join() {
         Ok(Err(e)) => tracing::error!("simulation failed: {e:#}"),
         Err(_) => tracing::error!("simulation thread panicked"),
