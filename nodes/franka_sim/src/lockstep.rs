@@ -64,6 +64,11 @@ impl<G> Lockstep<G> {
         }
     }
 
+    /// The policy has answered a frame as ready; frames are no longer sent again.
+    pub fn ready(&self) -> bool {
+        self.ready
+    }
+
     pub fn waiting(&self) -> bool {
         self.waiting.is_some()
     }

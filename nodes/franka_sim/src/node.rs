@@ -117,7 +117,8 @@ fn sim_thread(
     });
     // Lockstep trajectories waiting for their sim time, in order.
     let mut scheduled: Vec<(f64, JointTrajectory)> = Vec::new();
-    // The last frame's messages, sent again while the policy is not ready (lockstep).
+    // The last frame's messages, sent again while the policy is not ready (lockstep;
+    // empty once it is).
     let mut last_frame: Vec<Outgoing> = Vec::new();
     let front = config.cameras.front.clone();
     let wrist = config.cameras.wrist.clone();
@@ -253,20 +254,25 @@ fn sim_thread(
             );
             let wrist_msg = Outgoing::Wrist(color, info);
             if let Some(l) = &mut lockstep {
-                // The state of this instant goes with the frame when it is sent again.
-                last_frame = vec![
-                    Outgoing::JointStates(driver::arm_joint_state(&cell.sim, &names, t_ns)),
-                    Outgoing::Gripper(driver::gripper_joint_state(
-                        &cell.sim,
-                        &config.joint_prefix,
-                        t_ns,
-                    )),
-                    Outgoing::Clock(Clock {
-                        clock: driver::ros_time(t_ns),
-                    }),
-                    front_msg.clone(),
-                    wrist_msg.clone(),
-                ];
+                // Kept (with this instant's state) only while the frame may be sent again:
+                // until the policy is ready, not for every frame of the episode.
+                last_frame = if l.ready() {
+                    Vec::new()
+                } else {
+                    vec![
+                        Outgoing::JointStates(driver::arm_joint_state(&cell.sim, &names, t_ns)),
+                        Outgoing::Gripper(driver::gripper_joint_state(
+                            &cell.sim,
+                            &config.joint_prefix,
+                            t_ns,
+                        )),
+                        Outgoing::Clock(Clock {
+                            clock: driver::ros_time(t_ns),
+                        }),
+                        front_msg.clone(),
+                        wrist_msg.clone(),
+                    ]
+                };
                 l.frame_sent(t_ns as i64, now);
             }
             let _ = out.send(front_msg);

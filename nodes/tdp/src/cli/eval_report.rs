@@ -85,13 +85,14 @@ pub fn wilson(k: usize, n: usize) -> (f64, f64) {
     ((centre - half).max(0.0), (centre + half).min(1.0))
 }
 
+/// The `p` quantile (0..=1) of the finite values of `v`, `None` when there are none.
 fn percentile(v: &[f64], p: f64) -> Option<f64> {
     let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
     if s.is_empty() {
         return None;
     }
     s.sort_by(f64::total_cmp);
-    Some(s[((s.len() - 1) as f64 * p).round() as usize])
+    Some(super::bench_policy::percentile(&s, p * 100.0))
 }
 
 #[derive(Debug, Clone, Serialize)]

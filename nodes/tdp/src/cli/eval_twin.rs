@@ -457,7 +457,6 @@ struct Seen {
     end_s: Option<f64>,
     sim_s: f64,
     steps: u64,
-    commanded: u64,
     trajectories: Vec<JointTrajectory>,
     /// Refusals (observation stamp, kind), from the policy's answers after the first
     /// ready one (what happened before, while the nodes were starting, depends on timing).
@@ -610,7 +609,6 @@ fn run_episode(
                         seen.ready |= m.ready;
                         if counted {
                             seen.steps += 1;
-                            seen.commanded += m.commanded as u64;
                             if !m.refusal_kind.is_empty() {
                                 seen.refusals.push((stamp_ns(&m.header.stamp), m.refusal_kind));
                             }
