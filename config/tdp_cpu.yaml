@@ -48,6 +48,10 @@ model:
   n_obs_steps: 2
   horizon: 12
   n_action_steps: 8
+  # absolute: each action row is the joint targets + gripper width | relative: their
+  # offsets from the current measured state, so a chunk starts where the arm is (the
+  # chunk published is absolute either way).
+  actions: relative # (config/tdp.yaml: absolute)
   # Crop of the 96x96 policy image: random while training, centre at inference [px].
   crop_px: [58, 58] # (config/tdp.yaml: [84, 84])
   # ResNet-18 per camera (GroupNorm with channels/16 groups); 64 = the standard widths.

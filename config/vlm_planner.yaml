@@ -23,9 +23,18 @@ topics:
   status: /tdp/planner/status              # std_msgs/String, one JSON object per change
 
 # Where answers come from: vlm (an OpenAI-compatible server), replay (answers recorded
-# earlier with cache.record, no server needed) or oracle (the twin's ground truth on
-# topics.sim_subtask / topics.sim_expert_path; `tdp plan --mode oracle` reads a demo bag).
+# earlier with cache.record, no server needed), oracle (the twin's ground truth on
+# topics.sim_subtask / topics.sim_expert_path; `tdp plan --mode oracle` reads a demo bag)
+# or perturbed (the oracle with waypoint errors, see perturb: below; a stand-in for an
+# imprecise VLM in the twin, published with source "perturbed").
 mode: vlm
+
+# Mode perturbed: every waypoint of the oracle's path after the first (where the gripper
+# is) moves `cells` cells along one axis, axis and direction drawn from seed + plan id +
+# sub-task index (towards the inside where the other way leaves the grid).
+perturb:
+  cells: 1
+  seed: 0
 
 vlm:
   # Chat Completions base URL (the part before /chat/completions). vLLM's default is

@@ -4,7 +4,7 @@
 #   ./launch_scripts/test.sh
 #
 # Steps: setup.sh (idempotent) -> env.sh -> cargo fmt --check -> clippy -D warnings ->
-# build -> all tests inside a private loopback-only network namespace
+# release build -> all tests (release) inside a private loopback-only network namespace
 # (../shared/tools/netns-run), so no DDS traffic can reach a real interface.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -26,15 +26,18 @@ step "cargo fmt --check"
 cargo fmt --all -- --check
 step "cargo clippy"
 cargo clippy --workspace --all-targets --locked -- -D warnings
-step "cargo build"
-cargo build --workspace --all-targets --locked
-step "cargo test (inside netns-run)"
+# Tests run against the release build, the one users deploy (and run.sh uses): the DDS
+# tests stream camera-rate images between processes, and one optimised build is faster
+# to make on a fresh machine than a debug build beside the release one.
+step "cargo build --release"
+cargo build --release --workspace --all-targets --locked
+step "cargo test --release (inside netns-run)"
 # --no-fail-fast: one failing test binary must not hide the others; the summary at the
 # end lists every failed test (the full output stays in the log).
 mkdir -p log
 test_log="log/test-$(date +%Y%m%d-%H%M%S).log"
 status=0
-"$netns_run" cargo test --workspace --locked --offline --no-fail-fast "$@" 2>&1 | tee "$test_log" ||
+"$netns_run" cargo test --release --workspace --locked --offline --no-fail-fast "$@" 2>&1 | tee "$test_log" ||
   status=$?
 if ((status != 0)); then
   step "FAILED (full output: $test_log)"

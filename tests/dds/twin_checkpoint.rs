@@ -95,6 +95,44 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
             100.0 * agrees
         );
     }
+
+    // Train/val/unseen go by what a recording holds, not by its name: a training demo
+    // under another name is still `train` (by name it would be `unseen`).
+    let first = episodes[0]["episode"].as_str().unwrap();
+    let renamed = tempfile::tempdir().unwrap();
+    copy_bag(
+        &ckpt.demos.join(first),
+        &renamed.path().join("lab_recording_7"),
+    );
+    let out = Command::new(common::bin("tdp"))
+        .args(["eval", "offline", "--json", "--run"])
+        .arg(&ckpt.run)
+        .arg("--data")
+        .arg(renamed.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let split: std::collections::BTreeMap<&str, &str> = r["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| (e["episode"].as_str().unwrap(), e["split"].as_str().unwrap()))
+        .collect();
+    assert_eq!(split, [("lab_recording_7", "train")].into());
+}
+
+/// A rosbag2 folder (flat: metadata.yaml + .mcap) copied under another name.
+fn copy_bag(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for f in std::fs::read_dir(from).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, to.join(f.file_name().unwrap())).unwrap();
+    }
 }
 
 /// Thresholds with margin under what the recipe reaches (tdp_closed_loop.yaml, 6 demos,

@@ -18,9 +18,11 @@ use tdp_msgs::tdp_msgs::msg::VoxelTrajectory;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GridError {
-    #[error("grid dimensions must be 1..=26 columns and at least 1 row and level, got {0:?}")]
+    #[error("grid dimensions must be 1..=64 rows and levels and 1..=26 columns, got {0:?}")]
     BadDims([u32; 3]),
-    #[error("workspace box must have positive extent on every axis: min {min:?}, max {max:?}")]
+    #[error(
+        "workspace box must be finite with positive extent on every axis: min {min:?}, max {max:?}"
+    )]
     EmptyBox { min: [f64; 3], max: [f64; 3] },
     #[error("cell id '{0}' is not a column letter followed by a row number (e.g. \"b3\")")]
     BadCellId(String),
@@ -45,6 +47,9 @@ pub struct Cell {
     pub k: u32,
 }
 
+/// The most cells along any axis (columns are also limited to the 26 letters).
+pub const MAX_DIM: u32 = 64;
+
 /// The grid over the workspace box.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VoxelGrid {
@@ -59,11 +64,17 @@ impl VoxelGrid {
         max_in_base: Point3<f64>,
         dims: [u32; 3],
     ) -> Result<Self, GridError> {
-        if dims.contains(&0) || dims[1] > 26 {
+        // Bounded, so that cell counts and flat indices cannot overflow (a message can
+        // carry any dims).
+        if dims.iter().any(|d| !(1..=MAX_DIM).contains(d)) || dims[1] > 26 {
             return Err(GridError::BadDims(dims));
         }
         let extent = max_in_base - min_in_base;
-        if !(extent.x > 0.0 && extent.y > 0.0 && extent.z > 0.0) {
+        let finite = min_in_base
+            .iter()
+            .chain(max_in_base.iter())
+            .all(|v| v.is_finite());
+        if !(finite && extent.x > 0.0 && extent.y > 0.0 && extent.z > 0.0) {
             return Err(GridError::EmptyBox {
                 min: min_in_base.coords.into(),
                 max: max_in_base.coords.into(),
@@ -348,6 +359,44 @@ mod tests {
         assert_eq!((back, back_cells), (g, cells));
         assert!(VoxelGrid::new(Point3::origin(), Point3::new(1.0, 1.0, 0.0), [6, 6, 6]).is_err());
         assert!(VoxelGrid::new(Point3::origin(), Point3::new(1.0, 1.0, 1.0), [6, 27, 6]).is_err());
+    }
+
+    #[test]
+    fn crafted_messages_are_refused_not_a_panic() {
+        let g = grid();
+        let good = g.to_message(&[Cell { i: 0, j: 0, k: 0 }]).unwrap();
+        for dims in [
+            [65536, 1, 65536],
+            [u32::MAX, 2, 2],
+            [65, 6, 6],
+            [6, 6, 0],
+            [6, 27, 6],
+        ] {
+            let mut m = good.clone();
+            m.dims = dims;
+            let err = VoxelGrid::from_message(&m).unwrap_err();
+            assert!(
+                matches!(err, GridError::BadDims(d) if d == dims),
+                "{dims:?}: {err}"
+            );
+        }
+        for bad in [f64::NAN, f64::INFINITY] {
+            let mut m = good.clone();
+            m.workspace_max.x = bad;
+            assert!(matches!(
+                VoxelGrid::from_message(&m),
+                Err(GridError::EmptyBox { .. })
+            ));
+        }
+        let mut m = good.clone();
+        m.waypoints = vec![u32::MAX];
+        assert!(VoxelGrid::from_message(&m).is_err());
+        let mut m = good;
+        m.voxels.pop();
+        assert!(matches!(
+            VoxelGrid::from_message(&m),
+            Err(GridError::SizeMismatch { .. })
+        ));
     }
 }
 

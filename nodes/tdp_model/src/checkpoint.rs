@@ -46,6 +46,8 @@ pub enum CheckpointError {
     },
     #[error("{}: weights do not fit the network: {problems}", path.display())]
     Weights { path: PathBuf, problems: String },
+    #[error("a hold run needs model.actions: absolute (relative actions hold whatever state the arm is in)")]
+    HoldNeedsAbsolute,
 }
 
 /// Losses recorded so far (for the curve and for resuming).
@@ -74,6 +76,12 @@ pub struct RunInfo {
     /// summary.yaml), so evaluations can refuse them; empty when unknown.
     #[serde(default)]
     pub demo_seeds: Vec<u64>,
+    /// [`crate::dataset::EpisodeData::content_id`] of the episodes trained on / held
+    /// out; empty in runs from before they were recorded.
+    #[serde(default)]
+    pub train_content: Vec<String>,
+    #[serde(default)]
+    pub val_content: Vec<String>,
 }
 
 /// The seeds of the kept episodes in `dir/summary.yaml` (written by `tdp sim record`);
@@ -326,6 +334,10 @@ pub fn write_hold_run(
             source,
         }
     })?;
+    if cfg.model.actions != crate::config::ActionFrame::Absolute {
+        // Relative rows would hold whatever state the arm is in, not `hold`.
+        return Err(CheckpointError::HoldNeedsAbsolute);
+    }
     std::fs::create_dir_all(&run.root).map_err(io(&run.root))?;
     std::fs::write(run.config(), config_text).map_err(io(&run.config()))?;
     tch::manual_seed(seed);
@@ -362,6 +374,8 @@ pub fn write_hold_run(
             train_episodes: Vec::new(),
             demo_seeds: Vec::new(),
             val_episodes: Vec::new(),
+            train_content: Vec::new(),
+            val_content: Vec::new(),
         },
     )
 }

@@ -36,6 +36,43 @@ impl std::str::FromStr for Variant {
     }
 }
 
+/// What an action row is: the joint targets + gripper width themselves, or their
+/// offsets from the current measured state (the observation at n_obs_steps - 1).
+/// Relative actions start where the arm is, so a chunk's first point is never a jump
+/// from a state the network got slightly wrong; the chunk handed out is always absolute.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionFrame {
+    #[default]
+    Absolute,
+    Relative,
+}
+
+impl ActionFrame {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Absolute => "absolute",
+            Self::Relative => "relative",
+        }
+    }
+
+    /// The network's action row for the absolute `target` seen from state `current`.
+    pub fn encode(self, target: &[f64], current: &[f64]) -> Vec<f64> {
+        match self {
+            Self::Absolute => target.to_vec(),
+            Self::Relative => target.iter().zip(current).map(|(t, c)| t - c).collect(),
+        }
+    }
+
+    /// The absolute target of the network's action row `action` seen from `current`.
+    pub fn decode(self, action: &[f64], current: &[f64]) -> Vec<f64> {
+        match self {
+            Self::Absolute => action.to_vec(),
+            Self::Relative => action.iter().zip(current).map(|(a, c)| a + c).collect(),
+        }
+    }
+}
+
 /// The voxel-trajectory encoder: three Conv3d layers (kernel 3, padding 1, strides 1, 2,
 /// 1, each followed by ReLU), flatten, Linear.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -73,6 +110,9 @@ pub struct ModelConfig {
     pub horizon: usize,
     /// Executed actions per chunk, from index n_obs_steps - 1 (default 8).
     pub n_action_steps: usize,
+    /// absolute | relative (to the current state); default absolute.
+    #[serde(default)]
+    pub actions: ActionFrame,
     /// Crop of the policy image: random in training, centre at inference [px]
     /// (default [84, 84] of 96x96).
     pub crop_px: [i64; 2],
@@ -346,6 +386,7 @@ impl TdpConfig {
             ("model.n_obs_steps".into(), m.n_obs_steps.to_string()),
             ("model.horizon".into(), m.horizon.to_string()),
             ("model.n_action_steps".into(), m.n_action_steps.to_string()),
+            ("model.actions".into(), m.actions.as_str().into()),
             ("model.crop_px".into(), format!("{:?}", m.crop_px)),
             ("model.resnet_width".into(), m.resnet_width.to_string()),
             ("model.keypoints".into(), m.keypoints.to_string()),

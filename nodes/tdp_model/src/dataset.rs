@@ -18,7 +18,7 @@ use tdp_geometry::{Cell, VoxelGrid};
 use thiserror::Error;
 
 use crate::checkpoint::{load_json, load_tensors, save_json, save_tensors, CheckpointError};
-use crate::config::TdpConfig;
+use crate::config::{ActionFrame, TdpConfig};
 use crate::normalizer::{MinMax, Normalizer};
 
 /// One sub-task of a cached episode.
@@ -41,6 +41,22 @@ pub struct EpisodeData {
     pub front: Vec<Vec<u8>>,
     pub wrist: Vec<Vec<u8>>,
     pub subtasks: Vec<SubTaskData>,
+}
+
+impl EpisodeData {
+    /// What the recording holds, whatever its bag is called: an FNV-1a hash of every
+    /// state (bits), hex. Runs record the ids of their train/validation episodes, so a
+    /// renamed bag is still recognised and another recording with the same name is not.
+    pub fn content_id(&self) -> String {
+        use std::hash::Hasher;
+        let mut h = fnv::FnvHasher::default();
+        for row in &self.states {
+            for v in row {
+                h.write(&v.to_bits().to_le_bytes());
+            }
+        }
+        format!("{:016x}", h.finish())
+    }
 }
 
 /// A skipped bag and why.
@@ -419,17 +435,49 @@ pub fn trajectory_grid(grid: &VoxelGrid, cells: &[Cell]) -> Vec<f32> {
     out
 }
 
-/// Fits the normaliser on the training episodes: states, and actions (= the next state).
-pub fn fit_normalizer(ds: &Dataset, episodes: &[usize]) -> Normalizer {
+/// The sample a window's step `k` reads (0 = its first observation): the sub-task's
+/// first sample before it starts, its last after it ends.
+fn sample_at(st: &SubTaskData, win: &Window, k: i64) -> usize {
+    let len = (st.end - st.start) as i64;
+    st.start + (win.start + k).clamp(0, len - 1) as usize
+}
+
+/// A window's action rows in the network's frame (`model.actions`): the action at a
+/// step is the next step's state (the target reached), the sub-task's last state
+/// repeating at its end; relative rows are offsets from the current (last observed) state.
+fn window_actions<'d>(
+    ep: &'d EpisodeData,
+    win: &'d Window,
+    cfg: &'d TdpConfig,
+) -> impl Iterator<Item = Vec<f64>> + 'd {
+    let m = &cfg.model;
+    let st = &ep.subtasks[win.subtask];
+    let current = &ep.states[sample_at(st, win, m.n_obs_steps as i64 - 1)];
+    (0..m.horizon as i64).map(move |k| {
+        m.actions
+            .encode(&ep.states[sample_at(st, win, k + 1)], current)
+    })
+}
+
+/// Fits the normaliser on the training episodes: states, and actions (the next states,
+/// or for relative actions every offset a training window holds).
+pub fn fit_normalizer(ds: &Dataset, episodes: &[usize], cfg: &TdpConfig) -> Normalizer {
     let rows: Vec<&[f64]> = episodes
         .iter()
         .flat_map(|e| ds.episodes[*e].states.iter().map(Vec::as_slice))
         .collect();
     let state = MinMax::fit(rows.iter().copied());
-    Normalizer {
-        action: state.clone(),
-        state,
-    }
+    let action = match cfg.model.actions {
+        ActionFrame::Absolute => state.clone(),
+        ActionFrame::Relative => {
+            let rows: Vec<Vec<f64>> = windows(ds, episodes, cfg)
+                .iter()
+                .flat_map(|w| window_actions(&ds.episodes[w.episode], w, cfg))
+                .collect();
+            MinMax::fit(rows.iter().map(Vec::as_slice))
+        }
+    };
+    Normalizer { action, state }
 }
 
 /// A batch on a device: images (B, To, 3, h, w) in [-1, 1] per camera, states
@@ -507,10 +555,8 @@ impl<'a> Batcher<'a> {
         for win in ws {
             let ep = &self.ds.episodes[win.episode];
             let st = &ep.subtasks[win.subtask];
-            let len = (st.end - st.start) as i64;
-            let at = |k: i64| st.start + (win.start + k).clamp(0, len - 1) as usize;
             for k in 0..to as i64 {
-                let s = at(k);
+                let s = sample_at(st, win, k);
                 for (cam, frames) in [&ep.front, &ep.wrist].into_iter().enumerate() {
                     let (y0, x0) = match crop {
                         Crop::Random => (rng.gen_range(0..=h - ch), rng.gen_range(0..=w - cw)),
@@ -527,11 +573,8 @@ impl<'a> Batcher<'a> {
                 }
                 states.extend(self.normalizer.state.normalize_row(&ep.states[s]));
             }
-            for k in 0..t as i64 {
-                // The action at a step is the next step's state (the target reached),
-                // the sub-task's last state repeating at its end.
-                let s = at(k + 1);
-                actions.extend(self.normalizer.action.normalize_row(&ep.states[s]));
+            for row in window_actions(ep, win, self.cfg) {
+                actions.extend(self.normalizer.action.normalize_row(&row));
             }
             grids.extend_from_slice(self.grid_of(win.episode, win.subtask));
         }

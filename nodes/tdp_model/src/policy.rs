@@ -311,8 +311,14 @@ impl Policy {
         let a = self.cfg.action_dim() as usize;
         let flat: Vec<f64> = Vec::try_from(actions.flatten(0, -1).to_device(Device::Cpu))
             .map_err(|e: tch::TchError| PolicyError::Config(e.to_string()))?;
+        // `condition` has checked that there are n_obs_steps states.
+        let current = states[states.len() - 1];
+        let frame = self.cfg.model.actions;
         Ok(Chunk {
-            actions: flat.chunks(a).map(<[f64]>::to_vec).collect(),
+            actions: flat
+                .chunks(a)
+                .map(|row| frame.decode(row, current))
+                .collect(),
             first_executed: self.cfg.model.n_obs_steps - 1,
             n_executed: self.cfg.model.n_action_steps,
         })

@@ -299,6 +299,9 @@ pub fn train(
     let names = |idx: &[usize]| -> Vec<String> {
         idx.iter().map(|i| ds.episodes[*i].name.clone()).collect()
     };
+    let contents = |idx: &[usize]| -> Vec<String> {
+        idx.iter().map(|i| ds.episodes[*i].content_id()).collect()
+    };
 
     let (normalizer, mut info) = if run.has_checkpoint() {
         let info: RunInfo = load_json(&run.info())?;
@@ -309,7 +312,7 @@ pub fn train(
         let normalizer: Normalizer = run.load_normalizer()?;
         (normalizer, info)
     } else {
-        let normalizer = fit_normalizer(ds, &train_eps);
+        let normalizer = fit_normalizer(ds, &train_eps, cfg);
         save_json(&run.normalizer(), &normalizer)?;
         std::fs::write(run.config(), config_text).map_err(|source| TrainError::Io {
             path: run.config(),
@@ -324,6 +327,8 @@ pub fn train(
             train_episodes: names(&train_eps),
             val_episodes: names(&val_eps),
             demo_seeds: crate::checkpoint::recorded_seeds(&ds.dir),
+            train_content: contents(&train_eps),
+            val_content: contents(&val_eps),
         };
         (normalizer, info)
     };

@@ -7,7 +7,7 @@ use std::path::Path;
 use tch::Device;
 use tdp_demo::synthetic::{write_demo_bag, SyntheticDemo};
 use tdp_model::checkpoint::{load_weights, CheckpointError, RunDir};
-use tdp_model::dataset::{windows, Dataset};
+use tdp_model::dataset::{fit_normalizer, windows, Batcher, Crop, Dataset};
 use tdp_model::policy::{Camera, ObsFeatures, Policy};
 use tdp_model::train::{train, Event, Length, TrainError};
 use tdp_model::{TdpConfig, Variant};
@@ -222,4 +222,115 @@ fn the_shipped_config_is_valid_and_matches_the_dataset_defaults() {
     let unknown = tiny_text().replace("  horizon: 12", "  horizon: 12\n  horizn: 3");
     let err = TdpConfig::parse(&unknown, "t").unwrap_err();
     assert!(err.to_string().contains("horizn"), "{err}");
+}
+
+#[test]
+fn relative_actions_are_offsets_from_the_current_state_and_deploy_absolute() {
+    let text = tiny_text().replace(
+        "  n_action_steps: 8",
+        "  n_action_steps: 8\n  actions: relative",
+    );
+    let cfg = TdpConfig::parse(&text, "tdp_tiny.yaml (relative)").unwrap();
+    cfg.validate().unwrap();
+    let data = tempfile::tempdir().unwrap();
+    for (i, yaw) in [0.0, 0.2].iter().enumerate() {
+        let demo = SyntheticDemo {
+            duration_s: 3.0,
+            close_at_s: Some(0.8),
+            open_at_s: Some(1.9),
+            yaw_offset_rad: *yaw,
+            ..Default::default()
+        };
+        write_demo_bag(&data.path().join(format!("episode_{i:04}")), &demo).unwrap();
+    }
+    let ds = Dataset::load(data.path(), &cfg.dataset).unwrap();
+    let normalizer = fit_normalizer(&ds, &[0, 1], &cfg);
+    let grid = cfg.dataset.validate().unwrap();
+    let mut batcher = Batcher::new(&ds, &cfg, &normalizer, grid);
+    // Windows wholly inside their sub-task, where the target of row k is simply the
+    // state k + 1 samples after the window's first observation.
+    let inside: Vec<_> = windows(&ds, &[0, 1], &cfg)
+        .into_iter()
+        .filter(|w| {
+            let st = &ds.episodes[w.episode].subtasks[w.subtask];
+            w.start >= 0 && w.start + 13 < (st.end - st.start) as i64
+        })
+        .collect();
+    assert!(inside.len() > 4, "{} interior windows", inside.len());
+    let mut rng: rand::rngs::StdRng = rand::SeedableRng::seed_from_u64(0);
+    let batch = batcher.batch(&inside, Crop::Centre, &mut rng, Device::Cpu);
+    let rows = normalizer.action.unnormalize(&batch.action);
+    let rows: Vec<f64> = Vec::try_from(rows.to_kind(tch::Kind::Double).flatten(0, -1)).unwrap();
+    let a = cfg.action_dim() as usize;
+    let mut largest = 0.0f64;
+    for (b, w) in inside.iter().enumerate() {
+        let ep = &ds.episodes[w.episode];
+        let first = ep.subtasks[w.subtask].start + w.start as usize;
+        let current = &ep.states[first + 1];
+        for k in 0..12 {
+            let target = &ep.states[first + k + 1];
+            for j in 0..a {
+                let offset = rows[(b * 12 + k) * a + j];
+                assert!(
+                    (offset - (target[j] - current[j])).abs() < 1e-5,
+                    "window {w:?} row {k} joint {j}: {offset} vs {}",
+                    target[j] - current[j]
+                );
+                largest = largest.max(offset.abs());
+            }
+        }
+    }
+    assert!(largest > 1e-3, "the windows move: largest offset {largest}");
+
+    // Trained briefly and deployed: every row handed out is the current state plus an
+    // offset inside the range the training windows held (x0 is clipped to [-1, 1]).
+    let run_dir = tempfile::tempdir().unwrap();
+    let run = RunDir::new(run_dir.path().join("run"));
+    train(
+        &cfg,
+        &text,
+        &ds,
+        &run,
+        Length::Steps(4),
+        Device::Cpu,
+        &mut |_| {},
+    )
+    .unwrap();
+    let mut policy = Policy::load(&run.root, Device::Cpu).unwrap();
+    let ep = &ds.episodes[1];
+    policy.set_trajectory(&ep.subtasks[0].voxels).unwrap();
+    let obs: Vec<ObsFeatures> = (0..2)
+        .map(|i| ObsFeatures {
+            front: policy
+                .encode_camera(Camera::Front, &ep.front[i], 32, 32)
+                .unwrap(),
+            wrist: policy
+                .encode_camera(Camera::Wrist, &ep.wrist[i], 32, 32)
+                .unwrap(),
+        })
+        .collect();
+    // A state the demos never held: relative rows follow it.
+    let current: Vec<f64> = ep.states[1].iter().map(|v| v + 0.3).collect();
+    let states = [ep.states[0].as_slice(), current.as_slice()];
+    let chunk = policy.sample(&obs, &states, &policy.noise(0)).unwrap();
+    let range = &policy.normalizer().action;
+    for row in &chunk.actions {
+        for j in 0..a {
+            let offset = row[j] - current[j];
+            let (lo, hi) = (f64::from(range.min[j]), f64::from(range.max[j]));
+            assert!(
+                offset >= lo - 1e-4 && offset <= hi + 1e-4,
+                "joint {j}: offset {offset} outside [{lo}, {hi}]"
+            );
+        }
+    }
+    // A hold run cannot be relative: it would hold any state, not the one asked for.
+    let err = tdp_model::checkpoint::write_hold_run(
+        &RunDir::new(run_dir.path().join("hold")),
+        &text,
+        &current,
+        0,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("model.actions: absolute"), "{err}");
 }

@@ -150,6 +150,16 @@ pub struct Validated {
 
 const DEFAULTS: &str = include_str!("../../../config/tdp_policy.yaml");
 
+/// The FR3's hardware limits (Franka's datasheet, shared/reference/franka_realsense.md):
+/// configured safety limits must lie inside them.
+pub mod fr3_hardware {
+    pub const Q_MIN_RAD: [f64; 7] = [-2.9007, -1.8361, -2.9007, -3.0770, -2.8763, 0.4398, -3.0508];
+    pub const Q_MAX_RAD: [f64; 7] = [2.9007, 1.8361, 2.9007, -0.1169, 2.8763, 4.6216, 3.0508];
+    pub const DQ_MAX_RAD_S: [f64; 7] = [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26];
+    /// The Franka Hand's continuous grasp force [N].
+    pub const GRASP_FORCE_MAX_N: f64 = 70.0;
+}
+
 fn invalid(key: &str, message: String) -> ConfigError {
     ConfigError::Invalid {
         source_name: "tdp_policy config".into(),
@@ -225,6 +235,27 @@ impl PolicyNodeConfig {
                     format!("joint {}: {} is not > 0", j + 1, limits.dq_max_rad_s[j]),
                 ));
             }
+            use fr3_hardware::{DQ_MAX_RAD_S, Q_MAX_RAD, Q_MIN_RAD};
+            let outside = |key: &str, v: f64, lo: f64, hi: f64| {
+                invalid(
+                    key,
+                    format!(
+                        "joint {}: {v} is outside the FR3's hardware range [{lo}, {hi}]",
+                        j + 1
+                    ),
+                )
+            };
+            let (lo, hi) = (Q_MIN_RAD[j], Q_MAX_RAD[j]);
+            if !(lo..=hi).contains(&limits.q_min_rad[j]) {
+                return Err(outside("safety.q_min_rad", limits.q_min_rad[j], lo, hi));
+            }
+            if !(lo..=hi).contains(&limits.q_max_rad[j]) {
+                return Err(outside("safety.q_max_rad", limits.q_max_rad[j], lo, hi));
+            }
+            if limits.dq_max_rad_s[j] > DQ_MAX_RAD_S[j] {
+                let v = limits.dq_max_rad_s[j];
+                return Err(outside("safety.dq_max_rad_s", v, 0.0, DQ_MAX_RAD_S[j]));
+            }
         }
         let positive = [
             ("safety.watchdog_ms", s.watchdog_ms),
@@ -267,6 +298,44 @@ impl PolicyNodeConfig {
         for (key, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(invalid(key, format!("{v} is not >= 0")));
+            }
+        }
+        // Upper bounds of the other safety-relevant settings: beyond them a setting no
+        // longer protects anything (a watchdog of minutes, a margin of a radian).
+        let bounded = [
+            ("safety.watchdog_ms", s.watchdog_ms, 1000.0, "ms"),
+            (
+                "safety.measured_margin_rad",
+                s.measured_margin_rad,
+                0.2,
+                "rad",
+            ),
+            ("command.min_lead_ms", self.command.min_lead_ms, 500.0, "ms"),
+            (
+                "gripper.grasp.speed_m_s",
+                self.gripper.grasp.speed_m_s,
+                0.2,
+                "m/s",
+            ),
+            (
+                "gripper.open.speed_m_s",
+                self.gripper.open.speed_m_s,
+                0.2,
+                "m/s",
+            ),
+            (
+                "gripper.grasp.force_n",
+                self.gripper.grasp.force_n,
+                fr3_hardware::GRASP_FORCE_MAX_N,
+                "N",
+            ),
+        ];
+        for (key, v, max, unit) in bounded {
+            if v > max {
+                return Err(invalid(
+                    key,
+                    format!("{v} {unit} is above the allowed {max} {unit}"),
+                ));
             }
         }
         let g = &self.gripper;
@@ -339,6 +408,31 @@ mod tests {
             ("gripper.open.width_m:=0.1", "gripper.open.width_m"),
             ("joints.arm:=[a, b]", "joints.arm"),
             ("safety.watchdog_ms:=0", "safety.watchdog_ms"),
+            // Beyond the hardware or beyond any protective value (issue 16's examples).
+            (
+                "safety.dq_max_rad_s:=[1e9, 1, 1, 1, 1, 1, 1]",
+                "safety.dq_max_rad_s",
+            ),
+            (
+                "safety.dq_max_rad_s:=[2, 1, 1.5, 1.25, 3, 4.5, 3]",
+                "[0, 4.18]",
+            ),
+            (
+                "safety.q_max_rad:=[3.5, 1.5, 2.4, -0.5, 2.5, 4.2, 2.7]",
+                "safety.q_max_rad",
+            ),
+            (
+                "safety.q_min_rad:=[-2.3, -1.5, -2.4, -2.7, -2.5, 0.1, -2.7]",
+                "[0.4398, 4.6216]",
+            ),
+            ("safety.watchdog_ms:=1e9", "above the allowed 1000 ms"),
+            ("gripper.grasp.force_n:=500", "gripper.grasp.force_n"),
+            ("gripper.grasp.speed_m_s:=3", "gripper.grasp.speed_m_s"),
+            (
+                "safety.measured_margin_rad:=1.5",
+                "safety.measured_margin_rad",
+            ),
+            ("command.min_lead_ms:=5000", "command.min_lead_ms"),
         ] {
             let err = PolicyNodeConfig::layered(None, &[set.into()])
                 .and_then(PolicyNodeConfig::validate)

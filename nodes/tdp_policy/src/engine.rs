@@ -598,16 +598,19 @@ impl Engine {
             tracing::debug!("voxel trajectory ignored: plain DP checkpoint");
             return Vec::new();
         }
-        let result = VoxelGrid::from_message(&msg)
-            .map_err(|e| e.to_string())
+        // The checkpoint's dims first: nothing of a message with other dims is decoded.
+        let dims_match = if msg.dims == self.grid.dims() {
+            Ok(())
+        } else {
+            Err(format!(
+                "dims {:?}, the checkpoint's grid is {:?}",
+                msg.dims,
+                self.grid.dims()
+            ))
+        };
+        let result = dims_match
+            .and_then(|()| VoxelGrid::from_message(&msg).map_err(|e| e.to_string()))
             .and_then(|(grid, cells)| {
-                if grid.dims() != self.grid.dims() {
-                    return Err(format!(
-                        "dims {:?}, the checkpoint's grid is {:?}",
-                        grid.dims(),
-                        self.grid.dims()
-                    ));
-                }
                 let (a, b) = (
                     grid.min_in_base() - self.grid.min_in_base(),
                     grid.max_in_base() - self.grid.max_in_base(),

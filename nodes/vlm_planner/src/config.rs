@@ -33,6 +33,9 @@ pub enum Mode {
     Vlm,
     Replay,
     Oracle,
+    /// The oracle's path with every waypoint after the first moved `perturb.cells` cells:
+    /// a stand-in for an imprecise VLM, labelled `perturbed`, never `vlm`.
+    Perturbed,
 }
 
 impl Mode {
@@ -42,6 +45,7 @@ impl Mode {
             Mode::Vlm => "vlm",
             Mode::Replay => "replay",
             Mode::Oracle => "oracle",
+            Mode::Perturbed => "perturbed",
         }
     }
 }
@@ -133,6 +137,17 @@ pub struct PlannerConfig {
     pub gripper: GripperSettings,
     pub base_frame: String,
     pub workspace: WorkspaceConfig,
+    pub perturb: PerturbSettings,
+}
+
+/// Mode perturbed: how far the oracle's waypoints are moved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerturbSettings {
+    /// Each waypoint after the first moves this many cells along one random axis.
+    pub cells: u32,
+    /// With the plan id and sub-task index, fixes which axis and direction.
+    pub seed: u64,
 }
 
 /// The prompt templates as shipped.

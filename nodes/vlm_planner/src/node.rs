@@ -339,7 +339,7 @@ pub async fn run(
     rosout: &tdp_node::logging::RosoutSink,
     shutdown: Shutdown,
 ) -> anyhow::Result<()> {
-    if v.config.mode == Mode::Oracle {
+    if matches!(v.config.mode, Mode::Oracle | Mode::Perturbed) {
         return crate::oracle::run(v, rosout, shutdown).await;
     }
     let topics = v.config.topics.clone();

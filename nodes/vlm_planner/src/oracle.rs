@@ -1,7 +1,8 @@
 //! Oracle mode, live: the twin's ground truth (`/sim/subtask`, and the expert's planned
 //! TCP waypoints on `/sim/expert/path`) relayed as the plan, the sub-task and a voxel
 //! trajectory (voxelised with the one grid mapping), all labelled `source: oracle`.
-//! This is what the paper's "TDP" rows are fed.
+//! This is what the paper's "TDP" rows are fed. Mode perturbed moves the waypoints
+//! first ([`perturb_waypoints`]) and labels everything `source: perturbed`.
 
 use futures::StreamExt;
 use nalgebra::Point3;
@@ -13,7 +14,7 @@ use tdp_msgs::tdp_msgs::msg::{SubTask, TaskPlan, VoxelTrajectory};
 use tdp_msgs::visualization_msgs::msg::MarkerArray;
 use tdp_node::{qos, NodeRuntime, Shutdown};
 
-use crate::config::Validated;
+use crate::config::{Mode, PerturbSettings, Validated};
 use crate::publish;
 
 /// What the relay publishes.
@@ -32,6 +33,8 @@ pub struct OracleRelay {
     plan: Option<TaskPlan>,
     current: Option<SubTask>,
     last_path: Option<PoseArray>,
+    perturb: Option<PerturbSettings>,
+    source: &'static str,
 }
 
 fn stamp_ns(t: &Time) -> i128 {
@@ -46,6 +49,17 @@ impl OracleRelay {
             plan: None,
             current: None,
             last_path: None,
+            perturb: None,
+            source: Mode::Oracle.source(),
+        }
+    }
+
+    /// The relay of mode perturbed.
+    pub fn perturbed(grid: VoxelGrid, base_frame: &str, perturb: PerturbSettings) -> Self {
+        Self {
+            perturb: Some(perturb),
+            source: Mode::Perturbed.source(),
+            ..Self::new(grid, base_frame)
         }
     }
 
@@ -62,7 +76,7 @@ impl OracleRelay {
                 plan_id: st.plan_id.clone(),
                 instruction: String::new(),
                 subtasks: vec![String::new(); count],
-                source: "oracle".into(),
+                source: self.source.into(),
             });
         }
         let plan = self.plan.as_mut().expect("set above");
@@ -103,6 +117,10 @@ impl OracleRelay {
             .map(|p| Point3::new(p.position.x, p.position.y, p.position.z))
             .filter(|p| p.coords.iter().all(|v| v.is_finite()))
             .collect();
+        let points = match self.perturb {
+            Some(p) => perturb_waypoints(&self.grid, &points, p, &st.plan_id, st.index),
+            None => points,
+        };
         let cells = self.grid.voxelise_path(&points);
         if cells.is_empty() {
             return Vec::new();
@@ -116,9 +134,53 @@ impl OracleRelay {
         };
         msg.plan_id = st.plan_id.clone();
         msg.subtask_index = st.index;
-        msg.source = "oracle".into();
+        msg.source = self.source.into();
         vec![Output::Trajectory(msg, cells)]
     }
+}
+
+/// Moves every waypoint after the first (where the gripper is) `p.cells` cells along one
+/// axis; the axis and direction come from `p.seed`, the plan and the sub-task, so the
+/// same sub-task is always perturbed the same way. A move that would leave the grid
+/// goes the other way; where neither fits (a grid too small), the point stays.
+pub fn perturb_waypoints(
+    grid: &VoxelGrid,
+    points: &[Point3<f64>],
+    p: PerturbSettings,
+    plan_id: &str,
+    subtask_index: u32,
+) -> Vec<Point3<f64>> {
+    if p.cells == 0 {
+        return points.to_vec();
+    }
+    let mut plan_hash = fnv::FnvHasher::default();
+    std::hash::Hasher::write(&mut plan_hash, plan_id.as_bytes());
+    let plan_hash = std::hash::Hasher::finish(&plan_hash);
+    let mut rng = fastrand::Rng::with_seed(
+        p.seed ^ plan_hash ^ u64::from(subtask_index).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    );
+    let (lo, hi) = (grid.min_in_base(), grid.max_in_base());
+    let dims = grid.dims();
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, point)| {
+            let (axis, sign) = (rng.usize(0..3), if rng.bool() { 1.0 } else { -1.0 });
+            if i == 0 {
+                return *point;
+            }
+            let step = f64::from(p.cells) * (hi[axis] - lo[axis]) / f64::from(dims[axis]);
+            let inside = |v: f64| v >= lo[axis] && v < hi[axis];
+            let mut moved = *point;
+            for s in [sign, -sign] {
+                if inside(point[axis] + s * step) {
+                    moved[axis] = point[axis] + s * step;
+                    break;
+                }
+            }
+            moved
+        })
+        .collect()
 }
 
 pub async fn run(
@@ -146,12 +208,18 @@ pub async fn run(
         node.publisher::<MarkerArray>(&topics.markers, latched(&node, &topics.markers))?;
     let status_pub = node.publisher::<RosString>(&topics.status, latched(&node, &topics.status))?;
     tracing::info!(
-        "vlm_planner (oracle): {} + {} -> {}",
+        "vlm_planner ({}): {} + {} -> {}",
+        v.config.mode.source(),
         topics.sim_subtask,
         topics.sim_expert_path,
         topics.voxel_trajectory
     );
-    let mut relay = OracleRelay::new(v.grid.clone(), &v.config.base_frame);
+    let mut relay = match v.config.mode {
+        Mode::Perturbed => {
+            OracleRelay::perturbed(v.grid.clone(), &v.config.base_frame, v.config.perturb)
+        }
+        _ => OracleRelay::new(v.grid.clone(), &v.config.base_frame),
+    };
     {
         let mut st_s = std::pin::pin!(sim_subtask.async_stream());
         let mut path_s = std::pin::pin!(sim_path.async_stream());
@@ -274,5 +342,67 @@ mod tests {
         assert_eq!(out.len(), 2, "{out:?}");
         let out = relay.on_path(path(9, &[[0.45, 0.05, 0.05], [0.65, -0.2, 0.1]]));
         assert!(matches!(&out[0], Output::Trajectory(t, _) if t.subtask_index == 1));
+    }
+
+    #[test]
+    fn perturbed_waypoints_move_exactly_n_cells_and_are_labelled_perturbed() {
+        let v = crate::config::PlannerConfig::embedded().validate().unwrap();
+        let grid = v.grid.clone();
+        // Waypoints at cell centres, so a move of whole cells lands on a centre again.
+        let cells = [
+            [1, 1, 4],
+            [2, 2, 3],
+            [3, 3, 1],
+            [4, 3, 0],
+            [5, 5, 5],
+            [0, 0, 0],
+        ];
+        let points: Vec<Point3<f64>> = cells
+            .iter()
+            .map(|c| {
+                grid.center_of(Cell {
+                    i: c[0],
+                    j: c[1],
+                    k: c[2],
+                })
+            })
+            .collect();
+        for n in [1u32, 2] {
+            let p = PerturbSettings { cells: n, seed: 3 };
+            let moved = perturb_waypoints(&grid, &points, p, "ep7", 0);
+            assert_eq!(moved[0], points[0], "the start (the gripper) stays");
+            let mut axes = std::collections::BTreeSet::new();
+            for (a, b) in points.iter().zip(&moved).skip(1) {
+                let (ca, cb) = (grid.cell_of(a).unwrap(), grid.cell_of(b).unwrap());
+                let d = [
+                    ca.i.abs_diff(cb.i),
+                    ca.j.abs_diff(cb.j),
+                    ca.k.abs_diff(cb.k),
+                ];
+                let mut sorted = d;
+                sorted.sort();
+                assert_eq!(sorted, [0, 0, n], "{ca:?} -> {cb:?}: one axis, {n} cells");
+                axes.insert(d.iter().position(|v| *v == n));
+            }
+            assert!(axes.len() > 1, "not always the same axis");
+            // Deterministic per sub-task, different for another sub-task.
+            assert_eq!(moved, perturb_waypoints(&grid, &points, p, "ep7", 0));
+            assert_ne!(moved, perturb_waypoints(&grid, &points, p, "ep7", 1));
+        }
+        let none = PerturbSettings { cells: 0, seed: 3 };
+        assert_eq!(perturb_waypoints(&grid, &points, none, "ep7", 0), points);
+
+        let mut relay = OracleRelay::perturbed(
+            grid.clone(),
+            "fr3_link0",
+            PerturbSettings { cells: 1, seed: 0 },
+        );
+        relay.on_path(path(5, &[[0.25, 0.25, 0.3], [0.45, 0.05, 0.05]]));
+        let out = relay.on_subtask(subtask(0, "grasp the cube", 5));
+        assert!(matches!(&out[0], Output::Plan(p) if p.source == "perturbed"));
+        let Output::Trajectory(t, _) = &out[2] else {
+            panic!("{out:?}")
+        };
+        assert_eq!(t.source, "perturbed");
     }
 }

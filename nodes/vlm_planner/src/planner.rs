@@ -90,7 +90,8 @@ impl Backend {
                 record: c.cache.record.then(|| Cache::new(&c.cache.dir)),
             },
             Mode::Replay => Backend::Replay(Cache::new(&c.cache.dir)),
-            Mode::Oracle => Backend::Oracle,
+            // Perturbed is the oracle relay too: neither asks a VLM.
+            Mode::Oracle | Mode::Perturbed => Backend::Oracle,
         })
     }
 

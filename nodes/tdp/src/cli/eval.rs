@@ -175,18 +175,18 @@ fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
             anyhow::bail!("{name} is not a usable episode of {}", a.data.display());
         }
     }
+    if info.train_content.is_empty() {
+        eprintln!(
+            "note: {} predates content ids; train/val/unseen go by bag name",
+            a.run.display()
+        );
+    }
     let mut results = Vec::new();
     for ep in &ds.episodes {
         if !a.episodes.is_empty() && !a.episodes.contains(&ep.name) {
             continue;
         }
-        let split = if info.train_episodes.contains(&ep.name) {
-            "train"
-        } else if info.val_episodes.contains(&ep.name) {
-            "val"
-        } else {
-            "unseen"
-        };
+        let split = split_of(&info, ep);
         let r = evaluate_episode(&mut policy, ep, split, &a)?;
         if !a.json {
             print_episode(&r);
@@ -374,5 +374,26 @@ fn print_episode(r: &EpisodeResult) {
             g.demo_min_width_m,
             g.policy_min_width_m
         );
+    }
+}
+
+/// Whether the run trained on `ep`, held it out, or never saw it: by what the recording
+/// holds (its content id), so renaming a bag or reusing a name cannot mislabel it. Runs
+/// from before content ids go by bag name.
+fn split_of(
+    info: &tdp_model::checkpoint::RunInfo,
+    ep: &tdp_model::dataset::EpisodeData,
+) -> &'static str {
+    let (train, val, key) = if info.train_content.is_empty() {
+        (&info.train_episodes, &info.val_episodes, ep.name.clone())
+    } else {
+        (&info.train_content, &info.val_content, ep.content_id())
+    };
+    if train.contains(&key) {
+        "train"
+    } else if val.contains(&key) {
+        "val"
+    } else {
+        "unseen"
     }
 }

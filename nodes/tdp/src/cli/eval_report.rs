@@ -183,7 +183,10 @@ impl Report {
         s.push_str(&format!(
             "## tdp eval: {} ({} planner), seeds {first}..={last}\n\n",
             p.task,
-            format!("{:?}", p.planner).to_lowercase()
+            match p.perturb_cells {
+                Some(n) => format!("perturbed by {n} cell(s), not a VLM,"),
+                None => format!("{:?}", p.planner).to_lowercase(),
+            }
         ));
         s.push_str(&format!(
             "{} episodes per run, {} s sim-time limit each, {}; camera noise sigma {}{}{}. Wall time {:.0} s.\n\n",

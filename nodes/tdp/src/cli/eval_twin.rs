@@ -13,6 +13,7 @@
 //! world on the wall clock instead (the deployed timing; outcomes then vary with load).
 
 use std::collections::BTreeMap;
+use std::hash::Hasher;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
@@ -24,6 +25,7 @@ use futures::StreamExt;
 use serde::{Deserialize, Serialize};
 use tdp_model::checkpoint::{load_json, RunDir, RunInfo};
 use tdp_msgs::rosgraph_msgs::msg::Clock;
+use tdp_msgs::sensor_msgs::msg::Image;
 use tdp_msgs::std_msgs::msg::String as RosString;
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
@@ -33,6 +35,11 @@ use tdp_policy::inputs::stamp_ns;
 use tdp_rosbag::QosProfile;
 
 use super::eval_report::{self, EpisodeResult, SubTaskOutcome};
+use super::eval_video::VideoRecorder;
+
+/// The twin's camera topics (the RealSense driver's names), for --video.
+const FRONT_COLOR: &str = "/camera/camera/color/image_raw";
+const WRIST_COLOR: &str = "/wrist_camera/camera/color/image_raw";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -44,6 +51,9 @@ pub enum PlannerArg {
     /// A live OpenAI-compatible VLM (config/vlm_planner.yaml's vlm: section, the key from
     /// OPENAI_API_KEY): the paper's "VLM-TDP".
     Vlm,
+    /// The oracle with every waypoint after the first moved `--perturb-cells` cells: an
+    /// imprecise planner's stand-in in the twin. Not a VLM, and never reported as one.
+    Perturbed,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -73,6 +83,10 @@ pub struct TwinArgs {
     /// Replay cache directory (with --planner replay).
     #[arg(long)]
     cache: Option<PathBuf>,
+    /// Waypoint error of --planner perturbed [cells]; the directions are drawn per
+    /// episode seed and sub-task.
+    #[arg(long, default_value_t = 1)]
+    perturb_cells: u32,
     /// Episodes per run.
     #[arg(long, default_value_t = 20)]
     episodes: usize,
@@ -109,6 +123,10 @@ pub struct TwinArgs {
     /// Keep each episode's rosbag2 recording (every topic) in its folder.
     #[arg(long)]
     record: bool,
+    /// Write each episode's front | wrist camera as an animated GIF (episode.gif in its
+    /// folder; 4 frames per sim second, labelled with time and sub-task results).
+    #[arg(long)]
+    video: bool,
     /// Evaluate seeds the run's demonstrations used (marked in the results) instead of
     /// refusing them.
     #[arg(long)]
@@ -224,6 +242,9 @@ fn log_tail(path: &Path, lines: usize) -> String {
 pub struct Protocol {
     pub task: String,
     pub planner: PlannerArg,
+    /// Waypoint error [cells] (planner perturbed only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub perturb_cells: Option<u32>,
     pub seeds: Vec<u64>,
     pub time_limit_s: f64,
     pub lockstep: bool,
@@ -361,6 +382,7 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
     let protocol = Protocol {
         task: task_name.clone(),
         planner: a.planner,
+        perturb_cells: (a.planner == PlannerArg::Perturbed).then_some(a.perturb_cells),
         seeds: seeds.clone(),
         time_limit_s,
         lockstep: !a.realtime,
@@ -464,6 +486,8 @@ struct Seen {
     /// Chunks: (observation stamp, arrival -> ready ms).
     chunk_latency: Vec<(i64, f64)>,
     ready: bool,
+    /// Every judgement within the limit: (sim time, sub-task, success).
+    judged: Vec<(f64, usize, bool)>,
 }
 
 /// `/sim/subtask_result`'s JSON: (sub-task, success, sim time [s]).
@@ -517,6 +541,14 @@ fn run_episode(
     match protocol.planner {
         PlannerArg::Oracle => planner_args.extend(p("mode:=oracle")),
         PlannerArg::Vlm => planner_args.extend(p("mode:=vlm")),
+        PlannerArg::Perturbed => {
+            planner_args.extend(p("mode:=perturbed"));
+            planner_args.extend(p(&format!(
+                "perturb.cells:={}",
+                protocol.perturb_cells.expect("set for perturbed")
+            )));
+            planner_args.extend(p(&format!("perturb.seed:={}", episode.seed)));
+        }
         PlannerArg::Replay => {
             planner_args.extend(p("mode:=replay"));
             let cache = a.cache.as_ref().expect("checked");
@@ -560,6 +592,7 @@ fn run_episode(
     // stopped advancing (a node hung).
     let startup = Duration::from_secs(120);
     let stalled = Duration::from_secs(90);
+    let mut video = a.video.then(VideoRecorder::default);
     let watched: anyhow::Result<(Seen, Option<String>)> = runtime.block_on(async {
         let mut settings = NodeSettings::named("tdp_eval");
         settings.domain_id = Some(a.domain);
@@ -574,6 +607,14 @@ fn run_episode(
             "/fr3_arm_controller/joint_trajectory",
             reliable,
         )?;
+        let cameras = if video.is_some() {
+            Some((
+                rt.subscription::<Image>(FRONT_COLOR, QosProfile::sensor_data())?,
+                rt.subscription::<Image>(WRIST_COLOR, QosProfile::sensor_data())?,
+            ))
+        } else {
+            None
+        };
         let mut seen = Seen::default();
         let mut problem = None;
         {
@@ -582,6 +623,17 @@ fn run_episode(
             let mut chunks_s = std::pin::pin!(chunks.async_stream());
             let mut steps_s = std::pin::pin!(steps.async_stream());
             let mut commands_s = std::pin::pin!(commands.async_stream());
+            type Images<'s> = std::pin::Pin<Box<dyn futures::Stream<Item = Image> + 's>>;
+            fn ok_image<I, E>(r: Result<(Image, I), E>) -> std::future::Ready<Option<Image>> {
+                std::future::ready(r.ok().map(|(m, _)| m))
+            }
+            let (mut front_s, mut wrist_s): (Images, Images) = match &cameras {
+                Some((f, w)) => (
+                    Box::pin(f.async_stream().filter_map(ok_image)),
+                    Box::pin(w.async_stream().filter_map(ok_image)),
+                ),
+                None => (Box::pin(futures::stream::pending()), Box::pin(futures::stream::pending())),
+            };
             let mut check = tokio::time::interval(Duration::from_millis(250));
             let mut last_advance = (0.0f64, Instant::now());
             loop {
@@ -591,6 +643,7 @@ fn run_episode(
                         // while this loop notices the limit.
                         if let Some((i, ok, t_s)) = subtask_result(&m.data).filter(|r| r.2 <= limit_s) {
                             seen.results.insert(i, ok);
+                            seen.judged.push((t_s, i, ok));
                             if !ok || seen.results.len() >= n_subtasks {
                                 seen.end_s.get_or_insert(t_s);
                             }
@@ -615,6 +668,16 @@ fn run_episode(
                         }
                     }
                     Some(Ok((m, _))) = commands_s.next() => seen.trajectories.push(m),
+                    Some(m) = front_s.next() => {
+                        if let Some(v) = video.as_mut() {
+                            v.on_front(&m, stamp_ns(&m.header.stamp) as f64 * 1e-9);
+                        }
+                    }
+                    Some(m) = wrist_s.next() => {
+                        if let Some(v) = video.as_mut() {
+                            v.on_wrist(&m);
+                        }
+                    }
                     _ = check.tick() => {
                         let judged = seen.results.len();
                         let failed = seen.results.values().any(|ok| !ok);
@@ -644,7 +707,7 @@ fn run_episode(
             }
         }
         // Entities before the node, so the DDS teardown finds each one to remove.
-        drop((results, clock, chunks, steps, commands));
+        drop((results, clock, chunks, steps, commands, cameras));
         rt.close().await;
         Ok((seen, problem))
     });
@@ -666,6 +729,26 @@ fn run_episode(
         .map(|c| c.1)
         .collect();
     let stop_problems = nodes.stop(Duration::from_secs(10));
+    if let Some(v) = &video {
+        let judged: Vec<(f64, String, bool)> = seen
+            .judged
+            .iter()
+            .map(|(t, i, ok)| (*t, labels[*i].clone(), *ok))
+            .collect();
+        let title = format!("{} seed {}", run.name, episode.seed);
+        let gif = dir.join("episode.gif");
+        v.write_gif(&gif, &title, &judged, end_ns * 1e-9)?;
+        if v.frames() == 0 {
+            eprintln!("warning: {}: no camera frame arrived", gif.display());
+        }
+        if v.undecodable > 0 {
+            eprintln!(
+                "warning: {}: {} camera frames could not be decoded",
+                gif.display(),
+                v.undecodable
+            );
+        }
+    }
     if let Some(p) = problem {
         bail!("{} seed {}: {p}", run.name, episode.seed);
     }
@@ -747,20 +830,16 @@ fn run_episode(
         .collect();
     let seams_rad: Vec<f64> = sent.windows(2).map(|w| seam(&w[0], &w[1]).0).collect();
     // FNV-1a over every stamp and position's bits: stable across builds and machines.
-    let mut fingerprint: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |word: u64| {
-        for byte in word.to_le_bytes() {
-            fingerprint = (fingerprint ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3);
-        }
-    };
+    let mut fingerprint = fnv::FnvHasher::default();
     for t in &seen.trajectories {
-        eat(stamp_ns(&t.header.stamp) as u64);
+        fingerprint.write(&(stamp_ns(&t.header.stamp) as u64).to_le_bytes());
         for p in &t.points {
             for x in &p.positions {
-                eat(x.to_bits());
+                fingerprint.write(&x.to_bits().to_le_bytes());
             }
         }
     }
+    let fingerprint = fingerprint.finish();
     Ok(EpisodeResult {
         run: run.name.clone(),
         seed: episode.seed,

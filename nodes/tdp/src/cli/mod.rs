@@ -13,6 +13,7 @@ mod dataset;
 mod eval;
 mod eval_report;
 mod eval_twin;
+mod eval_video;
 mod plan;
 mod sample;
 mod sim;

@@ -125,6 +125,10 @@ pub fn run(a: PlanArgs) -> anyhow::Result<ExitCode> {
     config.cache.dir = a.cache.clone().unwrap_or_else(|| a.out.join("vlm_cache"));
     // One pass is cheap to keep: always record in vlm mode, so it can be replayed.
     config.cache.record = true;
+    ensure!(
+        config.mode != Mode::Perturbed,
+        "mode perturbed moves the twin's live expert waypoints: run it with `tdp eval --planner perturbed`"
+    );
     let v = config.validate()?;
     let ingest = match &a.ingest_config {
         Some(p) => CameraIngestConfig::load(p)?,

@@ -1,0 +1,106 @@
+#!/usr/bin/env bash
+# The paper's experiments in the twin, on the CPU recipe (config/tdp_cpu.yaml): per task,
+# record demos, train TDP and plain DP on the same data and compute, and evaluate both on
+# the same held-out seeds. Every step resumes: a recording, run or evaluation that is
+# already complete is kept, an interrupted training continues where it stopped.
+#
+#   ./launch_scripts/experiments.sh [EXPERIMENT...]
+#
+# EXPERIMENT (default: dp-vs-tdp):
+#   dp-vs-tdp     TASKS (default stack1): DP beside TDP with oracle trajectories
+#   perturbed     TDP on stack1/stack2 with 1 and 2 cells of waypoint error (not a VLM)
+#   noise         stack1 DP and TDP under camera noise sigma 0.08, 0.16, 0.32, 0.64
+#   variations    stack1 DP and TDP under table colour, block colour, small/large blocks
+#
+# Environment: TASKS, DEMOS (40), STEPS (training steps, 3000), EPISODES (evaluation
+# episodes per run, 50), OUT (runs/experiments). Results: OUT/eval/<experiment>/results.md.
+# Wall time on a 2-core CPU: ~2 min recording, ~45 min per training, ~4 s of wall time
+# per sim second evaluated (see README "Results" for the measured numbers).
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo"
+
+./launch_scripts/setup.sh
+# shellcheck source=launch_scripts/env.sh
+source launch_scripts/env.sh
+cargo build --release --locked --workspace --bins
+
+tasks="${TASKS:-stack1}"
+demos="${DEMOS:-40}"
+steps="${STEPS:-3000}"
+episodes="${EPISODES:-50}"
+out="${OUT:-runs/experiments}"
+config=config/tdp_cpu.yaml
+tdp="$repo/target/release/tdp"
+netns="$TDP_SHARED/tools/netns-run"
+[[ -x "$netns" ]] || {
+  echo "experiments.sh: $netns is missing: the twin publishes the real drivers' topic names and must run in a private network namespace" >&2
+  exit 1
+}
+
+log() { printf '\n== %s\n' "$*" >&2; }
+
+# The demos of TASK (seeds 0..DEMOS-1), recorded once.
+data_of() {
+  local task="$1" data="$out/data/$1_$demos"
+  if [[ ! -f "$data/summary.yaml" ]]; then
+    log "recording $demos $task demos into $data"
+    "$tdp" sim record --task "$task" --episodes "$demos" --seed 0 --out "$data" >&2
+  fi
+  echo "$data"
+}
+
+# A trained run of VARIANT on TASK (resumed if interrupted).
+run_of() {
+  local task="$1" variant="$2" data run="$out/runs/$1_$2"
+  data="$(data_of "$task")"
+  log "training $variant on $task ($steps steps, $config) into $run"
+  "$tdp" train --config "$config" --variant "$variant" --data "$data" --out "$run" --steps "$steps" >&2
+  echo "$run"
+}
+
+eval_of() {
+  local name="$1"
+  shift
+  if [[ -f "$out/eval/$name/results.json" ]]; then
+    log "kept $out/eval/$name (results.json exists; delete it to evaluate again)"
+    return
+  fi
+  log "evaluating $name"
+  "$netns" "$tdp" eval --episodes "$episodes" --out "$out/eval/$name" "$@"
+}
+
+for experiment in "${@:-dp-vs-tdp}"; do
+  case "$experiment" in
+    dp-vs-tdp)
+      for task in $tasks; do
+        eval_of "dp-vs-tdp/$task" --task "$task" --run "$(run_of "$task" tdp)" --run "$(run_of "$task" dp)"
+      done
+      ;;
+    perturbed)
+      for task in stack1 stack2; do
+        run="$(run_of "$task" tdp)"
+        for cells in 1 2; do
+          eval_of "perturbed/$task-$cells" --task "$task" --run "$run" --planner perturbed --perturb-cells "$cells"
+        done
+      done
+      ;;
+    noise)
+      tdp_run="$(run_of stack1 tdp)" dp_run="$(run_of stack1 dp)"
+      for sigma in 0.08 0.16 0.32 0.64; do
+        eval_of "noise/stack1-$sigma" --task stack1 --run "$tdp_run" --run "$dp_run" --noise "$sigma"
+      done
+      ;;
+    variations)
+      tdp_run="$(run_of stack1 tdp)" dp_run="$(run_of stack1 dp)"
+      for v in table-colour block-colour small-blocks large-blocks; do
+        eval_of "variations/stack1-$v" --task stack1 --run "$tdp_run" --run "$dp_run" --variation "$v"
+      done
+      ;;
+    *)
+      echo "experiments.sh: unknown experiment '$experiment' (dp-vs-tdp, perturbed, noise, variations)" >&2
+      exit 2
+      ;;
+  esac
+done
+log "done: results under $out/eval/"
