@@ -139,6 +139,7 @@ fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
             "--time-limit-s",
             "24",
             "--record",
+            "--video",
         ],
         &out,
         65,
@@ -190,8 +191,26 @@ fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
         std::fs::read_to_string(out.join("results.md")).unwrap()
     );
 
+    // The episode's GIF, and logs an operator can trust: four nodes started and stopped
+    // with SIGINT log no ERROR but the policy's refusals of a command.
+    let log_dir = Path::new(episode["log_dir"].as_str().unwrap());
+    let gif = std::fs::read(log_dir.join("episode.gif")).unwrap();
+    assert!(
+        gif.starts_with(b"GIF89a") && gif.len() > 10_000,
+        "{} bytes",
+        gif.len()
+    );
+    for node in ["franka_sim", "camera_ingest", "vlm_planner", "tdp_policy"] {
+        let log = std::fs::read_to_string(log_dir.join(format!("{node}.log"))).unwrap();
+        let errors: Vec<&str> = log
+            .lines()
+            .filter(|l| l.contains("ERROR") && !l.contains("refused"))
+            .collect();
+        assert!(errors.is_empty(), "{node}: {errors:#?}");
+    }
+
     // What the controller got, against what the twin reported (publishers' clocks).
-    let bag = Path::new(episode["log_dir"].as_str().unwrap()).join("episode");
+    let bag = log_dir.join("episode");
     let published = |m: &tdp_rosbag::BagMessage| m.publish_time_ns;
     let commands: Vec<(u64, JointTrajectory)> =
         read_topic_at(&bag, "/fr3_arm_controller/joint_trajectory", published);

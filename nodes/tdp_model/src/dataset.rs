@@ -460,7 +460,8 @@ fn window_actions<'d>(
 }
 
 /// Fits the normaliser on the training episodes: states, and actions (the next states,
-/// or for relative actions every offset a training window holds).
+/// or for relative actions every offset a training window holds; a dimension the
+/// actions never move stays where it is).
 pub fn fit_normalizer(ds: &Dataset, episodes: &[usize], cfg: &TdpConfig) -> Normalizer {
     let rows: Vec<&[f64]> = episodes
         .iter()
@@ -477,7 +478,10 @@ pub fn fit_normalizer(ds: &Dataset, episodes: &[usize], cfg: &TdpConfig) -> Norm
             MinMax::fit(rows.iter().map(Vec::as_slice))
         }
     };
-    Normalizer { action, state }
+    Normalizer {
+        action: action.pinning_constants(),
+        state,
+    }
 }
 
 /// A batch on a device: images (B, To, 3, h, w) in [-1, 1] per camera, states

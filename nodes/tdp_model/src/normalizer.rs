@@ -1,5 +1,7 @@
 //! Per-dimension min-max normalisation to [-1, 1] (sampling clips x0 there). A
-//! (near-)constant dimension gets scale 1 and maps its value to 0.
+//! (near-)constant dimension gets scale 1 and maps its value to 0; for actions,
+//! [`MinMax::pinning_constants`] keeps such a dimension at its value instead (an output
+//! in [-1, 1] could otherwise move it by a whole unit).
 
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
@@ -50,6 +52,23 @@ impl MinMax {
             min: min.iter().map(|v| *v as f32).collect(),
             max: max.iter().map(|v| *v as f32).collect(),
         }
+    }
+
+    /// The same, with every (near-)constant dimension given a range of MIN_RANGE around
+    /// its value: whatever the network outputs in [-1, 1] stays within 5e-5 of it.
+    pub fn pinning_constants(mut self) -> Self {
+        for d in 0..self.dim() {
+            let (lo, hi) = (f64::from(self.min[d]), f64::from(self.max[d]));
+            if hi - lo < MIN_RANGE {
+                let half = MIN_RANGE / 2.0;
+                let low = (lo + hi) / 2.0 - half;
+                self.scale[d] = (1.0 / half) as f32;
+                self.offset[d] = (-1.0 - low / half) as f32;
+                self.min[d] = low as f32;
+                self.max[d] = (low + 2.0 * half) as f32;
+            }
+        }
+        self
     }
 
     pub fn dim(&self) -> usize {
@@ -103,5 +122,14 @@ mod tests {
         let x = Tensor::from_slice(&[1.5f32, 5.0, 2.5]);
         let back = m.unnormalize(&m.normalize(&x));
         assert!(back.allclose(&x, 1e-6, 1e-6, false));
+
+        // Pinned: the constant still maps to 0, and the extremes of [-1, 1] land within
+        // 5e-5 of it; the other dimensions are unchanged.
+        let p = m.clone().pinning_constants();
+        assert_eq!(p.normalize_row(&[1.0, 5.0, 2.0]), [0.0, 0.0, 0.0]);
+        let out = p.unnormalize(&Tensor::from_slice(&[1.0f32, -1.0, 1.0]));
+        let out: Vec<f32> = Vec::try_from(out).unwrap();
+        assert_eq!((out[0], out[2]), (2.0, 3.0));
+        assert!((out[1] - 5.0).abs() <= 5.1e-5, "{}", out[1]);
     }
 }

@@ -234,10 +234,11 @@ fn relative_actions_are_offsets_from_the_current_state_and_deploy_absolute() {
     cfg.validate().unwrap();
     let data = tempfile::tempdir().unwrap();
     for (i, yaw) in [0.0, 0.2].iter().enumerate() {
+        // Sub-tasks long enough for windows wholly inside them (T = 12 at 10 Hz).
         let demo = SyntheticDemo {
-            duration_s: 3.0,
-            close_at_s: Some(0.8),
-            open_at_s: Some(1.9),
+            duration_s: 6.0,
+            close_at_s: Some(2.5),
+            open_at_s: Some(4.5),
             yaw_offset_rad: *yaw,
             ..Default::default()
         };

@@ -37,10 +37,47 @@ pub fn init() -> RosoutSink {
         .with_target(false);
     let _ = tracing_subscriber::registry()
         .with(filter)
+        .with(KnownDdsNoise)
         .with(stderr)
         .with(RosoutLayer { sink: sink.clone() })
         .try_init();
     sink
+}
+
+/// Drops two ERROR records RustDDS 0.15 / ros2-client 0.12 emit in normal operation,
+/// which no order of ours can avoid, so that ERROR keeps meaning data lost or a command
+/// refused (issue 21). Everything else passes.
+/// - "Cannot remove Writer|Reader … Disconnected": an entity dropped after the
+///   participant's event loop has stopped. At shutdown it comes even when our own
+///   entities are dropped before the node (ros2-client's Node holds entities of its
+///   own); there is nothing left to remove them from.
+/// - "Inconsistent topic update … Clock_ … Time_": ros2-client's sim-time clock reader
+///   subscribes /clock as builtin_interfaces/Time, not rosgraph_msgs/Clock, so the
+///   first real /clock participant to appear is reported as inconsistent.
+pub struct KnownDdsNoise;
+
+impl KnownDdsNoise {
+    /// Whether an ERROR record with this text is one of the known cases.
+    pub fn is_known(message: &str) -> bool {
+        let teardown = (message.starts_with("Cannot remove Writer")
+            || message.starts_with("Cannot remove Reader"))
+            && message.contains("Disconnected");
+        let clock = message.starts_with("Inconsistent topic update")
+            && message.contains("Clock_")
+            && message.contains("Time_");
+        teardown || clock
+    }
+}
+
+impl<S: Subscriber> Layer<S> for KnownDdsNoise {
+    fn event_enabled(&self, event: &Event<'_>, _ctx: Context<'_, S>) -> bool {
+        if *event.metadata().level() != Level::ERROR {
+            return true;
+        }
+        let mut message = Message(String::new());
+        event.record(&mut message);
+        !Self::is_known(&message.0)
+    }
 }
 
 struct RosoutLayer {
@@ -124,5 +161,53 @@ impl RateLimitedLog {
         }
         self.last = Some(Instant::now());
         self.suppressed = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+
+    /// Collects the messages that reach the layers after the filter.
+    struct Capture(Arc<Mutex<Vec<String>>>);
+
+    impl<S: Subscriber> Layer<S> for Capture {
+        fn on_event(&self, event: &Event<'_>, _ctx: Context<'_, S>) {
+            let mut m = Message(String::new());
+            event.record(&mut m);
+            self.0.lock().unwrap().push(m.0);
+        }
+    }
+
+    #[test]
+    fn only_the_two_known_dds_errors_are_dropped() {
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let subscriber = tracing_subscriber::registry()
+            .with(KnownDdsNoise)
+            .with(Capture(seen.clone()));
+        tracing::subscriber::with_default(subscriber, || {
+            // RustDDS's own wording (rustdds 0.15.1 dds/pubsub.rs, discovery_db.rs).
+            tracing::error!(
+                "Cannot remove Writer GUID {{prefix: 01}} : TrySendError::Disconnected(..)"
+            );
+            tracing::error!("Cannot remove Reader GUID {{prefix: 02}} : Disconnected(GUID)");
+            tracing::error!(
+                "Inconsistent topic update from GuidPrefix(0a): type was: \"rosgraph_msgs::msg::dds_::Clock_\" new type: \"builtin_interfaces::msg::dds_::Time_\""
+            );
+            // Kept: the same words about something else, and any other level.
+            tracing::error!("Cannot remove Writer GUID {{prefix: 03}} : Timeout");
+            tracing::error!(
+                "Inconsistent topic update from GuidPrefix(0b): type was: \"std_msgs::msg::dds_::String_\" new type: \"std_msgs::msg::dds_::Bool_\""
+            );
+            tracing::warn!("Cannot remove Writer GUID {{prefix: 04}} : Disconnected");
+            tracing::error!("frame dropped: no camera_info yet");
+        });
+        let seen = seen.lock().unwrap();
+        assert_eq!(seen.len(), 4, "{seen:?}");
+        assert!(seen[0].ends_with("Timeout"));
+        assert!(seen[1].contains("String_"));
+        assert!(seen[2].contains("prefix: 04"));
+        assert!(seen[3].contains("camera_info"));
     }
 }
