@@ -139,7 +139,6 @@ fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
             "--time-limit-s",
             "24",
             "--record",
-            "--video",
         ],
         &out,
         65,
@@ -191,15 +190,9 @@ fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
         std::fs::read_to_string(out.join("results.md")).unwrap()
     );
 
-    // The episode's GIF, and logs an operator can trust: four nodes started and stopped
-    // with SIGINT log no ERROR but the policy's refusals of a command.
+    // Logs an operator can trust: four nodes started and stopped with SIGINT log no
+    // ERROR but the policy's refusals of a command.
     let log_dir = Path::new(episode["log_dir"].as_str().unwrap());
-    let gif = std::fs::read(log_dir.join("episode.gif")).unwrap();
-    assert!(
-        gif.starts_with(b"GIF89a") && gif.len() > 10_000,
-        "{} bytes",
-        gif.len()
-    );
     for node in ["franka_sim", "camera_ingest", "vlm_planner", "tdp_policy"] {
         let log = std::fs::read_to_string(log_dir.join(format!("{node}.log"))).unwrap();
         let errors: Vec<&str> = log
@@ -275,9 +268,27 @@ fn the_same_evaluation_twice_gives_the_same_outcomes_and_commands() {
     let ckpt = common::twin_checkpoint::twin_checkpoint();
     let first = ckpt.seeds[0].to_string();
     let tmp = tempfile::tempdir().unwrap();
-    let args = ["--episodes", "2", "--seed", &first, "--time-limit-s", "6"];
+    // With --video: its camera and top-down subscriptions change no outcome.
+    let args = [
+        "--episodes",
+        "2",
+        "--seed",
+        &first,
+        "--time-limit-s",
+        "6",
+        "--video",
+    ];
     let a = eval(&args, &tmp.path().join("a"), 66);
     let b = eval(&args, &tmp.path().join("b"), 66);
+    for e in b["episodes"].as_array().unwrap() {
+        let dir = Path::new(e["log_dir"].as_str().unwrap());
+        let gif = std::fs::read(dir.join("episode.gif")).unwrap();
+        assert!(
+            gif.starts_with(b"GIF89a") && gif.len() > 10_000,
+            "{} bytes",
+            gif.len()
+        );
+    }
     let outcome = |r: &serde_json::Value| -> Vec<(u64, bool, Vec<bool>, String, u64)> {
         r["episodes"]
             .as_array()

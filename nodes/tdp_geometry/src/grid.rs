@@ -237,6 +237,26 @@ impl VoxelGrid {
         cells
     }
 
+    /// Waypoints joined by straight lines, as the cells the lines enter: each segment is
+    /// sampled at a quarter of the smallest cell edge, so consecutive cells are
+    /// neighbours, as in a voxelised demonstration (where a sparse list of waypoints
+    /// would give cells far apart that no training path ever had).
+    pub fn voxelise_polyline(&self, waypoints: &[Point3<f64>]) -> Vec<Cell> {
+        let extent = self.max_in_base - self.min_in_base;
+        let step = (0..3)
+            .map(|a| extent[a] / f64::from(self.dims[a]))
+            .fold(f64::INFINITY, f64::min)
+            / 4.0;
+        let mut points = Vec::new();
+        for w in waypoints.windows(2) {
+            let d = w[1] - w[0];
+            let n = (d.norm() / step).ceil().clamp(1.0, 1e5) as usize;
+            points.extend((0..n).map(|s| w[0] + d * (s as f64 / n as f64)));
+        }
+        points.extend(waypoints.last());
+        self.voxelise_path(&points)
+    }
+
     /// The trajectory message: the grid with visiting orders (1, 2, …) and the ordered
     /// flat indices. A cell visited twice keeps its first order.
     pub fn to_message(&self, cells: &[Cell]) -> Result<VoxelTrajectory, GridError> {
@@ -359,6 +379,41 @@ mod tests {
         assert_eq!((back, back_cells), (g, cells));
         assert!(VoxelGrid::new(Point3::origin(), Point3::new(1.0, 1.0, 0.0), [6, 6, 6]).is_err());
         assert!(VoxelGrid::new(Point3::origin(), Point3::new(1.0, 1.0, 1.0), [6, 27, 6]).is_err());
+    }
+
+    #[test]
+    fn a_polyline_enters_neighbouring_cells_only() {
+        let g = grid();
+        // Start pose high above the table, to above a block, down to it (the expert's
+        // grasp waypoints): three cells as a point list, a connected path as a line.
+        let waypoints = [
+            Point3::new(0.31, 0.0, 0.49),
+            Point3::new(0.55, 0.17, 0.12),
+            Point3::new(0.55, 0.17, 0.015),
+        ];
+        assert_eq!(g.voxelise_path(&waypoints).len(), 3);
+        let cells = g.voxelise_polyline(&waypoints);
+        assert!(cells.len() >= 6, "{cells:?}");
+        assert_eq!(cells[0], g.nearest_cell(&waypoints[0]));
+        assert_eq!(*cells.last().unwrap(), g.nearest_cell(&waypoints[2]));
+        for w in cells.windows(2) {
+            let d = [
+                w[0].i.abs_diff(w[1].i),
+                w[0].j.abs_diff(w[1].j),
+                w[0].k.abs_diff(w[1].k),
+            ];
+            assert!(
+                d.iter().all(|v| *v <= 1) && d != [0, 0, 0],
+                "{:?} -> {:?}",
+                w[0],
+                w[1]
+            );
+        }
+        assert_eq!(
+            g.voxelise_polyline(&waypoints[..1]),
+            g.voxelise_path(&waypoints[..1])
+        );
+        assert!(g.voxelise_polyline(&[]).is_empty());
     }
 
     #[test]

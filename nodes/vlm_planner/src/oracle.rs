@@ -121,7 +121,8 @@ impl OracleRelay {
             Some(p) => perturb_waypoints(&self.grid, &points, p, &st.plan_id, st.index),
             None => points,
         };
-        let cells = self.grid.voxelise_path(&points);
+        // Joined by lines, as the executed paths the policy was trained on are dense.
+        let cells = self.grid.voxelise_polyline(&points);
         if cells.is_empty() {
             return Vec::new();
         }

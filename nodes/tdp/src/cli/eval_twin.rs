@@ -25,9 +25,9 @@ use futures::StreamExt;
 use serde::{Deserialize, Serialize};
 use tdp_model::checkpoint::{load_json, RunDir, RunInfo};
 use tdp_msgs::rosgraph_msgs::msg::Clock;
-use tdp_msgs::sensor_msgs::msg::Image;
+use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::String as RosString;
-use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep};
+use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_node::{NodeRuntime, NodeSettings};
 use tdp_policy::command::{seam, Sent};
@@ -37,9 +37,13 @@ use tdp_rosbag::QosProfile;
 use super::eval_report::{self, EpisodeResult, SubTaskOutcome};
 use super::eval_video::VideoRecorder;
 
-/// The twin's camera topics (the RealSense driver's names), for --video.
+/// What --video shows: the twin's cameras (the RealSense driver's names), the top-down
+/// view, the voxel path and the arm's joints.
 const FRONT_COLOR: &str = "/camera/camera/color/image_raw";
 const WRIST_COLOR: &str = "/wrist_camera/camera/color/image_raw";
+const TOPDOWN: &str = "/tdp/topdown/image";
+const VOXEL_TRAJECTORY: &str = "/tdp/voxel_trajectory";
+const ARM_JOINT_STATES: &str = "/franka/joint_states";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -260,6 +264,7 @@ struct RunSpec {
     name: String,
     policy_image: (u32, u32),
     demo_seeds: Vec<u64>,
+    grid: tdp_geometry::VoxelGrid,
 }
 
 fn variation_overrides(vars: &[VariationArg]) -> (Variations, Vec<String>) {
@@ -377,6 +382,10 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
             name,
             policy_image: (img.width_px, img.height_px),
             demo_seeds: info.demo_seeds.clone(),
+            grid: cfg
+                .dataset
+                .validate()
+                .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?,
         });
     }
     let protocol = Protocol {
@@ -592,7 +601,7 @@ fn run_episode(
     // stopped advancing (a node hung).
     let startup = Duration::from_secs(120);
     let stalled = Duration::from_secs(90);
-    let mut video = a.video.then(VideoRecorder::default);
+    let mut video = a.video.then(|| VideoRecorder::new(run.grid.clone()));
     let watched: anyhow::Result<(Seen, Option<String>)> = runtime.block_on(async {
         let mut settings = NodeSettings::named("tdp_eval");
         settings.domain_id = Some(a.domain);
@@ -608,9 +617,13 @@ fn run_episode(
             reliable,
         )?;
         let cameras = if video.is_some() {
+            let sensor = QosProfile::sensor_data;
             Some((
-                rt.subscription::<Image>(FRONT_COLOR, QosProfile::sensor_data())?,
-                rt.subscription::<Image>(WRIST_COLOR, QosProfile::sensor_data())?,
+                rt.subscription::<Image>(FRONT_COLOR, sensor())?,
+                rt.subscription::<Image>(WRIST_COLOR, sensor())?,
+                rt.subscription::<Image>(TOPDOWN, sensor())?,
+                rt.subscription::<VoxelTrajectory>(VOXEL_TRAJECTORY, tdp_node::qos::latched())?,
+                rt.subscription::<JointState>(ARM_JOINT_STATES, sensor())?,
             ))
         } else {
             None
@@ -623,16 +636,33 @@ fn run_episode(
             let mut chunks_s = std::pin::pin!(chunks.async_stream());
             let mut steps_s = std::pin::pin!(steps.async_stream());
             let mut commands_s = std::pin::pin!(commands.async_stream());
-            type Images<'s> = std::pin::Pin<Box<dyn futures::Stream<Item = Image> + 's>>;
-            fn ok_image<I, E>(r: Result<(Image, I), E>) -> std::future::Ready<Option<Image>> {
+            // --video's streams (never ready without it).
+            type Stream<'s, T> = std::pin::Pin<Box<dyn futures::Stream<Item = T> + 's>>;
+            fn ok<T, I, E>(r: Result<(T, I), E>) -> std::future::Ready<Option<T>> {
                 std::future::ready(r.ok().map(|(m, _)| m))
             }
-            let (mut front_s, mut wrist_s): (Images, Images) = match &cameras {
-                Some((f, w)) => (
-                    Box::pin(f.async_stream().filter_map(ok_image)),
-                    Box::pin(w.async_stream().filter_map(ok_image)),
+            #[allow(clippy::type_complexity)]
+            let (mut front_s, mut wrist_s, mut topdown_s, mut path_s, mut arm_s): (
+                Stream<Image>,
+                Stream<Image>,
+                Stream<Image>,
+                Stream<VoxelTrajectory>,
+                Stream<JointState>,
+            ) = match &cameras {
+                Some((f, w, t, p, j)) => (
+                    Box::pin(f.async_stream().filter_map(ok)),
+                    Box::pin(w.async_stream().filter_map(ok)),
+                    Box::pin(t.async_stream().filter_map(ok)),
+                    Box::pin(p.async_stream().filter_map(ok)),
+                    Box::pin(j.async_stream().filter_map(ok)),
                 ),
-                None => (Box::pin(futures::stream::pending()), Box::pin(futures::stream::pending())),
+                None => (
+                    Box::pin(futures::stream::pending()),
+                    Box::pin(futures::stream::pending()),
+                    Box::pin(futures::stream::pending()),
+                    Box::pin(futures::stream::pending()),
+                    Box::pin(futures::stream::pending()),
+                ),
             };
             let mut check = tokio::time::interval(Duration::from_millis(250));
             let mut last_advance = (0.0f64, Instant::now());
@@ -676,6 +706,21 @@ fn run_episode(
                     Some(m) = wrist_s.next() => {
                         if let Some(v) = video.as_mut() {
                             v.on_wrist(&m);
+                        }
+                    }
+                    Some(m) = topdown_s.next() => {
+                        if let Some(v) = video.as_mut() {
+                            v.on_topdown(&m);
+                        }
+                    }
+                    Some(m) = path_s.next() => {
+                        if let (Some(v), Ok((_, cells))) = (video.as_mut(), tdp_geometry::VoxelGrid::from_message(&m)) {
+                            v.on_path(cells);
+                        }
+                    }
+                    Some(m) = arm_s.next() => {
+                        if let Some(v) = video.as_mut() {
+                            v.on_joint_state(&m);
                         }
                     }
                     _ = check.tick() => {

@@ -1,6 +1,8 @@
-//! `tdp eval --video`: an animated GIF per episode, front | wrist camera side by side at
-//! a few frames per sim second, each frame labelled with the sim time and how far the
-//! episode has got (the sub-tasks judged so far, ✓/✗ as ok/FAIL).
+//! `tdp eval --video`: an animated GIF per episode: front camera | wrist camera |
+//! camera_ingest's top-down view with the sub-task's voxel path (blue at its start to
+//! red at its end, as the planner draws it) and the executed TCP path (yellow dots, by
+//! forward kinematics of the measured joints), a few frames per sim second, each frame
+//! labelled with the sim time and the sub-tasks judged so far (ok / FAIL).
 
 use std::path::Path;
 
@@ -8,7 +10,9 @@ use anyhow::Context;
 use image::codecs::gif::{GifEncoder, Repeat};
 use image::imageops::FilterType;
 use image::{Delay, Frame, Rgb, RgbImage, RgbaImage};
-use tdp_msgs::sensor_msgs::msg::Image;
+use nalgebra::Point3;
+use tdp_geometry::{Cell, VoxelGrid};
+use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 
 /// Frames kept per sim second.
 const FPS: f64 = 4.0;
@@ -19,15 +23,83 @@ const LABEL_PX: u32 = 24;
 
 /// Collects the episode's camera frames as they arrive (the latest wrist frame beside
 /// each kept front frame).
-#[derive(Default)]
 pub struct VideoRecorder {
+    grid: VoxelGrid,
     frames: Vec<(f64, RgbImage)>,
     wrist: Option<RgbImage>,
+    topdown: Option<RgbImage>,
+    /// The current sub-task's voxel path.
+    path: Vec<Cell>,
+    /// The newest TCP position, and those at the kept frames.
+    tcp: Option<Point3<f64>>,
+    trail: Vec<Point3<f64>>,
     /// Frames the cameras sent that could not be decoded (counted, not fatal).
     pub undecodable: usize,
 }
 
 impl VideoRecorder {
+    /// `grid`: the voxel grid the top-down view covers.
+    pub fn new(grid: VoxelGrid) -> Self {
+        Self {
+            grid,
+            frames: Vec::new(),
+            wrist: None,
+            topdown: None,
+            path: Vec::new(),
+            tcp: None,
+            trail: Vec::new(),
+            undecodable: 0,
+        }
+    }
+
+    pub fn on_topdown(&mut self, msg: &Image) {
+        match camera_ingest::decode::decode_color(msg) {
+            Ok(img) => self.topdown = Some(img),
+            Err(_) => self.undecodable += 1,
+        }
+    }
+
+    pub fn on_path(&mut self, cells: Vec<Cell>) {
+        self.path = cells;
+    }
+
+    /// The arm's joint state (FR3 names `fr3_joint1` .. `fr3_joint7`, any order).
+    pub fn on_joint_state(&mut self, msg: &JointState) {
+        let mut q = [f64::NAN; 7];
+        for (name, p) in msg.name.iter().zip(&msg.position) {
+            let joint = name
+                .strip_prefix("fr3_joint")
+                .and_then(|n| n.parse::<usize>().ok());
+            if let Some(j @ 1..=7) = joint {
+                q[j - 1] = *p;
+            }
+        }
+        if q.iter().all(|v| v.is_finite()) {
+            let tcp = tdp_geometry::fr3::base_from_tcp(&q).translation.vector;
+            self.tcp = Some(Point3::from(tcp));
+        }
+    }
+
+    /// The top-down panel: the view (grey until one arrives), the path, the TCP trail.
+    fn topdown_panel(&self) -> RgbImage {
+        let mut panel = match &self.topdown {
+            Some(t) => vlm_planner::annotate::scale(t, CAMERA_PX, CAMERA_PX),
+            None => RgbImage::from_pixel(CAMERA_PX, CAMERA_PX, Rgb([90; 3])),
+        };
+        vlm_planner::annotate::draw_path(&mut panel, &self.grid, CAMERA_PX, &self.path);
+        let inside = |v: i64| (0..i64::from(CAMERA_PX)).contains(&v);
+        for p in &self.trail {
+            let (u, v) = self.grid.pixel_of(p, CAMERA_PX, CAMERA_PX);
+            for (du, dv) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                let (x, y) = (u as i64 + du, v as i64 + dv);
+                if inside(x) && inside(y) {
+                    panel.put_pixel(x as u32, y as u32, Rgb([255, 220, 0]));
+                }
+            }
+        }
+        panel
+    }
+
     fn decode(&mut self, msg: &Image) -> Option<RgbImage> {
         match camera_ingest::decode::decode_color(msg) {
             Ok(img) => {
@@ -64,14 +136,20 @@ impl VideoRecorder {
         let Some(front) = self.decode(msg) else {
             return;
         };
+        if let Some(tcp) = self.tcp {
+            self.trail.push(tcp);
+        }
         let wrist = self
             .wrist
             .clone()
             .unwrap_or_else(|| RgbImage::new(CAMERA_PX, CAMERA_PX));
-        let mut both = RgbImage::new(front.width() + wrist.width(), CAMERA_PX);
-        image::imageops::replace(&mut both, &front, 0, 0);
-        image::imageops::replace(&mut both, &wrist, i64::from(front.width()), 0);
-        self.frames.push((t_s, both));
+        let topdown = self.topdown_panel();
+        let mut all = RgbImage::new(front.width() + wrist.width() + CAMERA_PX, CAMERA_PX);
+        image::imageops::replace(&mut all, &front, 0, 0);
+        image::imageops::replace(&mut all, &wrist, i64::from(front.width()), 0);
+        let x = i64::from(front.width() + wrist.width());
+        image::imageops::replace(&mut all, &topdown, x, 0);
+        self.frames.push((t_s, all));
     }
 
     pub fn frames(&self) -> usize {
@@ -139,8 +217,29 @@ mod tests {
 
     #[test]
     fn keeps_frames_at_the_video_rate_and_writes_a_gif_an_independent_decoder_reads() {
-        let mut video = VideoRecorder::default();
+        let grid = VoxelGrid::new(
+            Point3::new(0.2, -0.3, 0.0),
+            Point3::new(0.8, 0.3, 0.5),
+            [6, 6, 6],
+        )
+        .unwrap();
+        let mut video = VideoRecorder::new(grid);
         video.on_wrist(&frame(64, 64, 200));
+        video.on_topdown(&frame(256, 256, 120));
+        video.on_path(vec![Cell { i: 0, j: 0, k: 3 }, Cell { i: 5, j: 5, k: 0 }]);
+        // The FR3's default start pose: the TCP at x ~0.31 m, y 0, z ~0.49 m.
+        let names = (1..=7).map(|j| format!("fr3_joint{j}")).collect();
+        let q = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+        video.on_joint_state(&JointState {
+            name: names,
+            position: q.to_vec(),
+            ..JointState::default()
+        });
+        let tcp = video.tcp.unwrap();
+        assert!(
+            (tcp.x - 0.307).abs() < 0.01 && tcp.y.abs() < 1e-3,
+            "{tcp:?}"
+        );
         // 30 Hz for 2 s: 8 frames at 4 per second.
         for k in 0..60 {
             video.on_front(&frame(160, 120, 40), f64::from(k) / 30.0);
@@ -159,10 +258,11 @@ mod tests {
         let mut opts = gif::DecodeOptions::new();
         opts.set_color_output(gif::ColorOutput::RGBA);
         let mut dec = opts.read_info(std::fs::File::open(&path).unwrap()).unwrap();
-        // 160x120 scaled to 170x128, beside the 128x128 wrist; the label strip below.
+        // 160x120 scaled to 170x128, beside the 128x128 wrist and top-down panels; the
+        // label strip below.
         assert_eq!(
             (dec.width(), dec.height()),
-            (170 + 128, 128 + LABEL_PX as u16)
+            (170 + 2 * 128, 128 + LABEL_PX as u16)
         );
         let mut n = 0;
         while let Some(f) = dec.read_next_frame().unwrap() {
@@ -172,6 +272,18 @@ mod tests {
                 let px = |x: usize, y: usize| f.buffer[(y * f.width as usize + x) * 4];
                 assert!(px(5, 5).abs_diff(40) < 8, "{}", px(5, 5));
                 assert!(px(250, 5).abs_diff(200) < 8, "{}", px(250, 5));
+                // The top-down panel: its grey 120 where nothing is drawn, and the TCP
+                // trail (yellow: red high, blue low) where the start pose projects.
+                assert!(px(298 + 120, 120).abs_diff(120) < 8, "{}", px(418, 120));
+                let (u, v) = video.grid.pixel_of(&tcp, 128, 128);
+                let at =
+                    |x: usize, y: usize, c: usize| f.buffer[(y * f.width as usize + x) * 4 + c];
+                let (x, y) = (298 + u as usize, v as usize);
+                assert!(
+                    at(x, y, 0) > 200 && at(x, y, 2) < 60,
+                    "{:?}",
+                    (at(x, y, 0), at(x, y, 2))
+                );
             }
             n += 1;
         }
