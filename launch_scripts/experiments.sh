@@ -12,7 +12,7 @@
 #   noise         stack1 DP and TDP under camera noise sigma 0.08, 0.16, 0.32, 0.64
 #   variations    stack1 DP and TDP under table colour, block colour, small/large blocks
 #
-# Environment: TASKS, DEMOS (40), STEPS (training steps, 3000), EPISODES (evaluation
+# Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
 # episodes per run, 50), OUT (runs/experiments). Results: OUT/eval/<experiment>/results.md.
 # Wall time on a 2-core CPU: ~2 min recording, ~45 min per training, ~4 s of wall time
 # per sim second evaluated (see README "Results" for the measured numbers).
@@ -27,7 +27,7 @@ cargo build --release --locked --workspace --bins
 
 tasks="${TASKS:-stack1}"
 demos="${DEMOS:-40}"
-steps="${STEPS:-3000}"
+steps="${STEPS:-4000}"
 episodes="${EPISODES:-50}"
 out="${OUT:-runs/experiments}"
 config=config/tdp_cpu.yaml

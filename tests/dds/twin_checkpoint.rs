@@ -31,19 +31,7 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
     let (w, h) = ckpt.policy_image_px();
     let text = std::fs::read_to_string(&ingest).unwrap();
     assert!(text.contains(&format!("width_px: {w}\n  height_px: {h}\n")));
-    let out = Command::new(common::bin("tdp"))
-        .args(["eval", "offline", "--json", "--run"])
-        .arg(&ckpt.run)
-        .arg("--data")
-        .arg(&ckpt.demos)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "tdp eval offline failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r = eval_offline(&ckpt.run, &ckpt.demos);
     eprintln!(
         "open loop on {} demos (seeds {:?}): joints |err| mean {:.4} rad, max {:.4} rad; gripper |err| mean {:.4} m",
         r["episodes"].as_array().unwrap().len(),
@@ -104,19 +92,7 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
         &ckpt.demos.join(first),
         &renamed.path().join("lab_recording_7"),
     );
-    let out = Command::new(common::bin("tdp"))
-        .args(["eval", "offline", "--json", "--run"])
-        .arg(&ckpt.run)
-        .arg("--data")
-        .arg(renamed.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r = eval_offline(&ckpt.run, renamed.path());
     let split: std::collections::BTreeMap<&str, &str> = r["episodes"]
         .as_array()
         .unwrap()
@@ -124,6 +100,23 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
         .map(|e| (e["episode"].as_str().unwrap(), e["split"].as_str().unwrap()))
         .collect();
     assert_eq!(split, [("lab_recording_7", "train")].into());
+}
+
+/// `tdp eval offline --json` of `run` on the recordings in `data`.
+fn eval_offline(run: &std::path::Path, data: &std::path::Path) -> Value {
+    let out = Command::new(common::bin("tdp"))
+        .args(["eval", "offline", "--json", "--run"])
+        .arg(run)
+        .arg("--data")
+        .arg(data)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "tdp eval offline failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
 }
 
 /// A rosbag2 folder (flat: metadata.yaml + .mcap) copied under another name.

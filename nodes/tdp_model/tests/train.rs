@@ -17,6 +17,23 @@ fn tiny_text() -> String {
     std::fs::read_to_string(path).unwrap()
 }
 
+/// The episode's first two frames encoded by the policy (32x32, the tiny config's size).
+fn first_two_observations(
+    policy: &Policy,
+    ep: &tdp_model::dataset::EpisodeData,
+) -> Vec<ObsFeatures> {
+    (0..2)
+        .map(|i| ObsFeatures {
+            front: policy
+                .encode_camera(Camera::Front, &ep.front[i], 32, 32)
+                .unwrap(),
+            wrist: policy
+                .encode_camera(Camera::Wrist, &ep.wrist[i], 32, 32)
+                .unwrap(),
+        })
+        .collect()
+}
+
 #[test]
 fn train_resume_deploy_and_refuse_mismatches() {
     let text = tiny_text();
@@ -112,16 +129,7 @@ fn train_resume_deploy_and_refuse_mismatches() {
     assert!(policy.needs_trajectory());
     let ep = &ds.episodes[0];
     policy.set_trajectory(&ep.subtasks[0].voxels).unwrap();
-    let obs: Vec<ObsFeatures> = (0..2)
-        .map(|i| ObsFeatures {
-            front: policy
-                .encode_camera(Camera::Front, &ep.front[i], 32, 32)
-                .unwrap(),
-            wrist: policy
-                .encode_camera(Camera::Wrist, &ep.wrist[i], 32, 32)
-                .unwrap(),
-        })
-        .collect();
+    let obs = first_two_observations(&policy, ep);
     let states = [ep.states[0].as_slice(), ep.states[1].as_slice()];
     let noise = policy.noise(0);
     let chunk = policy.sample(&obs, &states, &noise).unwrap();
@@ -300,16 +308,7 @@ fn relative_actions_are_offsets_from_the_current_state_and_deploy_absolute() {
     let mut policy = Policy::load(&run.root, Device::Cpu).unwrap();
     let ep = &ds.episodes[1];
     policy.set_trajectory(&ep.subtasks[0].voxels).unwrap();
-    let obs: Vec<ObsFeatures> = (0..2)
-        .map(|i| ObsFeatures {
-            front: policy
-                .encode_camera(Camera::Front, &ep.front[i], 32, 32)
-                .unwrap(),
-            wrist: policy
-                .encode_camera(Camera::Wrist, &ep.wrist[i], 32, 32)
-                .unwrap(),
-        })
-        .collect();
+    let obs = first_two_observations(&policy, ep);
     // A state the demos never held: relative rows follow it.
     let current: Vec<f64> = ep.states[1].iter().map(|v| v + 0.3).collect();
     let states = [ep.states[0].as_slice(), current.as_slice()];
