@@ -181,11 +181,11 @@ impl Report {
         let first = p.seeds.first().copied().unwrap_or(0);
         let last = p.seeds.last().copied().unwrap_or(0);
         s.push_str(&format!(
-            "## tdp eval: {} ({} planner), seeds {first}..={last}\n\n",
+            "## tdp eval: {} ({}), seeds {first}..={last}\n\n",
             p.task,
             match p.perturb_cells {
-                Some(n) => format!("perturbed by {n} cell(s), not a VLM,"),
-                None => format!("{:?}", p.planner).to_lowercase(),
+                Some(n) => format!("perturbed planner: {n} cell(s) of waypoint error, not a VLM"),
+                None => format!("{:?} planner", p.planner).to_lowercase(),
             }
         ));
         s.push_str(&format!(
