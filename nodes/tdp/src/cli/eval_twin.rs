@@ -127,8 +127,9 @@ pub struct TwinArgs {
     /// Keep each episode's rosbag2 recording (every topic) in its folder.
     #[arg(long)]
     record: bool,
-    /// Write each episode's front | wrist camera as an animated GIF (episode.gif in its
-    /// folder; 4 frames per sim second, labelled with time and sub-task results).
+    /// Write each episode as an animated GIF (episode.gif in its folder): front | wrist
+    /// camera | top-down view with the voxel path and the TCP path, 4 frames per sim
+    /// second, labelled with time and sub-task results.
     #[arg(long)]
     video: bool,
     /// Evaluate seeds the run's demonstrations used (marked in the results) instead of
@@ -483,7 +484,8 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
 /// What the watcher saw of one episode.
 #[derive(Default)]
 struct Seen {
-    results: BTreeMap<usize, bool>,
+    /// Sub-task -> (success, sim time of the judgement), within the limit.
+    results: BTreeMap<usize, (bool, f64)>,
     /// Sim time the episode ended at: the judgement that ended it, or the limit.
     end_s: Option<f64>,
     sim_s: f64,
@@ -495,8 +497,6 @@ struct Seen {
     /// Chunks: (observation stamp, arrival -> ready ms).
     chunk_latency: Vec<(i64, f64)>,
     ready: bool,
-    /// Every judgement within the limit: (sim time, sub-task, success).
-    judged: Vec<(f64, usize, bool)>,
 }
 
 /// `/sim/subtask_result`'s JSON: (sub-task, success, sim time [s]).
@@ -672,8 +672,7 @@ fn run_episode(
                         // Judged within the limit only: the world may run on a little
                         // while this loop notices the limit.
                         if let Some((i, ok, t_s)) = subtask_result(&m.data).filter(|r| r.2 <= limit_s) {
-                            seen.results.insert(i, ok);
-                            seen.judged.push((t_s, i, ok));
+                            seen.results.insert(i, (ok, t_s));
                             if !ok || seen.results.len() >= n_subtasks {
                                 seen.end_s.get_or_insert(t_s);
                             }
@@ -705,12 +704,12 @@ fn run_episode(
                     }
                     Some(m) = wrist_s.next() => {
                         if let Some(v) = video.as_mut() {
-                            v.on_wrist(&m);
+                            v.on_wrist(m);
                         }
                     }
                     Some(m) = topdown_s.next() => {
                         if let Some(v) = video.as_mut() {
-                            v.on_topdown(&m);
+                            v.on_topdown(m);
                         }
                     }
                     Some(m) = path_s.next() => {
@@ -725,7 +724,7 @@ fn run_episode(
                     }
                     _ = check.tick() => {
                         let judged = seen.results.len();
-                        let failed = seen.results.values().any(|ok| !ok);
+                        let failed = seen.results.values().any(|(ok, _)| !ok);
                         if judged >= n_subtasks || failed || seen.sim_s >= limit_s {
                             break;
                         }
@@ -776,9 +775,9 @@ fn run_episode(
     let stop_problems = nodes.stop(Duration::from_secs(10));
     if let Some(v) = &video {
         let judged: Vec<(f64, String, bool)> = seen
-            .judged
+            .results
             .iter()
-            .map(|(t, i, ok)| (*t, labels[*i].clone(), *ok))
+            .map(|(i, (ok, t))| (*t, labels[*i].clone(), *ok))
             .collect();
         let title = format!("{} seed {}", run.name, episode.seed);
         let gif = dir.join("episode.gif");
@@ -818,7 +817,7 @@ fn run_episode(
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            let judged = seen.results.get(&i).copied();
+            let judged = seen.results.get(&i).map(|(ok, _)| *ok);
             let ok = all_ok && judged == Some(true);
             all_ok = ok;
             SubTaskOutcome {

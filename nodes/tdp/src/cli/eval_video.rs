@@ -21,17 +21,18 @@ const CAMERA_PX: u32 = 128;
 /// Height of the label strip under the cameras [px].
 const LABEL_PX: u32 = 24;
 
-/// Collects the episode's camera frames as they arrive (the latest wrist frame beside
-/// each kept front frame).
+/// Collects the episode's frames. Only the newest wrist image, top-down view and joint
+/// positions are kept as they arrive (1 kHz joints, 30 Hz cameras); they are decoded,
+/// and the TCP computed, only for the few front frames a second that go into the video.
 pub struct VideoRecorder {
     grid: VoxelGrid,
     frames: Vec<(f64, RgbImage)>,
-    wrist: Option<RgbImage>,
-    topdown: Option<RgbImage>,
+    wrist: Option<Image>,
+    topdown: Option<Image>,
     /// The current sub-task's voxel path.
     path: Vec<Cell>,
-    /// The newest TCP position, and those at the kept frames.
-    tcp: Option<Point3<f64>>,
+    /// The newest complete arm joint positions, and the TCP at each kept frame.
+    q_rad: Option<[f64; 7]>,
     trail: Vec<Point3<f64>>,
     /// Frames the cameras sent that could not be decoded (counted, not fatal).
     pub undecodable: usize,
@@ -46,17 +47,14 @@ impl VideoRecorder {
             wrist: None,
             topdown: None,
             path: Vec::new(),
-            tcp: None,
+            q_rad: None,
             trail: Vec::new(),
             undecodable: 0,
         }
     }
 
-    pub fn on_topdown(&mut self, msg: &Image) {
-        match camera_ingest::decode::decode_color(msg) {
-            Ok(img) => self.topdown = Some(img),
-            Err(_) => self.undecodable += 1,
-        }
+    pub fn on_topdown(&mut self, msg: Image) {
+        self.topdown = Some(msg);
     }
 
     pub fn on_path(&mut self, cells: Vec<Cell>) {
@@ -75,15 +73,23 @@ impl VideoRecorder {
             }
         }
         if q.iter().all(|v| v.is_finite()) {
-            let tcp = tdp_geometry::fr3::base_from_tcp(&q).translation.vector;
-            self.tcp = Some(Point3::from(tcp));
+            self.q_rad = Some(q);
         }
     }
 
+    /// The TCP of the newest joint positions (forward kinematics).
+    fn tcp(&self) -> Option<Point3<f64>> {
+        let q = self.q_rad.as_ref()?;
+        Some(Point3::from(
+            tdp_geometry::fr3::base_from_tcp(q).translation.vector,
+        ))
+    }
+
     /// The top-down panel: the view (grey until one arrives), the path, the TCP trail.
-    fn topdown_panel(&self) -> RgbImage {
-        let mut panel = match &self.topdown {
-            Some(t) => vlm_planner::annotate::scale(t, CAMERA_PX, CAMERA_PX),
+    fn topdown_panel(&mut self) -> RgbImage {
+        let view = (self.topdown.as_ref()).and_then(|m| decode(&mut self.undecodable, m, None));
+        let mut panel = match view {
+            Some(t) => vlm_planner::annotate::scale(&t, CAMERA_PX, CAMERA_PX),
             None => RgbImage::from_pixel(CAMERA_PX, CAMERA_PX, Rgb([90; 3])),
         };
         vlm_planner::annotate::draw_path(&mut panel, &self.grid, CAMERA_PX, &self.path);
@@ -100,28 +106,8 @@ impl VideoRecorder {
         panel
     }
 
-    fn decode(&mut self, msg: &Image) -> Option<RgbImage> {
-        match camera_ingest::decode::decode_color(msg) {
-            Ok(img) => {
-                let w = (img.width() * CAMERA_PX / img.height().max(1)).max(1);
-                Some(image::imageops::resize(
-                    &img,
-                    w,
-                    CAMERA_PX,
-                    FilterType::Triangle,
-                ))
-            }
-            Err(_) => {
-                self.undecodable += 1;
-                None
-            }
-        }
-    }
-
-    pub fn on_wrist(&mut self, msg: &Image) {
-        if let Some(img) = self.decode(msg) {
-            self.wrist = Some(img);
-        }
+    pub fn on_wrist(&mut self, msg: Image) {
+        self.wrist = Some(msg);
     }
 
     /// A front frame at sim time `t_s`; kept when it is 1/FPS after the last kept one.
@@ -133,15 +119,14 @@ impl VideoRecorder {
         {
             return;
         }
-        let Some(front) = self.decode(msg) else {
+        let Some(front) = decode(&mut self.undecodable, msg, Some(CAMERA_PX)) else {
             return;
         };
-        if let Some(tcp) = self.tcp {
+        if let Some(tcp) = self.tcp() {
             self.trail.push(tcp);
         }
-        let wrist = self
-            .wrist
-            .clone()
+        let wrist = (self.wrist.as_ref())
+            .and_then(|m| decode(&mut self.undecodable, m, Some(CAMERA_PX)))
             .unwrap_or_else(|| RgbImage::new(CAMERA_PX, CAMERA_PX));
         let topdown = self.topdown_panel();
         let mut all = RgbImage::new(front.width() + wrist.width() + CAMERA_PX, CAMERA_PX);
@@ -196,6 +181,22 @@ impl VideoRecorder {
     }
 }
 
+/// A colour image, scaled to `height_px` high when given; a frame that cannot be decoded
+/// is counted in `undecodable`.
+fn decode(undecodable: &mut usize, msg: &Image, height_px: Option<u32>) -> Option<RgbImage> {
+    let Ok(img) = camera_ingest::decode::decode_color(msg) else {
+        *undecodable += 1;
+        return None;
+    };
+    Some(match height_px {
+        Some(h) => {
+            let w = (img.width() * h / img.height().max(1)).max(1);
+            image::imageops::resize(&img, w, h, FilterType::Triangle)
+        }
+        None => img,
+    })
+}
+
 fn text(img: &mut RgbImage, x: u32, y: u32, s: &str, c: [u8; 3]) {
     vlm_planner::annotate::text(img, i64::from(x), i64::from(y), s, 1, c);
 }
@@ -224,8 +225,8 @@ mod tests {
         )
         .unwrap();
         let mut video = VideoRecorder::new(grid);
-        video.on_wrist(&frame(64, 64, 200));
-        video.on_topdown(&frame(256, 256, 120));
+        video.on_wrist(frame(64, 64, 200));
+        video.on_topdown(frame(256, 256, 120));
         video.on_path(vec![Cell { i: 0, j: 0, k: 3 }, Cell { i: 5, j: 5, k: 0 }]);
         // The FR3's default start pose: the TCP at x ~0.31 m, y 0, z ~0.49 m.
         let names = (1..=7).map(|j| format!("fr3_joint{j}")).collect();
@@ -235,7 +236,7 @@ mod tests {
             position: q.to_vec(),
             ..JointState::default()
         });
-        let tcp = video.tcp.unwrap();
+        let tcp = video.tcp().unwrap();
         assert!(
             (tcp.x - 0.307).abs() < 0.01 && tcp.y.abs() < 1e-3,
             "{tcp:?}"
