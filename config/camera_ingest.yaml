@@ -23,6 +23,10 @@ topics:
 policy_image:
   width_px: 96
   height_px: 96
+  # Region of the front frame the policy sees: [left, top, right, bottom] as fractions of
+  # the frame, cropped before resizing (the wrist image is always the whole frame). It
+  # must be the one the checkpoint was trained with (`tdp eval` passes it on).
+  front_roi: [0.0, 0.0, 1.0, 1.0]
 
 # Gaussian noise on the policy images for robustness experiments (sigma on intensities
 # in [0, 1]; the paper uses 0.08, 0.16, 0.32, 0.64). 0 = off. Same seed, same noise.

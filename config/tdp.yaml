@@ -35,6 +35,9 @@ dataset:
   policy_image:
     width_px: 96
     height_px: 96
+    # Region of the front frame, [left, top, right, bottom] fractions, cropped before
+    # resizing (camera_ingest's policy_image.front_roi).
+    front_roi: [0.0, 0.0, 1.0, 1.0]
   # The voxel grid's box in the robot base frame [m] (same as camera_ingest's).
   workspace:
     min_m: [0.2, -0.3, 0.0]
@@ -96,6 +99,12 @@ train:
   checkpoint_every_steps: 500
   # Gaussian noise augmentation on the images (sigma on [0, 1]; 0 = off).
   image_noise_sigma: 0.0
+  # Trajectory augmentation (TDP): a sample's whole voxel path moves by up to this many
+  # cells per axis, staying on the grid, so the network follows the path as a guide and
+  # finds the object in the images, as it must when a planner is off by a cell. 0 = off.
+  trajectory_shift_cells: 0
+  # Share of samples shifted.
+  trajectory_shift_probability: 0.5
   seed: 0
   # libtorch threads.
   threads: 2

@@ -40,6 +40,9 @@ vlm:
   # Chat Completions base URL (the part before /chat/completions). vLLM's default is
   # shown; OpenAI's is https://api.openai.com/v1, Ollama http://localhost:11434/v1.
   base_url: http://localhost:8000/v1
+  # Name of an environment variable that, when set and not empty, replaces base_url (so
+  # one command can point at another server without a config file).
+  base_url_env: VLM_BASE_URL
   model: gpt-4o
   # Name of the environment variable holding the API key (the key itself is never in a
   # file, a log or a bag). Unset or empty: no Authorization header (local servers).

@@ -23,6 +23,8 @@ else
   export LIBTORCH_USE_PYTORCH=1
   for _tdp_torch in "$TDP_VENV"/lib/python3*/site-packages/torch/lib; do
     if [[ -d "$_tdp_torch" ]]; then
+      # Baked into our binaries as an rpath (nodes/rpath_build.rs).
+      export TDP_TORCH_LIB_DIR="$_tdp_torch"
       case ":${LD_LIBRARY_PATH:-}:" in
         *":$_tdp_torch:"*) ;;
         *) export LD_LIBRARY_PATH="$_tdp_torch${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" ;;

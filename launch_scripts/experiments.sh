@@ -32,11 +32,10 @@ episodes="${EPISODES:-50}"
 out="${OUT:-runs/experiments}"
 config=config/tdp_cpu.yaml
 tdp="$repo/target/release/tdp"
-netns="$TDP_SHARED/tools/netns-run"
-[[ -x "$netns" ]] || {
-  echo "experiments.sh: $netns is missing: the twin publishes the real drivers' topic names and must run in a private network namespace" >&2
-  exit 1
-}
+# The twin publishes the real drivers' topic names: evaluations run in a private
+# loopback-only network namespace (isolated.sh stops with the reason if it cannot make one).
+netns="$repo/launch_scripts/isolated.sh"
+[[ -x "$TDP_SHARED/tools/netns-run" ]] && netns="$TDP_SHARED/tools/netns-run"
 
 log() { printf '\n== %s\n' "$*" >&2; }
 

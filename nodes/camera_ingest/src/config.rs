@@ -21,12 +21,7 @@ pub struct Topics {
     pub topdown_height: String,
 }
 
-#[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Size {
-    pub width_px: u32,
-    pub height_px: u32,
-}
+pub use crate::resize::PolicyImage;
 
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -52,7 +47,7 @@ pub use tdp_geometry::PoseConfig as Pose;
 pub struct CameraIngestConfig {
     pub node: NodeSettings,
     pub topics: Topics,
-    pub policy_image: Size,
+    pub policy_image: PolicyImage,
     pub noise: NoiseConfig,
     pub pairing_tolerance_ms: f64,
     pub topdown: TopDownConfig,
@@ -108,22 +103,15 @@ impl CameraIngestConfig {
             .workspace
             .grid()
             .map_err(|e| invalid("workspace", e.to_string()))?;
-        for (key, size) in [
-            (
-                "policy_image",
-                (self.policy_image.width_px, self.policy_image.height_px),
-            ),
-            ("topdown", (self.topdown.width_px, self.topdown.height_px)),
-        ] {
-            if size.0 == 0 || size.1 == 0 || size.0 > 4096 || size.1 > 4096 {
-                return Err(invalid(
-                    key,
-                    format!(
-                        "{}x{} px is not a usable image size (1..=4096)",
-                        size.0, size.1
-                    ),
-                ));
-            }
+        self.policy_image
+            .check()
+            .map_err(|e| invalid("policy_image", e))?;
+        let (w, h) = (self.topdown.width_px, self.topdown.height_px);
+        if w == 0 || h == 0 || w > 4096 || h > 4096 {
+            return Err(invalid(
+                "topdown",
+                format!("{w}x{h} px is not a usable image size (1..=4096)"),
+            ));
         }
         if !(self.topdown.rate_hz >= 0.0 && self.topdown.rate_hz.is_finite()) {
             return Err(invalid(
@@ -189,6 +177,11 @@ mod tests {
             ),
             ("dims: [6, 6, 6]", "dims: [6, 0, 6]", "workspace"),
             ("  width_px: 96", "  width_px: 0", "policy_image"),
+            (
+                "front_roi: [0.0, 0.0, 1.0, 1.0]",
+                "front_roi: [0.5, 0.0, 0.4, 1.0]",
+                "front_roi",
+            ),
         ] {
             let changed = text.replace(from, to);
             assert_ne!(changed, text, "{from}");

@@ -19,7 +19,6 @@ use tdp_vision::GaussianNoise;
 use crate::camera::{CameraError, Intrinsics};
 use crate::config::Validated;
 use crate::decode::{decode_color, decode_depth, DepthImage, FrameError};
-use crate::resize::resize_center_crop;
 use crate::tf::StaticTransforms;
 use crate::topdown::{top_down, TopDownError};
 
@@ -229,8 +228,12 @@ impl Ingest {
     }
 
     fn policy_image(&mut self, header: &Header, img: &RgbImage, wrist: bool) -> Image {
-        let size = self.v.config.policy_image;
-        let mut out = resize_center_crop(img, size.width_px, size.height_px, &mut self.resizer);
+        let policy_image = self.v.config.policy_image;
+        let mut out = if wrist {
+            policy_image.wrist(img, &mut self.resizer)
+        } else {
+            policy_image.front(img, &mut self.resizer)
+        };
         // Noise goes on the policy-size image, as the training augmentation applies it.
         if wrist {
             &mut self.wrist_noise

@@ -41,15 +41,8 @@ pub struct GripperEvents {
     pub settle_m: f64,
 }
 
-/// Size of the policy images the dataset builds (camera_ingest's `policy_image`).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ImageSize {
-    /// [px] (default 96)
-    pub width_px: u32,
-    /// [px] (default 96)
-    pub height_px: u32,
-}
+/// The policy images the dataset builds: camera_ingest's `policy_image`, the same type.
+pub use camera_ingest::resize::PolicyImage;
 
 /// The `dataset:` section.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -68,8 +61,8 @@ pub struct DemoConfig {
     /// Episodes with fewer samples than this are refused (default 12, the horizon).
     pub min_samples: usize,
     pub gripper: GripperEvents,
-    /// Policy image size (default 96x96, as camera_ingest publishes).
-    pub policy_image: ImageSize,
+    /// Policy images (default 96x96 of the whole frame, as camera_ingest publishes).
+    pub policy_image: PolicyImage,
     /// The voxel grid's box (the same section camera_ingest and the planner read).
     pub workspace: WorkspaceConfig,
 }
@@ -95,9 +88,10 @@ impl Default for DemoConfig {
                 debounce_s: 0.3,
                 settle_m: 0.001,
             },
-            policy_image: ImageSize {
+            policy_image: PolicyImage {
                 width_px: 96,
                 height_px: 96,
+                front_roi: camera_ingest::resize::FULL_FRAME,
             },
             workspace: WorkspaceConfig {
                 min_m: [0.2, -0.3, 0.0],
@@ -166,13 +160,9 @@ impl DemoConfig {
                 format!("{} is not a duration in [0, 60) s", g.debounce_s),
             ));
         }
-        let size = self.policy_image;
-        if size.width_px == 0 || size.height_px == 0 || size.width_px > 4096 {
-            return Err(bad(
-                "policy_image",
-                format!("{}x{} px is not usable", size.width_px, size.height_px),
-            ));
-        }
+        self.policy_image
+            .check()
+            .map_err(|e| bad("policy_image", e))?;
         self.workspace
             .grid()
             .map_err(|e| bad("workspace", e.to_string()))

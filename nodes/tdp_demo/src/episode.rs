@@ -3,7 +3,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use camera_ingest::{decode_color, resize_center_crop};
+use camera_ingest::decode_color;
 use fast_image_resize::Resizer;
 use image::RgbImage;
 use nalgebra::Point3;
@@ -417,7 +417,7 @@ fn load_images(
     cfg: &DemoConfig,
     chosen: Vec<(u64, u64)>,
 ) -> Result<PolicyImages, DemoError> {
-    let size = cfg.policy_image;
+    let policy_image = cfg.policy_image;
     let mut want_front: HashMap<u64, Vec<usize>> = HashMap::new();
     let mut want_wrist: HashMap<u64, Vec<usize>> = HashMap::new();
     for (s, (f, w)) in chosen.iter().enumerate() {
@@ -431,10 +431,10 @@ fn load_images(
     for message in bag.messages() {
         let m = message?;
         let topic = m.topic.name.as_str();
-        let (want, out) = if topic == cfg.topics.front_color {
-            (&want_front, &mut front)
+        let (want, out, is_wrist) = if topic == cfg.topics.front_color {
+            (&want_front, &mut front, false)
         } else if topic == cfg.topics.wrist_color {
-            (&want_wrist, &mut wrist)
+            (&want_wrist, &mut wrist, true)
         } else {
             continue;
         };
@@ -449,7 +449,11 @@ fn load_images(
         };
         let msg: Image = tdp_msgs::cdr::decode(&m.data).map_err(|e| bad(e.to_string()))?;
         let rgb = decode_color(&msg).map_err(|e| bad(e.to_string()))?;
-        let policy = resize_center_crop(&rgb, size.width_px, size.height_px, &mut resizer);
+        let policy = if is_wrist {
+            policy_image.wrist(&rgb, &mut resizer)
+        } else {
+            policy_image.front(&rgb, &mut resizer)
+        };
         for s in slots {
             out[*s] = Some(policy.clone());
         }
@@ -465,8 +469,8 @@ fn load_images(
             })
     };
     Ok(PolicyImages {
-        width_px: size.width_px,
-        height_px: size.height_px,
+        width_px: policy_image.width_px,
+        height_px: policy_image.height_px,
         front: complete(front, &cfg.topics.front_color)?,
         wrist: complete(wrist, &cfg.topics.wrist_color)?,
     })

@@ -48,7 +48,7 @@ mod frame;
 pub mod segment;
 pub mod synthetic;
 
-pub use config::{DemoConfig, DemoConfigError, DemoTopics, GripperEvents, ImageSize};
+pub use config::{DemoConfig, DemoConfigError, DemoTopics, GripperEvents, PolicyImage};
 pub use episode::{
     episode_bags, load_episode, load_episodes, Episode, LoadOptions, PolicyImages, Sample, SubTask,
 };

@@ -11,5 +11,5 @@ pub mod grid;
 pub mod markers;
 pub mod pose;
 
-pub use grid::{Cell, GridError, VoxelGrid, WorkspaceConfig};
+pub use grid::{Cell, GridError, VoxelGrid, WorkspaceConfig, MAX_DIM};
 pub use pose::PoseConfig;

@@ -235,6 +235,33 @@ pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<(), CheckpointErro
     Ok(())
 }
 
+/// Writes the deployable part of run `src` into `dst`: config.yaml, run.json,
+/// normalizer.json, loss.png and the EMA weights as float16 (half the bytes; the policy
+/// loads them into its float32 network). This is what ships with a repository or goes to
+/// a robot PC; training cannot resume from it. Returns the bytes of the weights written.
+pub fn export_run(src: &RunDir, dst: &RunDir) -> Result<u64, CheckpointError> {
+    std::fs::create_dir_all(&dst.root).map_err(io(&dst.root))?;
+    for (from, to, required) in [
+        (src.config(), dst.config(), true),
+        (src.info(), dst.info(), true),
+        (src.normalizer(), dst.normalizer(), true),
+        (src.loss_png(), dst.loss_png(), false),
+    ] {
+        if required || from.exists() {
+            std::fs::copy(&from, &to).map_err(io(&from))?;
+        }
+    }
+    let mut named: Vec<(String, Tensor)> = load_tensors(&src.ema())?
+        .into_iter()
+        .map(|(n, t)| (n, t.to_kind(tch::Kind::Half)))
+        .collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    let tmp = dst.ema().with_extension("tmp.safetensors");
+    save_tensors(&named, &tmp)?;
+    std::fs::rename(&tmp, dst.ema()).map_err(io(&dst.ema()))?;
+    Ok(std::fs::metadata(dst.ema()).map_err(io(&dst.ema()))?.len())
+}
+
 /// Paths of a run directory.
 #[derive(Debug, Clone)]
 pub struct RunDir {
@@ -378,4 +405,55 @@ pub fn write_hold_run(
             val_content: Vec::new(),
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use tch::{nn, Device, Kind};
+
+    use super::*;
+
+    #[test]
+    fn an_exported_run_is_half_the_weights_and_loads_into_the_same_network() {
+        let dir = tempfile::tempdir().unwrap();
+        let (src, dst) = (
+            RunDir::new(dir.path().join("run")),
+            RunDir::new(dir.path().join("export")),
+        );
+        std::fs::create_dir_all(&src.root).unwrap();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let layer = vs.root() / "layer";
+        let _w = layer.randn("weight", &[64, 32], 0.0, 0.5);
+        let _b = layer.randn("bias", &[64], 0.0, 0.5);
+        save_weights(&vs, &src.ema()).unwrap();
+        for p in [src.config(), src.info(), src.normalizer()] {
+            std::fs::write(p, "{}").unwrap();
+        }
+        let bytes = export_run(&src, &dst).unwrap();
+        let full = std::fs::metadata(src.ema()).unwrap().len();
+        assert!(bytes * 10 < full * 6, "{bytes} of {full} bytes");
+        assert!(dst.config().exists() && dst.info().exists() && dst.normalizer().exists());
+        assert!(
+            !dst.loss_png().exists(),
+            "no loss.png to copy, none made up"
+        );
+        let file = load_tensors(&dst.ema()).unwrap();
+        assert_eq!(file["layer.weight"].kind(), Kind::Half);
+        let mut back = nn::VarStore::new(Device::Cpu);
+        let layer = back.root() / "layer";
+        let _w2 = layer.zeros("weight", &[64, 32]);
+        let _b2 = layer.zeros("bias", &[64]);
+        load_weights(&mut back, &dst.ema()).unwrap();
+        for (name, var) in back.variables() {
+            assert_eq!(var.kind(), Kind::Float);
+            let want = &vs.variables()[&name];
+            let err = (&var - want).abs().max().double_value(&[]);
+            let scale = want.abs().max().double_value(&[]);
+            assert!(err <= scale * 1e-3, "{name}: {err} of {scale}");
+        }
+        // A run without EMA weights cannot be exported, and says which file is missing.
+        std::fs::remove_file(src.ema()).unwrap();
+        let err = export_run(&src, &dst).unwrap_err().to_string();
+        assert!(err.contains("ema.safetensors"), "{err}");
+    }
 }

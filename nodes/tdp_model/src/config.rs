@@ -171,6 +171,15 @@ pub struct TrainConfig {
     pub checkpoint_every_steps: usize,
     /// Gaussian image noise augmentation sigma on [0, 1] intensities (default 0 = off).
     pub image_noise_sigma: f32,
+    /// Trajectory augmentation: a training sample's whole voxel path moves by up to this
+    /// many cells along each axis (staying inside the grid), so the network takes the path
+    /// as a guide and finds the object in the images, as it must with an imprecise planner
+    /// (default 0 = off; TDP only).
+    #[serde(default)]
+    pub trajectory_shift_cells: u32,
+    /// Share of training samples whose path is shifted (default 0.5).
+    #[serde(default = "half")]
+    pub trajectory_shift_probability: f64,
     /// Seeds weights, window order, crops, noise (default 0).
     pub seed: u64,
     /// libtorch intra-op threads (default 2).
@@ -193,6 +202,10 @@ pub struct TdpConfig {
     pub diffusion: DiffusionConfig,
     pub train: TrainConfig,
     pub inference: InferenceConfig,
+}
+
+fn half() -> f64 {
+    0.5
 }
 
 fn invalid(key: &str, message: String) -> ConfigError {
@@ -339,6 +352,22 @@ impl TdpConfig {
                 format!("{} is not in [0, 1]", t.ema_max_decay),
             ));
         }
+        if !(0.0..=1.0).contains(&t.trajectory_shift_probability) {
+            return Err(invalid(
+                "train.trajectory_shift_probability",
+                format!("{} is not in [0, 1]", t.trajectory_shift_probability),
+            ));
+        }
+        if t.trajectory_shift_cells > tdp_geometry::MAX_DIM {
+            return Err(invalid(
+                "train.trajectory_shift_cells",
+                format!(
+                    "{} is more than a grid can have (at most {})",
+                    t.trajectory_shift_cells,
+                    tdp_geometry::MAX_DIM
+                ),
+            ));
+        }
         if t.threads == 0 || self.inference.threads == 0 {
             return Err(invalid("threads", "at least 1".into()));
         }
@@ -402,7 +431,15 @@ impl TdpConfig {
             ),
             (
                 "dataset.policy_image".into(),
-                format!("{}x{}", img.width_px, img.height_px),
+                // The region only when there is one: runs from before it keep their key.
+                if img.has_front_roi() {
+                    format!(
+                        "{}x{} of front {:?}",
+                        img.width_px, img.height_px, img.front_roi
+                    )
+                } else {
+                    format!("{}x{}", img.width_px, img.height_px)
+                },
             ),
             (
                 "dataset.arm_joints".into(),

@@ -435,6 +435,33 @@ pub fn trajectory_grid(grid: &VoxelGrid, cells: &[Cell]) -> Vec<f32> {
     out
 }
 
+/// `cells` moved by one random offset of up to `max_cells` per axis, chosen so that the
+/// whole path stays on the grid (an axis the path spans end to end does not move).
+pub fn shift_path(grid: &VoxelGrid, cells: &[Cell], max_cells: u32, rng: &mut StdRng) -> Vec<Cell> {
+    let dims = grid.dims();
+    let axis = |c: &Cell, a: usize| [c.i, c.j, c.k][a] as i64;
+    let mut offset = [0i64; 3];
+    for (a, o) in offset.iter_mut().enumerate() {
+        let lo = cells.iter().map(|c| axis(c, a)).min().unwrap_or(0);
+        let hi = cells.iter().map(|c| axis(c, a)).max().unwrap_or(0);
+        let m = i64::from(max_cells);
+        let (from, to) = ((-lo).max(-m), (i64::from(dims[a]) - 1 - hi).min(m));
+        *o = if from < to {
+            rng.gen_range(from..=to)
+        } else {
+            0
+        };
+    }
+    cells
+        .iter()
+        .map(|c| Cell {
+            i: (axis(c, 0) + offset[0]) as u32,
+            j: (axis(c, 1) + offset[1]) as u32,
+            k: (axis(c, 2) + offset[2]) as u32,
+        })
+        .collect()
+}
+
 /// The sample a window's step `k` reads (0 = its first observation): the sub-task's
 /// first sample before it starts, its last after it ends.
 fn sample_at(st: &SubTaskData, win: &Window, k: i64) -> usize {
@@ -580,7 +607,16 @@ impl<'a> Batcher<'a> {
             for row in window_actions(ep, win, self.cfg) {
                 actions.extend(self.normalizer.action.normalize_row(&row));
             }
-            grids.extend_from_slice(self.grid_of(win.episode, win.subtask));
+            let shift = &self.cfg.train;
+            if crop == Crop::Random
+                && shift.trajectory_shift_cells > 0
+                && rng.gen_bool(shift.trajectory_shift_probability)
+            {
+                let moved = shift_path(&self.grid, &st.voxels, shift.trajectory_shift_cells, rng);
+                grids.extend(trajectory_grid(&self.grid, &moved));
+            } else {
+                grids.extend_from_slice(self.grid_of(win.episode, win.subtask));
+            }
         }
         let (bi, toi, chi, cwi) = (b as i64, to as i64, ch as i64, cw as i64);
         let img = |v: &[u8]| {
@@ -606,5 +642,48 @@ impl<'a> Batcher<'a> {
                 .reshape([bi, 1, gm, gn, gk])
                 .to_device(device),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::SeedableRng;
+    use tdp_geometry::WorkspaceConfig;
+
+    use super::*;
+
+    #[test]
+    fn a_shifted_path_keeps_its_shape_and_stays_on_the_grid() {
+        let grid = WorkspaceConfig {
+            min_m: [0.0; 3],
+            max_m: [0.6, 0.6, 0.6],
+            dims: [6, 6, 6],
+        }
+        .grid()
+        .unwrap();
+        let cell = |i, j, k| Cell { i, j, k };
+        // Spans axis i end to end, sits on the j = 0 border, in the middle of k.
+        let path: Vec<Cell> = (0..6).map(|i| cell(i, 0, 2 + i % 2)).collect();
+        let mut rng = StdRng::seed_from_u64(1);
+        let mut moved_j = std::collections::BTreeSet::new();
+        for _ in 0..200 {
+            let moved = shift_path(&grid, &path, 2, &mut rng);
+            let d = |a: &Cell, b: &Cell| {
+                [
+                    a.i as i64 - b.i as i64,
+                    a.j as i64 - b.j as i64,
+                    a.k as i64 - b.k as i64,
+                ]
+            };
+            let offset = d(&moved[0], &path[0]);
+            assert!(moved.iter().zip(&path).all(|(m, p)| d(m, p) == offset));
+            assert_eq!(offset[0], 0, "the i axis is full: {offset:?}");
+            assert!((0..=2).contains(&offset[1]), "{offset:?}");
+            assert!((-2..=2).contains(&offset[2]), "{offset:?}");
+            assert!(moved.iter().all(|c| c.j < 6 && c.k < 6));
+            moved_j.insert(offset[1]);
+        }
+        assert_eq!(moved_j.len(), 3, "every allowed offset occurs: {moved_j:?}");
+        assert_eq!(shift_path(&grid, &[], 1, &mut rng), Vec::<Cell>::new());
     }
 }

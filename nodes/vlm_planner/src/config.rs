@@ -63,6 +63,9 @@ pub enum ImageDetail {
 #[serde(deny_unknown_fields)]
 pub struct VlmSettings {
     pub base_url: String,
+    /// Environment variable that replaces `base_url` when set and not empty.
+    #[serde(default)]
+    pub base_url_env: String,
     pub model: String,
     pub api_key_env: String,
     pub temperature: f64,
@@ -206,15 +209,24 @@ impl PlannerConfig {
         )
     }
 
-    pub fn validate(self) -> Result<Validated, ConfigError> {
+    pub fn validate(mut self) -> Result<Validated, ConfigError> {
         let grid = self
             .workspace
             .grid()
             .map_err(|e| invalid("workspace", e.to_string()))?;
+        let mut url_from = "vlm.base_url".to_string();
+        if let Some(url) = (!self.vlm.base_url_env.is_empty())
+            .then(|| std::env::var(&self.vlm.base_url_env).ok())
+            .flatten()
+            .filter(|u| !u.trim().is_empty())
+        {
+            url_from = format!("vlm.base_url (from ${})", self.vlm.base_url_env);
+            self.vlm.base_url = url.trim().to_string();
+        }
         let v = &self.vlm;
         if !(v.base_url.starts_with("http://") || v.base_url.starts_with("https://")) {
             return Err(invalid(
-                "vlm.base_url",
+                &url_from,
                 format!("'{}' is not an http:// or https:// URL", v.base_url),
             ));
         }
@@ -362,6 +374,27 @@ mod tests {
         assert_eq!(v.grid.dims(), [6, 6, 6]);
         assert_eq!(v.config.mode, Mode::Vlm);
         assert_eq!(v.prompts.decompose, DECOMPOSE_PROMPT);
+    }
+
+    #[test]
+    fn the_base_url_can_come_from_the_environment() {
+        // A variable only this test uses, so no other test sees it.
+        let var = "TDP_TEST_VLM_BASE_URL_ENV";
+        let mut cfg = PlannerConfig::embedded();
+        cfg.vlm.base_url_env = var.into();
+        std::env::set_var(var, " http://127.0.0.1:9/v1 ");
+        let v = cfg.clone().validate().unwrap();
+        assert_eq!(v.config.vlm.base_url, "http://127.0.0.1:9/v1");
+        std::env::set_var(var, "ftp://nowhere");
+        let err = cfg.clone().validate().unwrap_err().to_string();
+        assert!(err.contains("$TDP_TEST_VLM_BASE_URL_ENV"), "{err}");
+        std::env::set_var(var, "");
+        let v = cfg.validate().unwrap();
+        assert_eq!(
+            v.config.vlm.base_url, "http://localhost:8000/v1",
+            "empty = unset"
+        );
+        std::env::remove_var(var);
     }
 
     #[test]

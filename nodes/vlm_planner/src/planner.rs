@@ -73,7 +73,8 @@ pub struct Trajectory {
 #[derive(Debug, Clone)]
 pub enum Backend {
     Vlm {
-        client: ChatClient,
+        // Boxed: the client (HTTP pool + settings) dwarfs the other variants.
+        client: Box<ChatClient>,
         record: Option<Cache>,
     },
     Replay(Cache),
@@ -86,7 +87,7 @@ impl Backend {
         let c = &v.config;
         Ok(match c.mode {
             Mode::Vlm => Backend::Vlm {
-                client: ChatClient::new(&c.vlm)?,
+                client: Box::new(ChatClient::new(&c.vlm)?),
                 record: c.cache.record.then(|| Cache::new(&c.cache.dir)),
             },
             Mode::Replay => Backend::Replay(Cache::new(&c.cache.dir)),

@@ -263,7 +263,7 @@ pub struct Protocol {
 struct RunSpec {
     dir: PathBuf,
     name: String,
-    policy_image: (u32, u32),
+    policy_image: tdp_demo::PolicyImage,
     demo_seeds: Vec<u64>,
     grid: tdp_geometry::VoxelGrid,
 }
@@ -381,7 +381,7 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
         runs.push(RunSpec {
             dir: dir.clone(),
             name,
-            policy_image: (img.width_px, img.height_px),
+            policy_image: img,
             demo_seeds: info.demo_seeds.clone(),
             grid: cfg
                 .dataset
@@ -540,11 +540,12 @@ fn run_episode(
         sim_args.extend(p(v));
     }
     nodes.spawn("franka_sim", &sim_args, dir, a.domain)?;
-    // The policy images at the size the run was trained on.
-    let (w, h) = run.policy_image;
+    // The policy images as the run was trained on them (size and front region).
+    let img = run.policy_image;
     let mut ingest_args = Vec::new();
-    ingest_args.extend(p(&format!("policy_image.width_px:={w}")));
-    ingest_args.extend(p(&format!("policy_image.height_px:={h}")));
+    ingest_args.extend(p(&format!("policy_image.width_px:={}", img.width_px)));
+    ingest_args.extend(p(&format!("policy_image.height_px:={}", img.height_px)));
+    ingest_args.extend(p(&format!("policy_image.front_roi:={:?}", img.front_roi)));
     nodes.spawn("camera_ingest", &ingest_args, dir, a.domain)?;
     let mut planner_args = Vec::new();
     match protocol.planner {
@@ -782,6 +783,7 @@ fn run_episode(
         let title = format!("{} seed {}", run.name, episode.seed);
         let gif = dir.join("episode.gif");
         v.write_gif(&gif, &title, &judged, end_ns * 1e-9)?;
+        v.write_plans(dir)?;
         if v.frames() == 0 {
             eprintln!("warning: {}: no camera frame arrived", gif.display());
         }

@@ -2,7 +2,9 @@
 //! camera_ingest's top-down view with the sub-task's voxel path (blue at its start to
 //! red at its end, as the planner draws it) and the executed TCP path (yellow dots, by
 //! forward kinematics of the measured joints), a few frames per sim second, each frame
-//! labelled with the sim time and the sub-tasks judged so far (ok / FAIL).
+//! labelled with the sim time and the sub-tasks judged so far (ok / FAIL). Beside it,
+//! one PNG per sub-task: the planner's prompt image (the annotated top-down view a VLM is
+//! shown) with the path it was given drawn on it.
 
 use std::path::Path;
 
@@ -34,6 +36,11 @@ pub struct VideoRecorder {
     /// The newest complete arm joint positions, and the TCP at each kept frame.
     q_rad: Option<[f64; 7]>,
     trail: Vec<Point3<f64>>,
+    /// The planner's annotated top-down view with each sub-task's path.
+    annotation: vlm_planner::config::AnnotationSettings,
+    plans: Vec<RgbImage>,
+    /// A path that came before any top-down view.
+    unplanned: Option<Vec<Cell>>,
     /// Frames the cameras sent that could not be decoded (counted, not fatal).
     pub undecodable: usize,
 }
@@ -49,16 +56,59 @@ impl VideoRecorder {
             path: Vec::new(),
             q_rad: None,
             trail: Vec::new(),
+            annotation: vlm_planner::config::PlannerConfig::embedded().annotation,
+            plans: Vec::new(),
+            unplanned: None,
             undecodable: 0,
         }
     }
 
     pub fn on_topdown(&mut self, msg: Image) {
         self.topdown = Some(msg);
+        // The first sub-task's path usually comes before the first top-down view.
+        if let Some(cells) = self.unplanned.take() {
+            self.draw_plan(&cells);
+        }
     }
 
+    /// A sub-task's voxel path; its plan image is drawn on the newest top-down view (or
+    /// the first one, when none has come yet).
     pub fn on_path(&mut self, cells: Vec<Cell>) {
+        // A latched path may arrive twice.
+        if cells == self.path {
+            return;
+        }
+        if self.topdown.is_some() {
+            self.draw_plan(&cells);
+        } else {
+            self.unplanned = Some(cells.clone());
+        }
         self.path = cells;
+    }
+
+    fn draw_plan(&mut self, cells: &[Cell]) {
+        let view = (self.topdown.as_ref()).and_then(|m| decode(&mut self.undecodable, m, None));
+        if let Some(view) = view {
+            let size = self.annotation.size_px;
+            let start = cells.first().copied();
+            let mut plan =
+                vlm_planner::annotate::prompt_images(&view, &self.grid, &self.annotation, start)
+                    .annotated;
+            vlm_planner::annotate::draw_path(&mut plan, &self.grid, size, cells);
+            self.plans.push(plan);
+        }
+    }
+
+    /// Writes `plan_1.png`, `plan_2.png`, ... (one per sub-task path) into `dir`.
+    pub fn write_plans(&self, dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
+        let mut written = Vec::new();
+        for (k, plan) in self.plans.iter().enumerate() {
+            let path = dir.join(format!("plan_{}.png", k + 1));
+            std::fs::write(&path, vlm_planner::annotate::encode_png(plan))
+                .with_context(|| format!("{}", path.display()))?;
+            written.push(path);
+        }
+        Ok(written)
     }
 
     /// The arm's joint state (FR3 names `fr3_joint1` .. `fr3_joint7`, any order).
@@ -226,8 +276,9 @@ mod tests {
         .unwrap();
         let mut video = VideoRecorder::new(grid);
         video.on_wrist(frame(64, 64, 200));
-        video.on_topdown(frame(256, 256, 120));
+        // The first path before any top-down view: its plan is drawn on the first view.
         video.on_path(vec![Cell { i: 0, j: 0, k: 3 }, Cell { i: 5, j: 5, k: 0 }]);
+        video.on_topdown(frame(256, 256, 120));
         // The FR3's default start pose: the TCP at x ~0.31 m, y 0, z ~0.49 m.
         let names = (1..=7).map(|j| format!("fr3_joint{j}")).collect();
         let q = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
@@ -292,5 +343,17 @@ mod tests {
             n, 6,
             "frames up to t = 1.5 s: 0, 0.27, 0.53, 0.8, 1.07, 1.33"
         );
+
+        // One plan image per path: the prompt image (768 px view + legend panel) with
+        // the path drawn from a1 (bottom left, blue line) to the red point at f6 (top right).
+        let plans = video.write_plans(dir.path()).unwrap();
+        assert_eq!(plans, vec![dir.path().join("plan_1.png")]);
+        let plan = image::open(&plans[0]).unwrap().into_rgb8();
+        assert_eq!(plan.dimensions(), (768 + 256, 768));
+        let on_path = |x: u32, y: u32| plan.get_pixel(x, y).0;
+        let [r, _, b] = on_path(64 + 20, 768 - 64 - 20);
+        assert!(b > 150 && r < 100, "start of the path is blue: {r} {b}");
+        let [r, _, b] = on_path(768 - 64 + 7, 64);
+        assert!(r > 150 && b < 100, "end of the path is red: {r} {b}");
     }
 }

@@ -14,6 +14,7 @@ mod eval;
 mod eval_report;
 mod eval_twin;
 mod eval_video;
+mod export;
 mod plan;
 mod sample;
 mod sim;
@@ -61,6 +62,9 @@ enum Command {
     /// like the paper's tables (`tdp eval --task T --run RUN`), or open-loop action error
     /// on recorded demonstrations (`tdp eval offline`).
     Eval(eval::EvalArgs),
+    /// Copy a run's deployable files (EMA weights as float16, normaliser, config) into a
+    /// small folder to ship or put on the robot PC.
+    Export(export::ExportArgs),
     /// Benchmarks that compare us with a reference implementation on this machine.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -76,6 +80,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Train(a) => train::run(a),
         Command::Dataset(c) => dataset::run(c),
         Command::Eval(a) => eval::run(a),
+        Command::Export(a) => export::run(a),
         Command::Bench(c) => bench::run(c),
     }
 }
