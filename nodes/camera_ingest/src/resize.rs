@@ -106,28 +106,15 @@ pub fn resize_region(
         .expect("buffer sized for the destination")
 }
 
-/// Scales `src` so it covers `width_px` x `height_px`, then keeps the centre; bilinear
-/// (convolution) filtering so downscaling averages rather than aliases.
+/// Scales `src` so it covers `width_px` x `height_px`, then keeps the centre;
+/// bilinear (convolution) filtering so downscaling averages rather than aliases.
 pub fn resize_center_crop(
     src: &RgbImage,
     width_px: u32,
     height_px: u32,
     resizer: &mut Resizer,
 ) -> RgbImage {
-    if src.width() == width_px && src.height() == height_px {
-        return src.clone();
-    }
-    let source = ImageRef::new(src.width(), src.height(), src.as_raw(), PixelType::U8x3)
-        .expect("an RgbImage buffer is width x height x 3");
-    let mut destination = FirImage::new(width_px, height_px, PixelType::U8x3);
-    let options = ResizeOptions::new()
-        .resize_alg(ResizeAlg::Convolution(FilterType::Bilinear))
-        .fit_into_destination(Some((0.5, 0.5)));
-    resizer
-        .resize(&source, &mut destination, &options)
-        .expect("same pixel type on both sides");
-    RgbImage::from_raw(width_px, height_px, destination.into_vec())
-        .expect("buffer sized for the destination")
+    resize_region(src, FULL_FRAME, width_px, height_px, resizer)
 }
 
 #[cfg(test)]
