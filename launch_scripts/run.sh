@@ -3,16 +3,21 @@
 # no GPU, no API key). Sets up and builds on a fresh machine, then runs the real node set
 # as separate processes over DDS -- franka_sim (the FR3 + RealSense twin), camera_ingest,
 # vlm_planner, tdp_policy -- in a private loopback-only network namespace, with the
-# shipped CPU checkpoint on a held-out scene. At the end it prints the success per
+# CPU-recipe checkpoint on a held-out scene. At the end it prints the success per
 # sub-task, the chunk latency and the paths of what it wrote: the episode's rosbag2
 # MCAP, the planner's annotated image per sub-task and an animated GIF.
 #
 #   ./launch_scripts/run.sh [SEED]
 #
-# SEED: the scene (default 100006, one the shipped policy completes; demonstrations are recorded from seed 0, so seeds from
-# 100000 are scenes the policy never saw). Planner: the twin's oracle path; with
+# SEED: the scene (default 100006; demonstrations are recorded from seeds 0-39, so seeds
+# from 100000 are scenes the policy never saw). Planner: the twin's oracle path; with
 # OPENAI_API_KEY set (and VLM_BASE_URL for another server than config/vlm_planner.yaml's)
 # the VLM plans instead. TDP_MODEL=DIR runs another `tdp train` run.
+#
+# The policy is not in git (models are made by commands): the first run makes
+# models/stack1_tdp_cpu once -- 40 twin demos (~1.5 min), the CPU recipe
+# config/tdp_cpu.yaml (~45 min on 2 cores, resumable), `tdp export` -- and every later
+# run starts the episode at once.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
@@ -25,6 +30,15 @@ out="runs/main_job"
 # shellcheck source=launch_scripts/env.sh
 source launch_scripts/env.sh
 cargo build --release --locked --workspace --bins
+
+if [[ -z "${TDP_MODEL:-}" && ! -f "$model/ema.safetensors" ]]; then
+  echo "== first run: making the policy $model (once; ~45 min on 2 cores, resumes if stopped)" >&2
+  data="data/stack1_40"
+  [[ -f "$data/summary.yaml" ]] ||
+    target/release/tdp sim record --task stack1 --episodes 40 --seed 0 --out "$data"
+  target/release/tdp train --config config/tdp_cpu.yaml --data "$data" --out runs/stack1_tdp --steps 4000
+  target/release/tdp export runs/stack1_tdp --out "$model"
+fi
 
 if [[ -n "${OPENAI_API_KEY:-}" ]]; then
   planner=vlm
