@@ -67,6 +67,28 @@ variations:
 # Prefix of the FR3 joint names (e.g. "left_" for left_fr3_joint1).
 joint_prefix: ""
 
+controller:
+  # Where fr3_arm_controller starts the spline to a new trajectory: desired (what it
+  # commanded at that instant: franka_ros2's FR3 config, interpolate_from_desired_state
+  # / open_loop_control) | measured (where the arm is: the ros2_controllers default).
+  start_from: desired
+  # The JTC's path constraint (constraints.<joint>.trajectory in config/franka_ros2): an
+  # arm farther than this behind the running trajectory makes the controller drop it
+  # and hold where the arm is. 0 = off (demo recording never checks it) [rad].
+  path_tolerance_rad: 0.1
+
+# The twin checks what its controller commands at every physics step (finite
+# differences of the desired positions) against these and publishes the count on
+# /sim/controller_audit: Franka's conservative FR3 set [rad, rad/s], half the FR3's
+# 10 rad/s^2. Independent of tdp_policy's own gate.
+audit:
+  q_min_rad: [-2.3476, -1.5454, -2.4937, -2.7714, -2.5100, 0.7773, -2.7045]
+  q_max_rad: [2.3476, 1.5454, 2.4937, -0.4226, 2.5100, 4.2841, 2.7045]
+  dq_max_rad_s: [2.0, 1.0, 1.5, 1.25, 3.0, 1.5, 3.0]
+  ddq_max_rad_s2: [5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0]
+  # Relative slack: finite differences of a sampled spline.
+  tolerance: 0.02
+
 topics:
   joint_states: /franka/joint_states
   gripper_joint_states: /franka_gripper/joint_states

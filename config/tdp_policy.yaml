@@ -50,15 +50,32 @@ observation:
   history_s: 1.0
 
 safety:
-  # Nothing is sent when the newest image, joint state or gripper state is older than
-  # this (the controller then finishes the last chunk and holds) [ms].
+  # Nothing is sent when the newest image (either camera, 30 Hz) is older than this (the
+  # controller then finishes the last chunk and holds) [ms].
   watchdog_ms: 300.0
+  # ... or the newest arm joint state (1 kHz from franka_ros2) [ms].
+  joint_state_watchdog_ms: 50.0
+  # ... or the newest gripper joint state (franka_gripper: 15 Hz) [ms].
+  gripper_state_watchdog_ms: 300.0
+  # An input stamped further ahead of our clock than this comes from another clock
+  # (sim time against the system clock, an unsynchronised PC): refused [ms].
+  max_future_ms: 20.0
   # Targets are clamped to these (Franka's conservative FR3 set) [rad].
   q_min_rad: [-2.3476, -1.5454, -2.4937, -2.7714, -2.5100, 0.7773, -2.7045]
   q_max_rad: [2.3476, 1.5454, 2.4937, -0.4226, 2.5100, 4.2841, 2.7045]
-  # A chunk whose step from the measured position (or between points) needs more than
-  # this is refused, not clamped [rad/s].
+  # The spline the controller executes (cubic through the points with the velocities
+  # sent, from where it starts) stays below these; a chunk that would not is slowed
+  # down (command.max_time_stretch) or refused [rad/s].
   dq_max_rad_s: [2.0, 1.0, 1.5, 1.25, 3.0, 1.5, 3.0]
+  # ... and these (half the FR3's 10 rad/s^2) [rad/s^2].
+  ddq_max_rad_s2: [5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0]
+  # A point farther than this from the one before it (the first: from where the
+  # controller starts) is refused, however slowly it could be reached: the prediction
+  # is wrong, not just fast [rad].
+  max_step_rad: 0.25
+  # Targets at most this far past q_min/q_max are clamped (with no velocity further
+  # out); farther is refused [rad].
+  max_clamp_rad: 0.05
   # Measured joint states outside the FR3 hardware limits by more than this are bad
   # input (a wrong joint map, a broken driver) [rad].
   measured_margin_rad: 0.05
@@ -75,14 +92,30 @@ command:
   # the last chunk's observation, while the last chunk still runs (executed steps - 1
   # keeps one point of overlap, so the arm never stops between chunks).
   replan_after_steps: 7
-  # Points due sooner than this after the chunk is ready are not sent [ms].
-  min_lead_ms: 10.0
+  # Points due sooner than this after the chunk is ready are not sent: reaching a point
+  # in a few ms takes accelerations no arm has; the controller goes to the next [ms].
+  min_lead_ms: 50.0
   # Velocity at the last point: zero (what Jazzy's JTC accepts by default) | continue
   # (the chunk's own velocity; needs allow_nonzero_velocity_at_trajectory_end: true).
   end_velocity: zero
   # Blend the new chunk's points that overlap the running one (linear cross-fade), so
   # the hand-over does not jump.
   blend_overlap: true
+  # A chunk whose executed spline breaks a velocity or acceleration limit runs up to
+  # this many times slower (time_from_start stretched from now); beyond, it is refused.
+  max_time_stretch: 3.0
+  # Where fr3_arm_controller starts the spline to a new trajectory: desired (the
+  # running trajectory's desired state: franka_ros2's FR3 config,
+  # interpolate_from_desired_state / open_loop_control) | measured.
+  controller_starts_from: desired
+  # The controller's path tolerance (constraints.<joint>.trajectory in
+  # config/franka_ros2): an arm farther behind its reference makes it hold where the
+  # arm is, so the next spline starts from the measured state [rad].
+  controller_path_tolerance_rad: 0.1
+  # A chunk is built as if it became ready at least this long after its observation.
+  # 0 on a robot (the clock says when it is ready); the twin's lockstep holds its world
+  # at the frame and applies the command this much later (tdp eval sets it) [ms].
+  min_latency_ms: 0.0
 
 gripper:
   # The predicted width channel crossing below close_below_m sends a grasp; above

@@ -346,7 +346,8 @@ node_cmd() {
       [[ -n "$task" ]] && cmd+=(--task "$task")
       [[ -n "$seed" ]] && cmd+=(--seed "$seed")
       ;;
-    camera_ingest) cmd=("${bin[camera_ingest]}" --config "$ingest_config") ;;
+    # The policy images the checkpoint was trained on (size and front region).
+    camera_ingest) cmd=("${bin[camera_ingest]}" --config "$ingest_config" --policy-image-from "$checkpoint") ;;
     vlm_planner) cmd=("${bin[vlm_planner]}" --config "$planner_config") ;;
     tdp_policy)
       cmd=("${bin[tdp_policy]}" --config "$policy_config" --checkpoint "$checkpoint")

@@ -5,7 +5,8 @@
 //! 1. One episode, recorded: it runs to its end, results.json has the per-sub-task
 //!    fields, the arm goes to the cube, and every JointTrajectory the controller got
 //!    passes an audit written here from the FR3 reference limits, sharing no code with
-//!    tdp_policy's own safety gate.
+//!    tdp_policy's own safety gate; so does what the twin's controller commanded at
+//!    every physics step (the twin's audit, `/sim/controller_audit`).
 //! 2. Determinism: two evaluations of the same seeds give the same outcomes and the same
 //!    commanded trajectories (run while the other test loads the machine).
 //!
@@ -184,6 +185,12 @@ fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
     assert_eq!(episode["lockstep_timeouts"], 0, "{episode}");
     assert!(episode["success"].as_bool().unwrap() || episode["cause"].is_string());
     assert!(episode["chunks"].as_u64().unwrap() >= 5, "{episode}");
+    // The twin's own audit of what its controller commanded at every physics step
+    // (from the desired state, as on the robot): within the limits throughout.
+    let twin_audit = &episode["controller_audit"];
+    assert!(twin_audit["steps"].as_u64().unwrap() > 1000, "{twin_audit}");
+    assert_eq!(twin_audit["violations"], 0, "{twin_audit}");
+    assert!(twin_audit["peak_velocity_ratio"].as_f64().unwrap() > 0.0);
     assert!(out.join("results.md").exists() && out.join("success.png").exists());
     println!(
         "{}",

@@ -703,3 +703,80 @@ fn topic_list_and_hz_see_a_publisher() {
         "20 Hz measured as {rate}: {out}"
     );
 }
+
+#[test]
+fn bag_play_leaves_out_what_commands_the_robot_unless_it_is_named() {
+    require_netns();
+    // A recording of an enabled session: the latched enable, and some traffic.
+    let dir = tempfile::tempdir().unwrap();
+    let bag_path = dir.path().join("enabled_session.mcap");
+    let mut bag = BagWriter::create(&bag_path, &WriterOptions::default()).unwrap();
+    let registry = tdp_msgs::registry();
+    let mut t_ns = 1_765_000_000_000_000_000u64;
+    for (topic, type_name, qos, value) in [
+        (
+            "/tdp/policy/enable",
+            "std_msgs/msg/Bool",
+            tdp_node::qos::latched(),
+            json!({"data": true}),
+        ),
+        (
+            "/chatter",
+            "std_msgs/msg/String",
+            QosProfile::ros_default(),
+            json!({"data": "hello"}),
+        ),
+    ] {
+        let t = TypeName::parse(type_name).unwrap();
+        let schema = registry.schema_text(&t).unwrap();
+        let channel = bag.add_topic(topic, type_name, &schema, &[qos]).unwrap();
+        let payload = dynamic::encode(registry, &t, &Value::from_json(&value)).unwrap();
+        t_ns += 100_000_000;
+        bag.write(channel, t_ns, t_ns, &payload).unwrap();
+    }
+    bag.finish().unwrap();
+
+    let echo = Running::spawn({
+        let mut c = tdp(19);
+        c.args([
+            "topic",
+            "echo",
+            "/tdp/policy/enable",
+            "--type",
+            "std_msgs/msg/Bool",
+            "--json",
+            "--count",
+            "1",
+        ]);
+        c
+    });
+    let play = |topics: &[&str]| {
+        let mut c = tdp(19);
+        c.args(["bag", "play"])
+            .arg(&bag_path)
+            .args(["--delay", "2"]);
+        if !topics.is_empty() {
+            c.arg("--topics").args(topics);
+        }
+        Running::spawn(c).finish(Duration::from_secs(60))
+    };
+    // Played as a whole: the enable stays out, and the log says why.
+    let (ok, _, err) = play(&[]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("not playing /tdp/policy/enable"),
+        "stderr: {err}"
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let mut echo = echo;
+    assert!(
+        echo.child.try_wait().unwrap().is_none(),
+        "the enable reached a subscriber"
+    );
+    // Named: played (the echo is a real subscriber that would see it).
+    let (ok, _, err) = play(&["/tdp/policy/enable"]);
+    assert!(ok, "{err}");
+    let (ok, out, err) = echo.finish(Duration::from_secs(30));
+    assert!(ok, "{err}");
+    assert!(out.contains("true"), "{out}");
+}

@@ -98,6 +98,27 @@ impl CameraIngestConfig {
         )
     }
 
+    /// Publishes the policy images a trained run expects: its `dataset.policy_image`
+    /// (size and front region) from `run_dir/config.yaml`, the file `tdp train` writes.
+    pub fn with_policy_image_of(mut self, run_dir: &Path) -> Result<Self, ConfigError> {
+        #[derive(Deserialize)]
+        struct Run {
+            dataset: RunDataset,
+        }
+        #[derive(Deserialize)]
+        struct RunDataset {
+            policy_image: PolicyImage,
+        }
+        let path = run_dir.join("config.yaml");
+        let text = std::fs::read_to_string(&path).map_err(|source| ConfigError::Read {
+            path: path.clone(),
+            source,
+        })?;
+        let run: Run = tdp_node::config::parse_yaml(&text, &path.display().to_string())?;
+        self.policy_image = run.dataset.policy_image;
+        Ok(self)
+    }
+
     pub fn validate(self) -> Result<Validated, ConfigError> {
         let grid = self
             .workspace
@@ -163,6 +184,34 @@ mod tests {
         let t = -eye.z / axis.z;
         let hit = eye + axis * t;
         assert!((hit.x - 0.5).abs() < 1e-3 && hit.y.abs() < 1e-3, "{hit}");
+    }
+
+    #[test]
+    fn a_runs_policy_image_replaces_the_configs() {
+        let run = tempfile::tempdir().unwrap();
+        // What `tdp train` writes (the rest of the file does not matter here).
+        std::fs::write(
+            run.path().join("config.yaml"),
+            "dataset:\n  arm_joints: [a]\n  policy_image:\n    width_px: 64\n    height_px: 48\n    front_roi: [0.25, 0.125, 0.75, 0.75]\nmodel:\n  variant: tdp\n",
+        )
+        .unwrap();
+        let c = CameraIngestConfig::embedded()
+            .with_policy_image_of(run.path())
+            .unwrap();
+        assert_eq!(
+            c.policy_image,
+            PolicyImage {
+                width_px: 64,
+                height_px: 48,
+                front_roi: [0.25, 0.125, 0.75, 0.75]
+            }
+        );
+        // A folder without a run names the file it looked for.
+        let empty = tempfile::tempdir().unwrap();
+        let e = CameraIngestConfig::embedded()
+            .with_policy_image_of(empty.path())
+            .unwrap_err();
+        assert!(e.to_string().contains("config.yaml"), "{e}");
     }
 
     #[test]

@@ -19,6 +19,12 @@ struct Args {
     /// ROS-style parameter overrides, e.g. `-p policy_image.width_px:=48`.
     #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
     params: Vec<String>,
+    /// Publish the policy images this `tdp train` run was trained on (size and front
+    /// region from RUN_DIR/config.yaml), over the config's policy_image: a checkpoint
+    /// trained on other images refuses them, or, with another region, sees a different
+    /// scene than it learned.
+    #[arg(long, value_name = "RUN_DIR")]
+    policy_image_from: Option<PathBuf>,
     /// Check the config and exit.
     #[arg(long)]
     check: bool,
@@ -27,7 +33,13 @@ struct Args {
 fn main() -> ExitCode {
     let rosout = tdp_node::logging::init();
     let args = Args::parse();
-    let config = CameraIngestConfig::layered(args.config.as_deref(), &args.params);
+    let config =
+        CameraIngestConfig::layered(args.config.as_deref(), &args.params).and_then(|c| match &args
+            .policy_image_from
+        {
+            Some(run) => c.with_policy_image_of(run),
+            None => Ok(c),
+        });
     let validated = match config.and_then(CameraIngestConfig::validate) {
         Ok(v) => v,
         Err(e) => {

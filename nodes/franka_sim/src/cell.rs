@@ -5,6 +5,7 @@
 use tdp_geometry::fr3::READY_POSE_RAD;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 
+use crate::audit::ExecutionAudit;
 use crate::controller::{Rejection, TrajectoryController};
 use crate::gripper::{Gripper, GripperGoal, GripperOutcome, MAX_WIDTH_M};
 use crate::sim::Sim;
@@ -46,6 +47,8 @@ pub struct Cell {
     pending: Option<(usize, f64)>,
     /// Whether the running gripper goal closes or opens the hand.
     goal_events: Vec<(u64, GripperEvent)>,
+    /// What the controller commands, checked at every step (the node sets it).
+    pub audit: Option<ExecutionAudit>,
 }
 
 impl Cell {
@@ -59,6 +62,7 @@ impl Cell {
             progress: Progress::default(),
             pending: None,
             goal_events: Vec::new(),
+            audit: None,
         };
         cell.reset(episode);
         cell
@@ -73,6 +77,9 @@ impl Cell {
         self.progress = Progress::default();
         self.pending = None;
         self.goal_events.clear();
+        if let Some(a) = &mut self.audit {
+            a.reset();
+        }
     }
 
     pub fn time_s(&self) -> f64 {
@@ -119,7 +126,21 @@ impl Cell {
     /// One physics step; returns what finished during it.
     pub fn step(&mut self) -> Vec<CellEvent> {
         let now = self.sim.time_s();
+        if let Some(lag) = self
+            .controller
+            .check_path(now, &self.sim.arm_positions_rad())
+        {
+            tracing::warn!(
+                "fr3_arm_controller: the arm is {lag:.3} rad behind the trajectory (path tolerance): holding where it is"
+            );
+            if let Some(a) = &mut self.audit {
+                a.on_path_abort();
+            }
+        }
         let (q_target, _) = self.controller.sample(now);
+        if let Some(a) = &mut self.audit {
+            a.sample(now, &q_target);
+        }
         self.sim.set_arm_target(&q_target);
         let mut events = Vec::new();
         if let Some(outcome) = self.gripper.update(now, self.sim.gripper_width_m()) {

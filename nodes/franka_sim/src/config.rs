@@ -85,7 +85,18 @@ pub struct SimConfig {
     pub cameras: Cameras,
     pub variations: Variations,
     pub joint_prefix: String,
+    pub controller: ControllerConfig,
+    pub audit: crate::audit::AuditLimits,
     pub topics: Topics,
+}
+
+/// `fr3_arm_controller`'s settings that change what the arm does.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    pub start_from: crate::controller::StartFrom,
+    /// 0 = no path check.
+    pub path_tolerance_rad: f64,
 }
 
 fn invalid(key: &str, message: String) -> ConfigError {

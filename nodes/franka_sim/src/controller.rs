@@ -2,7 +2,10 @@
 //! Humble/Jazzy), sampled by the twin at every physics step.
 //!
 //! - A new message replaces the running trajectory; interpolation starts from the
-//!   measured state at the time the new trajectory starts.
+//!   desired state at the time the new trajectory starts (the running trajectory's, or
+//!   the hold: franka_ros2's FR3 config, `interpolate_from_desired_state` /
+//!   `open_loop_control`), or from the measured state ([`StartFrom::Measured`], the
+//!   ros2_controllers default).
 //! - `header.stamp` zero = start now; otherwise absolute (sim) time. A trajectory that
 //!   ends in the past is rejected.
 //! - All joints named (any order, mapped by name); `time_from_start` strictly increasing;
@@ -53,12 +56,27 @@ struct Knot {
     ddq: Option<[f64; JOINTS]>,
 }
 
+/// Where the spline to a new trajectory starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StartFrom {
+    /// What the controller commanded at that instant (the robot's config).
+    #[default]
+    Desired,
+    /// Where the arm is.
+    Measured,
+}
+
 /// The controller's state: the running trajectory or a hold position.
 #[derive(Debug, Clone)]
 pub struct TrajectoryController {
     joint_names: Vec<String>,
     knots: Vec<Knot>,
     hold: [f64; JOINTS],
+    start_from: StartFrom,
+    /// The largest |desired - measured| per joint while a trajectory runs; beyond it the
+    /// trajectory is dropped and the arm held where it is (the JTC's path constraints).
+    path_tolerance_rad: Option<f64>,
 }
 
 fn to_array(v: &[f64], map: &[usize; JOINTS]) -> [f64; JOINTS] {
@@ -77,7 +95,35 @@ impl TrajectoryController {
             joint_names,
             knots: Vec::new(),
             hold: q_rad,
+            start_from: StartFrom::default(),
+            path_tolerance_rad: None,
         }
+    }
+
+    pub fn set_path_tolerance(&mut self, tolerance_rad: Option<f64>) {
+        self.path_tolerance_rad = tolerance_rad;
+    }
+
+    /// The JTC's path check at `now_s`, the arm measured at `q`: a running trajectory
+    /// the arm lags by more than the tolerance is dropped and the arm held at `q`.
+    /// Returns the lag (rad) when it did so.
+    pub fn check_path(&mut self, now_s: f64, q: &[f64; JOINTS]) -> Option<f64> {
+        let tolerance = self.path_tolerance_rad?;
+        if !self.is_active(now_s) || self.knots.first().is_some_and(|k| now_s < k.time_s) {
+            return None;
+        }
+        let (desired, _) = self.sample(now_s);
+        let lag = (0..JOINTS)
+            .map(|j| (desired[j] - q[j]).abs())
+            .fold(0.0, f64::max);
+        (lag > tolerance).then(|| {
+            self.hold(*q);
+            lag
+        })
+    }
+
+    pub fn set_start_from(&mut self, start_from: StartFrom) {
+        self.start_from = start_from;
     }
 
     pub fn joint_names(&self) -> &[String] {
@@ -189,10 +235,14 @@ impl TrajectoryController {
         if end_s < now_s {
             return Err(Rejection::EndsInPast { end_s, now_s });
         }
-        // Interpolate from the measured state, unless the first point is at the start
-        // (time_from_start 0: a jump, as in ros2_controllers).
+        // Interpolate from the desired (or measured) state, unless the first point is at
+        // the start (time_from_start 0: a jump, as in ros2_controllers).
         if knots[0].time_s > start_s.max(now_s) {
             let from = start_s.max(now_s);
+            let (q, dq) = match self.start_from {
+                StartFrom::Desired => self.sample(now_s),
+                StartFrom::Measured => (q, dq),
+            };
             knots.insert(
                 0,
                 Knot {
@@ -213,8 +263,8 @@ impl TrajectoryController {
         let Some(first) = self.knots.first() else {
             return (self.hold, [0.0; JOINTS]);
         };
-        if now_s <= first.time_s {
-            // Not started yet (stamp in the future): hold the measured start.
+        if now_s < first.time_s {
+            // Not started yet (stamp in the future): hold the start.
             return (first.q, [0.0; JOINTS]);
         }
         let last = self.knots.last().expect("non-empty");
@@ -304,6 +354,7 @@ mod tests {
     #[test]
     fn linear_without_velocities_cubic_with_them() {
         let mut c = TrajectoryController::new(names(), [0.0; 7]);
+        c.set_start_from(StartFrom::Measured);
         c.accept(&traj(vec![point(1.0, None, 1.0)]), 0.0, [0.0; 7], [0.0; 7])
             .unwrap();
         assert!((c.sample(0.5).0[3] - 0.5).abs() < 1e-12);
@@ -332,13 +383,29 @@ mod tests {
     }
 
     #[test]
-    fn a_new_message_replaces_the_running_one_from_the_measured_state() {
+    fn a_new_message_replaces_the_running_one_from_the_measured_or_desired_state() {
         let mut c = TrajectoryController::new(names(), [0.0; 7]);
+        c.set_start_from(StartFrom::Measured);
         c.accept(&traj(vec![point(1.0, None, 1.0)]), 0.0, [0.0; 7], [0.0; 7])
             .unwrap();
         c.accept(&traj(vec![point(-1.0, None, 1.0)]), 0.5, [0.4; 7], [0.0; 7])
             .unwrap();
         assert!((c.sample(0.5).0[0] - 0.4).abs() < 1e-12);
+        assert!((c.sample(1.5).0[0] + 1.0).abs() < 1e-12);
+        // From the desired state (the default): the arm lags at 0.4, the spline goes on
+        // from where the running one was (0.5 rad, 1 rad/s), without a jump.
+        let mut c = TrajectoryController::new(names(), [0.0; 7]);
+        c.accept(&traj(vec![point(1.0, None, 1.0)]), 0.0, [0.0; 7], [0.0; 7])
+            .unwrap();
+        c.accept(
+            &traj(vec![point(-1.0, Some(0.0), 1.0)]),
+            0.5,
+            [0.4; 7],
+            [0.0; 7],
+        )
+        .unwrap();
+        let (q, dq) = c.sample(0.5);
+        assert!((q[0] - 0.5).abs() < 1e-12 && (dq[0] - 1.0).abs() < 1e-12);
         assert!((c.sample(1.5).0[0] + 1.0).abs() < 1e-12);
     }
 

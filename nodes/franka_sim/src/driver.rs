@@ -248,6 +248,13 @@ pub fn subtask(cell: &Cell, plan_id: &str, t_ns: u64) -> SubTask {
 }
 
 /// `/sim/subtask_result`: which sub-task ended, how, and when (sim time [s]).
+/// `/sim/controller_audit`: the [`crate::audit::AuditReport`] as JSON.
+pub fn audit_message(report: &crate::audit::AuditReport) -> RosString {
+    RosString {
+        data: serde_json::to_string(report).expect("plain data serialises"),
+    }
+}
+
 pub fn subtask_result(index: usize, success: bool, t_s: f64) -> RosString {
     RosString {
         data: format!("{{\"subtask\": {index}, \"success\": {success}, \"t_s\": {t_s:.3}}}"),

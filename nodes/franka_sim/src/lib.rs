@@ -4,6 +4,7 @@
 //!   `launch_scripts/setup.sh`) and the task's objects.
 //! - [`sim`]: physics, servos, ground truth and the two cameras.
 //! - [`controller`]: the JointTrajectoryController's semantics.
+//! - [`audit`]: the controller's commanded motion checked against the limits.
 //! - [`gripper`]: the franka_gripper node's move/grasp/homing behaviour.
 //! - [`tasks`]: randomised episodes, gripper-delimited sub-tasks and success tests.
 //! - [`cell`]: all of the above stepped together; what the node and the recorder drive.
@@ -13,6 +14,7 @@
 //! - [`config`]: the config file (`config/franka_sim.yaml`).
 //! - [`node`]: the DDS node (the `franka_sim` binary).
 
+pub mod audit;
 pub mod cell;
 pub mod config;
 pub mod controller;

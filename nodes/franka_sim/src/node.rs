@@ -25,6 +25,7 @@ use tdp_node::{NodeRuntime, Shutdown};
 use tdp_rosbag::QosProfile;
 use tokio::sync::{mpsc, oneshot};
 
+use crate::audit::ExecutionAudit;
 use crate::cell::{fr3_joint_names, Cell, CellEvent};
 use crate::config::SimConfig;
 use crate::driver::{self, Period, FRONT_OPTICAL_FRAME, WRIST_OPTICAL_FRAME};
@@ -44,6 +45,7 @@ enum Outgoing {
     Objects(TFMessage),
     SubTask(SubTask, PoseArray),
     Result(RosString),
+    Audit(RosString),
 }
 
 /// What DDS hands to the sim thread.
@@ -86,6 +88,12 @@ fn sim_thread(
         episode,
         fr3_joint_names(&config.joint_prefix),
     );
+    cell.controller.set_start_from(config.controller.start_from);
+    let tolerance = config.controller.path_tolerance_rad;
+    cell.controller
+        .set_path_tolerance((tolerance > 0.0).then_some(tolerance));
+    cell.audit = Some(ExecutionAudit::new(config.audit.clone()));
+    let mut audit_period = Period::new(1.0);
     tracing::info!("{}: {}", cell.episode.task, cell.episode.instruction);
     let names = cell.controller.joint_names().to_vec();
     let rtf = config.physics.real_time_factor;
@@ -205,6 +213,10 @@ fn sim_thread(
                         "sub-task {index} ended: {}",
                         if success { "success" } else { "failure" }
                     );
+                    // The audit first: whoever ends the episode on this result has it.
+                    if let Some(a) = &cell.audit {
+                        let _ = out.send(Outgoing::Audit(driver::audit_message(&a.report)));
+                    }
                     let _ = out.send(Outgoing::Result(driver::subtask_result(
                         index,
                         success,
@@ -226,6 +238,9 @@ fn sim_thread(
                 &config.joint_prefix,
                 t_ns,
             )));
+        }
+        if let (true, Some(a)) = (audit_period.due(now), &cell.audit) {
+            let _ = out.send(Outgoing::Audit(driver::audit_message(&a.report)));
         }
         if clock.due(now) {
             let _ = out.send(Outgoing::Clock(Clock {
@@ -439,6 +454,7 @@ pub async fn run(
     let pub_subtask = rt.publisher::<SubTask>("/sim/subtask", latched)?;
     let pub_path = rt.publisher::<PoseArray>("/sim/expert/path", latched)?;
     let pub_result = rt.publisher::<RosString>("/sim/subtask_result", reliable)?;
+    let pub_audit = rt.publisher::<RosString>("/sim/controller_audit", latched)?;
     let trajectories =
         rt.subscription::<JointTrajectory>(&t.trajectory, rt.qos_for(&t.trajectory, reliable))?;
 
@@ -571,6 +587,10 @@ pub async fn run(
                         .await
                         .map_err(|e| format!("{e:?}"))
                 }
+                Outgoing::Audit(r) => pub_audit
+                    .async_publish(r)
+                    .await
+                    .map_err(|e| format!("{e:?}")),
                 Outgoing::Result(r) => pub_result
                     .async_publish(r)
                     .await

@@ -54,9 +54,15 @@ pub struct ObservationConfig {
 #[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
     pub watchdog_ms: f64,
+    pub joint_state_watchdog_ms: f64,
+    pub gripper_state_watchdog_ms: f64,
+    pub max_future_ms: f64,
     pub q_min_rad: Vec<f64>,
     pub q_max_rad: Vec<f64>,
     pub dq_max_rad_s: Vec<f64>,
+    pub ddq_max_rad_s2: Vec<f64>,
+    pub max_step_rad: f64,
+    pub max_clamp_rad: f64,
     pub measured_margin_rad: f64,
 }
 
@@ -80,6 +86,21 @@ pub struct CommandConfig {
     pub min_lead_ms: f64,
     pub end_velocity: EndVelocity,
     pub blend_overlap: bool,
+    pub max_time_stretch: f64,
+    pub controller_starts_from: ControllerStart,
+    pub controller_path_tolerance_rad: f64,
+    pub min_latency_ms: f64,
+}
+
+/// Where the JointTrajectoryController starts the spline to a new trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerStart {
+    /// The running trajectory's desired state (franka_ros2's FR3 config:
+    /// `interpolate_from_desired_state` / `open_loop_control`).
+    Desired,
+    /// The measured state.
+    Measured,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize)]
@@ -138,6 +159,12 @@ pub struct Limits {
     pub q_min_rad: [f64; JOINTS],
     pub q_max_rad: [f64; JOINTS],
     pub dq_max_rad_s: [f64; JOINTS],
+    pub ddq_max_rad_s2: [f64; JOINTS],
+    /// No point may be farther than this from the one before it (the first: from where
+    /// the controller starts).
+    pub max_step_rad: f64,
+    /// Targets at most this far outside q_min/q_max are clamped; farther is refused.
+    pub max_clamp_rad: f64,
 }
 
 /// The validated config the node runs on.
@@ -156,6 +183,7 @@ pub mod fr3_hardware {
     pub const Q_MIN_RAD: [f64; 7] = [-2.9007, -1.8361, -2.9007, -3.0770, -2.8763, 0.4398, -3.0508];
     pub const Q_MAX_RAD: [f64; 7] = [2.9007, 1.8361, 2.9007, -0.1169, 2.8763, 4.6216, 3.0508];
     pub const DQ_MAX_RAD_S: [f64; 7] = [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26];
+    pub const DDQ_MAX_RAD_S2: [f64; 7] = [10.0; 7];
     /// The Franka Hand's continuous grasp force [N].
     pub const GRASP_FORCE_MAX_N: f64 = 70.0;
 }
@@ -216,6 +244,9 @@ impl PolicyNodeConfig {
             q_min_rad: joint_array("safety.q_min_rad", &s.q_min_rad)?,
             q_max_rad: joint_array("safety.q_max_rad", &s.q_max_rad)?,
             dq_max_rad_s: joint_array("safety.dq_max_rad_s", &s.dq_max_rad_s)?,
+            ddq_max_rad_s2: joint_array("safety.ddq_max_rad_s2", &s.ddq_max_rad_s2)?,
+            max_step_rad: s.max_step_rad,
+            max_clamp_rad: s.max_clamp_rad,
         };
         for j in 0..JOINTS {
             if limits.q_min_rad[j] >= limits.q_max_rad[j] {
@@ -235,7 +266,7 @@ impl PolicyNodeConfig {
                     format!("joint {}: {} is not > 0", j + 1, limits.dq_max_rad_s[j]),
                 ));
             }
-            use fr3_hardware::{DQ_MAX_RAD_S, Q_MAX_RAD, Q_MIN_RAD};
+            use fr3_hardware::{DDQ_MAX_RAD_S2, DQ_MAX_RAD_S, Q_MAX_RAD, Q_MIN_RAD};
             let outside = |key: &str, v: f64, lo: f64, hi: f64| {
                 invalid(
                     key,
@@ -256,9 +287,24 @@ impl PolicyNodeConfig {
                 let v = limits.dq_max_rad_s[j];
                 return Err(outside("safety.dq_max_rad_s", v, 0.0, DQ_MAX_RAD_S[j]));
             }
+            let a = limits.ddq_max_rad_s2[j];
+            if !(a > 0.0 && a <= DDQ_MAX_RAD_S2[j]) {
+                return Err(outside("safety.ddq_max_rad_s2", a, 0.0, DDQ_MAX_RAD_S2[j]));
+            }
         }
         let positive = [
             ("safety.watchdog_ms", s.watchdog_ms),
+            ("safety.joint_state_watchdog_ms", s.joint_state_watchdog_ms),
+            (
+                "safety.gripper_state_watchdog_ms",
+                s.gripper_state_watchdog_ms,
+            ),
+            ("safety.max_step_rad", s.max_step_rad),
+            ("command.max_time_stretch", self.command.max_time_stretch),
+            (
+                "command.controller_path_tolerance_rad",
+                self.command.controller_path_tolerance_rad,
+            ),
             (
                 "observation.image_tolerance_ms",
                 self.observation.image_tolerance_ms,
@@ -283,7 +329,10 @@ impl PolicyNodeConfig {
         }
         let non_negative = [
             ("safety.measured_margin_rad", s.measured_margin_rad),
+            ("safety.max_clamp_rad", s.max_clamp_rad),
+            ("safety.max_future_ms", s.max_future_ms),
             ("command.min_lead_ms", self.command.min_lead_ms),
+            ("command.min_latency_ms", self.command.min_latency_ms),
             ("sampling.noise_scale", self.sampling.noise_scale),
             ("gripper.min_hold_s", self.gripper.min_hold_s),
             (
@@ -305,12 +354,39 @@ impl PolicyNodeConfig {
         let bounded = [
             ("safety.watchdog_ms", s.watchdog_ms, 1000.0, "ms"),
             (
+                "safety.joint_state_watchdog_ms",
+                s.joint_state_watchdog_ms,
+                200.0,
+                "ms",
+            ),
+            (
+                "safety.gripper_state_watchdog_ms",
+                s.gripper_state_watchdog_ms,
+                1000.0,
+                "ms",
+            ),
+            ("safety.max_future_ms", s.max_future_ms, 100.0, "ms"),
+            (
                 "safety.measured_margin_rad",
                 s.measured_margin_rad,
                 0.2,
                 "rad",
             ),
             ("command.min_lead_ms", self.command.min_lead_ms, 500.0, "ms"),
+            (
+                "command.min_latency_ms",
+                self.command.min_latency_ms,
+                500.0,
+                "ms",
+            ),
+            ("safety.max_step_rad", s.max_step_rad, 0.5, "rad"),
+            ("safety.max_clamp_rad", s.max_clamp_rad, 0.1, "rad"),
+            (
+                "command.max_time_stretch",
+                self.command.max_time_stretch,
+                5.0,
+                "(times slower)",
+            ),
             (
                 "gripper.grasp.speed_m_s",
                 self.gripper.grasp.speed_m_s,
@@ -330,6 +406,15 @@ impl PolicyNodeConfig {
                 "N",
             ),
         ];
+        if self.command.max_time_stretch < 1.0 {
+            return Err(invalid(
+                "command.max_time_stretch",
+                format!(
+                    "{} is below 1 (a chunk is never sped up)",
+                    self.command.max_time_stretch
+                ),
+            ));
+        }
         for (key, v, max, unit) in bounded {
             if v > max {
                 return Err(invalid(

@@ -24,8 +24,8 @@ use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, SubTask, VoxelTrajectory}
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_msgs::visualization_msgs::msg::MarkerArray;
 
-use crate::command::{self, ChunkTiming, Refusal, Seam, Sent};
-use crate::config::Validated;
+use crate::command::{self, ChunkTiming, Refusal, Seam, Sent, StartState};
+use crate::config::{ControllerStart, Validated};
 use crate::gripper::{GripperCommander, GripperGoal, Hand};
 use crate::inputs::{self, stamp_ns, time_of_ns, History, InputError, JointMap};
 
@@ -39,6 +39,9 @@ pub enum Input {
     Trajectory(VoxelTrajectory),
     SubTask(SubTask),
     Enable(bool),
+    /// Whether anything subscribes to the arm's trajectory topic (the controller is
+    /// active): the node reports each change.
+    Controller(bool),
     /// A gripper goal's answer: `Ok` with franka_gripper's result, `Err` when it could not
     /// be sent or answered.
     GripperDone {
@@ -104,7 +107,18 @@ pub struct Stats {
     pub encode_ms: Vec<f64>,
     /// Seams of the last [`RECENT`] sent chunks.
     pub seams: Vec<Seam>,
+    /// Chunks slowed down to keep the executed spline inside the limits, and the
+    /// stretch of the last [`RECENT`] sent chunks (1 = as predicted).
+    pub retimed: u64,
+    pub stretches: Vec<f64>,
+    /// Times the ROS clock went backwards.
+    pub clock_jumps: u64,
+    /// Chunks the controller dropped because the arm lagged them (path tolerance).
+    pub path_aborts: u64,
 }
+
+/// How far the local copy of /clock may lag the stamps of what the simulator publishes.
+const CLOCK_LAG_NS: i64 = 50_000_000;
 
 /// How many recent values [`Stats`] keeps (a node runs for days).
 pub const RECENT: usize = 1000;
@@ -153,6 +167,13 @@ pub struct Engine {
     stale_flagged: bool,
     chunk_index: i64,
     last_status_ns: Option<i64>,
+    /// Whether the controller subscribes to our trajectories (assumed until told).
+    controller: bool,
+    /// Where the controller holds the arm after dropping the running chunk (path
+    /// tolerance), until the next chunk is sent.
+    controller_hold: Option<[f64; JOINTS]>,
+    /// The latest clock reading, to notice it going backwards.
+    last_now_ns: i64,
     /// The last [`PolicyStep`] answer, sent again when a gripper result comes back.
     last_step: Option<PolicyStep>,
     pub stats: Stats,
@@ -203,6 +224,9 @@ impl Engine {
             stale_flagged: false,
             chunk_index: 0,
             last_status_ns: None,
+            controller: true,
+            controller_hold: None,
+            last_now_ns: i64::MIN,
             last_step: None,
             stats: Stats::default(),
         })
@@ -221,6 +245,7 @@ impl Engine {
     }
 
     pub fn handle(&mut self, input: Input) -> Vec<Output> {
+        self.notice_clock_jump();
         match input {
             Input::ArmState(msg) => {
                 let r = self.on_arm(&msg);
@@ -248,10 +273,28 @@ impl Engine {
                 }
                 vec![Output::Status(self.status_json(self.now()))]
             }
+            Input::Controller(present) => {
+                if present != self.controller {
+                    if present {
+                        tracing::info!(
+                            "{}: the controller subscribes again",
+                            self.v.config.topics.joint_trajectory
+                        );
+                    }
+                    self.controller = present;
+                    if !present {
+                        // What ran is gone with the controller; the next one starts afresh.
+                        self.previous = None;
+                        self.controller_hold = None;
+                        self.refuse(self.no_controller());
+                    }
+                }
+                vec![Output::Status(self.status_json(self.now()))]
+            }
             Input::GripperDone { goal, result } => {
                 let newest = self.frames[0].newest().map_or(0, |f| f.0);
                 let now = self.now_at_frame(newest);
-                self.hand.on_done(now);
+                self.hand.on_done(now, matches!(result, Ok((true, _))));
                 self.stats.gripper_done += 1;
                 let what = match goal {
                     GripperGoal::Grasp { .. } => "grasp",
@@ -285,6 +328,7 @@ impl Engine {
 
     /// Timers: due gripper goals, the image watchdog, the status once a second.
     pub fn tick(&mut self) -> Vec<Output> {
+        self.notice_clock_jump();
         let now = self.now();
         let mut out: Vec<Output> = self.due_gripper_goal(now).into_iter().collect();
         // A stream that stops means no trigger (or a chunk waiting for its wrist frame):
@@ -318,7 +362,6 @@ impl Engine {
     fn now_at_frame(&self, t: i64) -> i64 {
         // Only a plausible lag is bridged: a frame far ahead is from another clock, which
         // the freshness checks must still see.
-        const CLOCK_LAG_NS: i64 = 50_000_000;
         let now = self.now();
         if t > now && t - now <= CLOCK_LAG_NS {
             t
@@ -329,6 +372,49 @@ impl Engine {
 
     fn now(&self) -> i64 {
         (self.clock)()
+    }
+
+    /// How far ahead of our clock an input's stamp may be: a few ms on a robot (clocks
+    /// synchronised); with use_sim_time our copy of /clock lags what the simulator
+    /// stamps by up to [`CLOCK_LAG_NS`] (its publishing period, delivery, a loaded CPU).
+    fn max_future_ms(&self) -> f64 {
+        let configured = self.v.config.safety.max_future_ms;
+        if self.v.config.node.use_sim_time {
+            configured.max(CLOCK_LAG_NS as f64 * 1e-6)
+        } else {
+            configured
+        }
+    }
+
+    /// A clock that went back (sim time reset, a bag replay that looped) makes every
+    /// stamp look like the future and every schedule far away: start over from the new
+    /// time, once, and say so.
+    fn notice_clock_jump(&mut self) {
+        let now = self.now();
+        let last = std::mem::replace(&mut self.last_now_ns, now);
+        // 1 ms of slack: a sim clock copy may be re-read slightly out of order.
+        if last == i64::MIN || now >= last - 1_000_000 {
+            return;
+        }
+        self.stats.clock_jumps += 1;
+        self.arm.clear();
+        self.gripper.clear();
+        self.frames.iter_mut().for_each(History::clear);
+        self.to_encode.clear();
+        self.next_obs_ns = None;
+        self.waiting = None;
+        self.previous = None;
+        self.controller_hold = None;
+        self.last_status_ns = None;
+        self.refuse(Refusal::ClockJumped {
+            back_ms: (last - now) as f64 * 1e-6,
+        });
+    }
+
+    fn no_controller(&self) -> Refusal {
+        Refusal::NoController {
+            topic: self.v.config.topics.joint_trajectory.clone(),
+        }
     }
 
     fn input_result(&mut self, what: &'static str, r: Result<(), InputError>) {
@@ -362,7 +448,33 @@ impl Engine {
             self.v.config.safety.measured_margin_rad,
         )?;
         self.arm.push(stamp, q);
+        self.watch_path_tolerance(stamp, &q);
         Ok(())
+    }
+
+    /// The controller's path check, as it does it: an arm that lags the running chunk
+    /// by more than its tolerance makes it drop the chunk and hold where the arm was.
+    /// The next chunk's spline starts from that hold.
+    fn watch_path_tolerance(&mut self, stamp: i64, q: &[f64; JOINTS]) {
+        let Some(prev) = self.previous.as_ref() else {
+            return;
+        };
+        let running = prev.start.map_or(prev.due_ns[0], |s| s.at_ns) <= stamp
+            && stamp < *prev.due_ns.last().expect("sent chunks have points");
+        if self.controller_hold.is_some() || !running {
+            return;
+        }
+        let (desired, _) = prev.sample(stamp);
+        let lag = (0..JOINTS)
+            .map(|j| (desired[j] - q[j]).abs())
+            .fold(0.0, f64::max);
+        if lag > self.v.config.command.controller_path_tolerance_rad {
+            self.stats.path_aborts += 1;
+            tracing::warn!(
+                "the arm lags the trajectory by {lag:.3} rad: the controller drops it and holds (path tolerance); the next chunk starts there"
+            );
+            self.controller_hold = Some(*q);
+        }
     }
 
     fn on_gripper(&mut self, msg: &JointState) -> Result<(), InputError> {
@@ -667,6 +779,9 @@ impl Engine {
         if !self.enabled {
             return Err(Refusal::Disabled);
         }
+        if !self.controller {
+            return Err(self.no_controller());
+        }
         Ok(())
     }
 
@@ -678,24 +793,41 @@ impl Engine {
         self.fresh(now)
     }
 
+    /// Each stream's newest stamp and its watchdog [ms].
+    fn newest_stamps(&self) -> [(&'static str, Option<i64>, f64); 4] {
+        let s = &self.v.config.safety;
+        [
+            ("image", self.frames[0].newest().map(|x| x.0), s.watchdog_ms),
+            (
+                "wrist image",
+                self.frames[1].newest().map(|x| x.0),
+                s.watchdog_ms,
+            ),
+            (
+                "joint state",
+                self.arm.newest().map(|x| x.0),
+                s.joint_state_watchdog_ms,
+            ),
+            (
+                "gripper state",
+                self.gripper.newest().map(|x| x.0),
+                s.gripper_state_watchdog_ms,
+            ),
+        ]
+    }
+
     fn fresh(&self, now: i64) -> Result<(), Refusal> {
-        let limit_ms = self.v.config.safety.watchdog_ms;
-        let newest = [
-            ("image", self.frames[0].newest().map(|x| x.0)),
-            ("wrist image", self.frames[1].newest().map(|x| x.0)),
-            ("joint state", self.arm.newest().map(|x| x.0)),
-            ("gripper state", self.gripper.newest().map(|x| x.0)),
-        ];
+        let future_ms = self.max_future_ms();
         if now <= 0 {
             return Err(Refusal::BadInput(
                 "no ROS time yet (use_sim_time is set and nothing arrived on /clock)".into(),
             ));
         }
-        for (what, stamp) in newest {
+        for (what, stamp, limit_ms) in self.newest_stamps() {
             let age_ms = stamp.map_or(f64::INFINITY, |s| (now - s) as f64 * 1e-6);
             // A stamp from the future means the clocks differ (sim time against the
             // system clock, an unsynchronised PC): freshness cannot be judged.
-            if age_ms < -limit_ms {
+            if age_ms < -future_ms {
                 return Err(Refusal::BadInput(format!(
                     "{what} is stamped {:.0} ms in the future: its clock and ours differ (use_sim_time? chrony/PTP?)",
                     -age_ms
@@ -761,8 +893,9 @@ impl Engine {
         let slack_ns = self.image_tolerance_ns() / 4;
         let now = self.now_at_frame(t);
         let prepared = self.gate(now).or_else(|r| match r {
-            // Disabled: still compute, as a preview on the chunk and marker topics.
-            Refusal::Disabled => Ok(()),
+            // Disabled: still compute, as a preview on the chunk and marker topics (not
+            // for a controller that is gone: nothing would follow them).
+            Refusal::Disabled if self.controller => Ok(()),
             r => Err(r),
         });
         let steps = prepared.and_then(|()| {
@@ -811,18 +944,22 @@ impl Engine {
         out.push(Output::Chunk(self.action_chunk(&rows, t, latency_ms)));
         out.push(Output::Markers(self.markers(&rows, &timing, t)));
 
+        let min_latency_ns = (self.v.config.command.min_latency_ms * 1e6) as i64;
         let now = self.now_at_frame(t);
+        // When the command takes effect (later than now only in the twin's lockstep).
+        let effective = now.max(t + min_latency_ns);
         let result = self.gate(now).and_then(|()| {
             let measured = self.arm.newest().map(|x| x.1).ok_or(Refusal::Stale {
                 what: "joint state",
                 age_ms: f64::INFINITY,
-                limit_ms: self.v.config.safety.watchdog_ms,
+                limit_ms: self.v.config.safety.joint_state_watchdog_ms,
             })?;
+            let start = self.controller_start(effective, &measured);
             command::build(
                 &rows,
                 &timing,
-                now,
-                &measured,
+                effective,
+                &start,
                 self.previous.as_ref(),
                 &self.v.arm_joints,
                 &self.v.config.command,
@@ -839,20 +976,55 @@ impl Engine {
                 if let Some(seam) = cmd.seam {
                     push_recent(&mut self.stats.seams, seam);
                 }
-                // The gripper is one discrete event: the whole predicted horizon counts,
-                // not only the executed rows (a crossing the policy keeps predicting
-                // just past them would otherwise never happen).
-                let widths: Vec<(i64, f64)> = (timing.first_executed..rows.len())
-                    .map(|r| (timing.due_ns(r), rows[r][JOINTS]))
+                if cmd.stretch > 1.0 {
+                    self.stats.retimed += 1;
+                }
+                push_recent(&mut self.stats.stretches, cmd.stretch);
+                // The gripper: the executed rows and the one after the last (a goal goes
+                // out one step before its crossing, so with the last point sent at the
+                // latest, never while the arm holds with nothing commanded); times as sent.
+                let last_row = *cmd.rows.last().expect("a command has points");
+                let widths: Vec<(i64, f64)> = (timing.first_executed
+                    ..(last_row + 2).min(rows.len()))
+                    .map(|r| (cmd.due_ns(&timing, r), rows[r][JOINTS]))
                     .collect();
                 self.hand.on_chunk(&widths, self.dt_ns);
                 self.previous = Some(cmd.sent);
+                self.controller_hold = None;
                 out.push(Output::Trajectory(cmd.trajectory));
                 out.extend(self.tick_gripper_now(now));
             }
             Err(r) => self.refuse(r),
         }
         out
+    }
+
+    /// Where the controller starts the spline to a new chunk at `now`: the running
+    /// chunk's desired state (held at its last point once it ended) when the controller
+    /// interpolates from the desired state and the arm follows it, else the measured one.
+    fn controller_start(&self, now: i64, measured: &[f64; JOINTS]) -> StartState {
+        // An arm farther behind its reference has tripped the controller's path
+        // tolerance, and the controller holds where the arm is.
+        let tolerance = self.v.config.command.controller_path_tolerance_rad;
+        let running = self
+            .previous
+            .as_ref()
+            .map(|p| p.sample(now))
+            .filter(|(q, _)| (0..JOINTS).all(|j| (q[j] - measured[j]).abs() <= tolerance));
+        let (q_rad, dq_rad_s) = match (self.v.config.command.controller_starts_from, running) {
+            _ if self.controller_hold.is_some() => {
+                (self.controller_hold.expect("checked"), [0.0; JOINTS])
+            }
+            (ControllerStart::Desired, Some((q, dq))) => (q, dq),
+            // The velocity is the running chunk's (the arm tracks it).
+            (ControllerStart::Measured, Some((_, dq))) => (*measured, dq),
+            (_, None) => (*measured, [0.0; JOINTS]),
+        };
+        StartState {
+            at_ns: now,
+            q_rad,
+            dq_rad_s,
+        }
     }
 
     fn tick_gripper_now(&mut self, now: i64) -> Option<Output> {
@@ -907,6 +1079,9 @@ impl Engine {
     }
 
     fn refuse(&mut self, r: Refusal) {
+        // A goal scheduled from an earlier chunk must not outlive a refusal: the arm no
+        // longer does what that chunk planned around it.
+        self.hand.cancel_scheduled();
         let kind = r.kind();
         *self.stats.refusals.entry(kind).or_default() += 1;
         let text = r.to_string();
@@ -1008,6 +1183,8 @@ impl Engine {
     fn status_json(&self, now: i64) -> String {
         let state = if !self.enabled {
             "disabled"
+        } else if !self.controller {
+            "no_controller"
         } else if self.trouble.is_some() {
             "refusing"
         } else if self.stats.chunks_sent == 0 {
@@ -1037,6 +1214,17 @@ impl Engine {
             "encode_ms_median": median(&self.stats.encode_ms),
             "seam_position_rad": seam.map(|s| s.position_rad),
             "seam_velocity_rad_s": seam.map(|s| s.velocity_rad_s),
+            "retimed_chunks": self.stats.retimed,
+            "stretch_last": self.stats.stretches.last(),
+            "stretch_max": self.stats.stretches.iter().rev().take(100).copied().reduce(f64::max),
+            "clock_jumps": self.stats.clock_jumps,
+            "path_aborts": self.stats.path_aborts,
+            // Each stream's newest stamp against our clock (negative: ahead of it).
+            "input_age_ms": self
+                .newest_stamps()
+                .iter()
+                .map(|(what, stamp, _)| (what.to_string(), stamp.map(|s| (now - s) as f64 * 1e-6)))
+                .collect::<BTreeMap<String, Option<f64>>>(),
             "conditioned_on": self.conditioned_on(),
             "subtask": self.subtask.as_ref().map(|s| format!("{}/{}: {}", s.plan_id, s.index, s.description)),
             "gripper": match (self.hand.in_flight(), self.hand.commanded()) {

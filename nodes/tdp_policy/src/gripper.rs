@@ -117,10 +117,15 @@ impl GripperCommander {
         })
     }
 
-    /// A goal has answered (or could not be sent) at `now_ns`.
-    pub fn on_done(&mut self, now_ns: i64) {
+    /// A goal has answered at `now_ns`, `succeeded` or not (failed, or could not be
+    /// sent). After a failure the hand is what the measured width says, not what the goal
+    /// asked for.
+    pub fn on_done(&mut self, now_ns: i64, succeeded: bool) {
         self.in_flight = false;
         self.done_at_ns = Some(now_ns);
+        if !succeeded {
+            self.commanded = None;
+        }
     }
 
     pub fn scheduled(&self) -> Option<(i64, Hand)> {
@@ -172,7 +177,7 @@ mod tests {
         // While the grasp runs, a chunk that wants the hand open waits for it.
         g.on_chunk(&[(500, 0.08)], DT);
         assert_eq!(g.due_goal(1_000), None);
-        g.on_done(1_000);
+        g.on_done(1_000, true);
         assert_eq!(g.due_goal(1_500), None, "the hand holds for min_hold_s");
         assert!(matches!(
             g.due_goal(1_000_001_000),
@@ -194,5 +199,22 @@ mod tests {
         assert_eq!(g.scheduled(), Some((0, Hand::Closed)));
         g.on_chunk(&[(200, 0.08)], DT);
         assert_eq!(g.scheduled(), None);
+    }
+
+    #[test]
+    fn a_failed_goal_leaves_the_hand_as_measured() {
+        let mut g = commander();
+        g.on_measured(0.08);
+        g.on_chunk(&[(100, 0.03)], DT);
+        assert!(matches!(g.due_goal(0), Some(GripperGoal::Grasp { .. })));
+        assert_eq!(g.commanded(), Some(Hand::Closed));
+        // The grasp failed and the fingers stayed open: the next chunk that wants the
+        // hand closed must send a grasp again.
+        g.on_done(10, false);
+        assert_eq!(g.commanded(), None);
+        g.on_measured(0.079);
+        assert_eq!(g.commanded(), Some(Hand::Open));
+        g.on_chunk(&[(2_000_000_000, 0.03)], DT);
+        assert!(g.scheduled().is_some());
     }
 }

@@ -5,7 +5,7 @@
 //! stalls DDS; messages that arrive while a chunk is sampled wait in its queue.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicI64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::Duration;
 
@@ -30,6 +30,8 @@ use crate::gripper::GripperGoal;
 
 /// How often the engine thread runs its timers, and retries a missing checkpoint.
 const TICK: Duration = Duration::from_millis(5);
+/// How often the node checks that the controller still subscribes to its trajectories.
+const CONTROLLER_CHECK: Duration = Duration::from_millis(250);
 const CHECKPOINT_RETRY: Duration = Duration::from_secs(5);
 
 /// The engine's thread: loads the checkpoint (retrying until it can), then runs inputs
@@ -147,9 +149,22 @@ fn engine_thread(
 type Grasp = ActionClient<GraspGoal, GraspResult, GraspFeedback>;
 type Move = ActionClient<MoveGoal, MoveResult, GraspFeedback>;
 
+/// Resolves when `enabled` turns false.
+async fn disabled(enabled: &mut tokio::sync::watch::Receiver<bool>) {
+    if enabled.wait_for(|on| !*on).await.is_err() {
+        std::future::pending::<()>().await;
+    }
+}
+
 /// Sends one goal and waits for its result (franka_gripper never preempts, so the
-/// engine sends the next only after this answers).
-async fn call<G, R, F>(client: &ActionClient<G, R, F>, goal: G, what: &str) -> Result<R, String>
+/// engine sends the next only after this answers). A disable while the goal runs
+/// cancels it.
+async fn call<G, R, F>(
+    client: &ActionClient<G, R, F>,
+    goal: G,
+    what: &str,
+    enabled: &mut tokio::sync::watch::Receiver<bool>,
+) -> Result<R, String>
 where
     G: ros2_client::Message + Clone + 'static,
     R: ros2_client::Message + Clone + 'static,
@@ -164,8 +179,16 @@ where
     if !response.accepted {
         return Err(format!("{what} goal rejected"));
     }
-    let (_, result) = tokio::time::timeout(RESULT, client.async_request_result(id))
-        .await
+    let result = tokio::select! {
+        r = tokio::time::timeout(RESULT, client.async_request_result(id)) => r,
+        () = disabled(enabled) => {
+            let cancel = client.async_cancel_goal(id, ros2_client::builtin_interfaces::Time::ZERO);
+            let answer = tokio::time::timeout(ANSWER, cancel).await;
+            tracing::info!("{what} goal cancelled: the policy was disabled ({answer:?})");
+            return Err(format!("{what} goal cancelled: the policy was disabled"));
+        }
+    };
+    let (_, result) = result
         .map_err(|_| format!("no {what} result from franka_gripper"))?
         .map_err(|e| format!("{what} result: {e:?}"))?;
     Ok(result)
@@ -175,6 +198,7 @@ async fn run_goal(
     grasp: &Grasp,
     moves: &Move,
     goal: GripperGoal,
+    enabled: &mut tokio::sync::watch::Receiver<bool>,
 ) -> Result<(bool, String), String> {
     match goal {
         GripperGoal::Grasp {
@@ -193,14 +217,18 @@ async fn run_goal(
                 speed: speed_m_s,
                 force: force_n,
             };
-            call(grasp, g, "grasp").await.map(|r| (r.success, r.error))
+            call(grasp, g, "grasp", enabled)
+                .await
+                .map(|r| (r.success, r.error))
         }
         GripperGoal::Move { width_m, speed_m_s } => {
             let g = MoveGoal {
                 width: width_m,
                 speed: speed_m_s,
             };
-            call(moves, g, "move").await.map(|r| (r.success, r.error))
+            call(moves, g, "move", enabled)
+                .await
+                .map(|r| (r.success, r.error))
         }
     }
 }
@@ -298,15 +326,24 @@ pub async fn run(
         }
     );
 
+    // Enable, as the operator set it last: set here on arrival and checked again at
+    // publish time, so a chunk or gripper goal the engine made before a disable reached
+    // it is never sent.
+    let enabled = AtomicBool::new(v.config.enable.at_start);
+    let (enabled_tx, enabled_rx) = tokio::sync::watch::channel(v.config.enable.at_start);
+    let mut controller_present: Option<bool> = None;
+    let mut dropped_after_disable = 0u64;
+
     // The streams and the gripper task borrow what they use; they end with this block.
     {
         // Gripper goals, one at a time, answered back into the engine.
         let (goal_tx, mut goal_rx) = tmpsc::unbounded_channel::<GripperGoal>();
         let gripper_task = {
             let in_tx = in_tx.clone();
+            let mut enabled_rx = enabled_rx.clone();
             async move {
                 while let Some(goal) = goal_rx.recv().await {
-                    let result = run_goal(&grasp, &moves, goal).await;
+                    let result = run_goal(&grasp, &moves, goal, &mut enabled_rx).await;
                     if in_tx.send(Input::GripperDone { goal, result }).is_err() {
                         break;
                     }
@@ -324,6 +361,13 @@ pub async fn run(
         // Sim time: ros2-client's spinner follows /clock; the engine reads a copy.
         let mut clock_tick = tokio::time::interval(Duration::from_millis(1));
         clock_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut controller_check = tokio::time::interval(CONTROLLER_CHECK);
+        controller_check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        // Discovery takes a moment: a missing controller counts after this.
+        let started = std::time::Instant::now();
+        // The publisher's subscriber count is known once one has matched.
+        let mut first_match = std::pin::pin!(trajectory_pub.wait_for_subscription(&node.node));
+        let mut matched_once = false;
         let use_sim_time = v.config.node.use_sim_time;
         let warn = |topic: &str, e: &dyn std::fmt::Debug| tracing::warn!("{topic}: {e:?}");
         loop {
@@ -338,7 +382,31 @@ pub async fn run(
                     sim_ns.store(node.node.time_now().to_nanos(), Ordering::Relaxed);
                     continue;
                 }
+                () = &mut first_match, if !matched_once => {
+                    matched_once = true;
+                    continue;
+                }
+                _ = controller_check.tick() => {
+                    let present =
+                        matched_once && trajectory_pub.get_subscription_count(&node.node) > 0;
+                    let settled = present || started.elapsed() > Duration::from_secs(3);
+                    if settled && controller_present != Some(present) {
+                        if !present {
+                            tracing::warn!("nothing subscribes to {}: no chunks until fr3_arm_controller is active", topics.joint_trajectory);
+                        }
+                        controller_present = Some(present);
+                        Input::Controller(present)
+                    } else {
+                        continue;
+                    }
+                }
                 Some(o) = out_rx.recv() => {
+                    let commands_robot = matches!(o, Output::Trajectory(_) | Output::Gripper(_));
+                    if commands_robot && !enabled.load(Ordering::SeqCst) {
+                        dropped_after_disable += 1;
+                        tracing::info!("dropped a command made before the disable arrived ({dropped_after_disable} so far)");
+                        continue;
+                    }
                     let r = match o {
                         Output::Trajectory(m) => trajectory_pub.publish(m).map_err(|e| format!("{e:?}")),
                         Output::Chunk(m) => chunk_pub.publish(m).map_err(|e| format!("{e:?}")),
@@ -369,7 +437,17 @@ pub async fn run(
                     Err(e) => { warn(&topics.subtask, &e); continue }
                 },
                 Some(m) = enable_s.next() => match m {
-                    Ok((msg, _)) => Input::Enable(msg.data),
+                    Ok((msg, info)) => {
+                        enabled.store(msg.data, Ordering::SeqCst);
+                        let _ = enabled_tx.send(msg.data);
+                        tracing::info!(
+                            "{} {:?} from publisher {:?}",
+                            topics.enable,
+                            msg.data,
+                            info.publisher_gid()
+                        );
+                        Input::Enable(msg.data)
+                    }
                     Err(e) => { warn(&topics.enable, &e); continue }
                 },
                 Some(m) = front_s.next() => match m {

@@ -391,3 +391,109 @@ fn inputs_from_another_clock_are_refused() {
         .as_ref()
         .is_some_and(|r| r.contains("in the future")));
 }
+
+fn last_status(out: &[Output]) -> String {
+    out.iter()
+        .rev()
+        .find_map(|o| match o {
+            Output::Status(s) => Some(s.clone()),
+            _ => None,
+        })
+        .expect("a status was published")
+}
+
+#[test]
+fn a_controller_that_goes_away_stops_the_chunks_until_it_is_back() {
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
+    rig.run(0, 1_000, true, ready);
+    assert!(!rig.trajectories().is_empty());
+    rig.take();
+    // fr3_arm_controller deactivated: nothing subscribes to the trajectory topic.
+    rig.feed(Input::Controller(false));
+    let computed = rig.engine.stats.chunks_computed;
+    rig.run(1_000, 2_500, true, ready);
+    assert!(rig.trajectories().is_empty());
+    assert_eq!(
+        rig.engine.stats.chunks_computed, computed,
+        "no inference for a controller that is gone"
+    );
+    assert!(rig.engine.stats.refusals["no_controller"] > 0);
+    assert!(last_status(&rig.out).contains("\"state\":\"no_controller\""));
+    rig.take();
+    rig.feed(Input::Controller(true));
+    rig.run(2_500, 3_500, true, ready);
+    assert!(!rig.trajectories().is_empty(), "resumes by itself");
+}
+
+#[test]
+fn a_clock_that_jumps_back_starts_over_instead_of_stalling() {
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
+    rig.run(0, 3_000, true, ready);
+    assert!(!rig.trajectories().is_empty());
+    rig.take();
+    // Sim time reset: the world starts again at 0.2 s. Within a second chunks flow again
+    // (the old schedule waited for an observation 3 s ahead), the jump is counted once.
+    rig.run(200, 1_200, true, ready);
+    assert_eq!(rig.engine.stats.clock_jumps, 1);
+    assert!(rig.engine.stats.refusals["clock_jumped"] == 1);
+    let sent = rig.trajectories();
+    assert!(!sent.is_empty(), "{:?}", rig.engine.stats);
+    // ... and they are stamped on the new clock.
+    assert!(sent.iter().all(|t| t.header.stamp.sec < 2));
+    assert!(last_status(&rig.out).contains("\"clock_jumps\":1"));
+}
+
+/// Runs the streams like [`Rig::run`], the arm's stamped `arm_offset_ms` off the clock
+/// and only while `arm_on` says so.
+fn run_with_arm(rig: &mut Rig, from_ms: i64, to_ms: i64, arm_offset_ms: i64, arm_on: bool) {
+    for t_ms in from_ms..to_ms {
+        let t = t_ms * MS;
+        rig.clock.store(t, Ordering::Relaxed);
+        if arm_on && t_ms % 10 == 0 {
+            let m = arm(&rig.robot, t + arm_offset_ms * MS, READY_POSE_RAD);
+            rig.feed(Input::ArmState(m));
+        }
+        if t_ms % 66 == 0 {
+            let m = rig.robot.gripper_state(t);
+            rig.feed(Input::GripperState(m));
+        }
+        if t_ms % 33 == 0 {
+            let (w, f) = (rig.robot.image(t), rig.robot.image(t));
+            rig.feed(Input::Image(Camera::Wrist, w, Instant::now()));
+            rig.feed(Input::Image(Camera::Front, f, Instant::now()));
+        }
+        while rig.engine.has_idle_work() {
+            rig.engine.idle_work();
+        }
+        let o = rig.engine.tick();
+        rig.out.extend(o);
+    }
+}
+
+#[test]
+fn each_stream_has_its_own_watchdog_and_only_a_few_ms_of_future_stamps_pass() {
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
+    // Arm states 5 ms ahead of our clock (a PTP-synchronised PC): fine.
+    run_with_arm(&mut rig, 0, 1_000, 5, true);
+    assert!(!rig.trajectories().is_empty(), "{:?}", rig.engine.stats);
+    assert!(last_status(&rig.out).contains("\"input_age_ms\""));
+    rig.take();
+    // The 1 kHz arm state stops while the cameras go on: nothing is sent, although the
+    // images' 300 ms watchdog would still pass.
+    run_with_arm(&mut rig, 1_000, 2_000, 5, false);
+    assert!(rig.trajectories().is_empty());
+    assert!(rig.engine.stats.refusals["stale_joint_state"] >= 1);
+    rig.take();
+    // Back, but 30 ms ahead: another clock.
+    run_with_arm(&mut rig, 2_000, 3_000, 30, true);
+    assert!(rig.trajectories().is_empty());
+    assert!(rig
+        .engine
+        .stats
+        .last_refusal
+        .as_ref()
+        .is_some_and(|r| r.contains("in the future")));
+    rig.take();
+    run_with_arm(&mut rig, 3_000, 4_000, 0, true);
+    assert!(!rig.trajectories().is_empty(), "recovers by itself");
+}

@@ -27,7 +27,9 @@ pub struct PlayArgs {
     /// Start again from the beginning when the bag ends.
     #[arg(long = "loop")]
     repeat: bool,
-    /// Play only these topics (default: all).
+    /// Play only these topics (default: all but those that command the robot: the
+    /// policy's enable, the arm's trajectory and the gripper's actions, which play only
+    /// when named here).
     #[arg(long, num_args = 1..)]
     topics: Vec<String>,
     /// Publish /clock (rosgraph_msgs/Clock) with the bag's time at this rate [Hz], for
@@ -94,6 +96,14 @@ struct PlayedTopic {
     writer: RawPublisher,
 }
 
+/// Topics that move or arm a robot when a bag is played next to one: played only when
+/// named (a recording of an enabled session must not enable the policy again).
+fn commands_the_robot(topic: &str) -> bool {
+    topic == "/tdp/policy/enable"
+        || topic.ends_with("/joint_trajectory")
+        || topic.contains("/_action/")
+}
+
 pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
     let bag = BagReader::open(&a.bag).with_context(|| format!("opening {}", a.bag.display()))?;
     if !(a.rate > 0.0 && a.rate.is_finite()) {
@@ -114,6 +124,13 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
         let mut played: BTreeMap<String, PlayedTopic> = BTreeMap::new();
         for topic in bag.topics()? {
             if !a.topics.is_empty() && !a.topics.contains(&topic.name) {
+                continue;
+            }
+            if a.topics.is_empty() && commands_the_robot(&topic.name) {
+                tracing::warn!(
+                    "not playing {}: it commands the robot (name it in --topics to play it)",
+                    topic.name
+                );
                 continue;
             }
             let type_name = match TypeName::parse(&topic.type_name) {

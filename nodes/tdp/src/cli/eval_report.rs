@@ -46,6 +46,9 @@ pub struct EpisodeResult {
     /// A fingerprint of every commanded trajectory (stamps and positions): equal for
     /// equal episodes.
     pub commands_fingerprint: String,
+    /// What the twin's controller commanded, checked by the twin at every physics step
+    /// (`/sim/controller_audit`); None if it never reported.
+    pub controller_audit: Option<franka_sim::audit::AuditReport>,
     pub log_dir: String,
 }
 
@@ -107,6 +110,15 @@ pub struct RunSummary {
     pub seam_rad_max: Option<f64>,
     pub chunks: u64,
     pub lockstep_timeouts: usize,
+    /// The twin's controller audit over all episodes: physics steps with a violation,
+    /// and the peak |velocity| and |acceleration| as a share of their limits.
+    pub audit_violations: u64,
+    pub audit_episodes: usize,
+    /// Trajectories the twin's controller dropped because the arm lagged them (path
+    /// tolerance), over all episodes.
+    pub path_aborts: u64,
+    pub peak_velocity_ratio: f64,
+    pub peak_acceleration_ratio: f64,
     pub failures: Vec<(u64, String)>,
 }
 
@@ -150,6 +162,10 @@ impl Report {
                     .collect();
                 let latency: Vec<f64> = mine.iter().flat_map(|e| e.latency_ms.clone()).collect();
                 let seams: Vec<f64> = mine.iter().flat_map(|e| e.seams_rad.clone()).collect();
+                let audits: Vec<&franka_sim::audit::AuditReport> = mine
+                    .iter()
+                    .filter_map(|e| e.controller_audit.as_ref())
+                    .collect();
                 RunSummary {
                     run: name.clone(),
                     subtasks,
@@ -160,6 +176,17 @@ impl Report {
                     seam_rad_max: percentile(&seams, 1.0),
                     chunks: mine.iter().map(|e| e.chunks).sum(),
                     lockstep_timeouts: mine.iter().map(|e| e.lockstep_timeouts).sum(),
+                    audit_violations: audits.iter().map(|a| a.violations).sum(),
+                    audit_episodes: audits.len(),
+                    path_aborts: audits.iter().map(|a| a.path_aborts).sum(),
+                    peak_velocity_ratio: audits
+                        .iter()
+                        .map(|a| a.peak_velocity_ratio)
+                        .fold(0.0, f64::max),
+                    peak_acceleration_ratio: audits
+                        .iter()
+                        .map(|a| a.peak_acceleration_ratio)
+                        .fold(0.0, f64::max),
                     failures: mine
                         .iter()
                         .filter_map(|e| e.cause.clone().map(|c| (e.seed, c)))
@@ -205,7 +232,12 @@ impl Report {
             },
             p.noise_scale
                 .map(|x| format!(", diffusion noise scale {x}"))
-                .unwrap_or_default(),
+                .unwrap_or_default()
+                + &p
+                    .policy_params
+                    .iter()
+                    .map(|x| format!(", tdp_policy {x}"))
+                    .collect::<String>(),
             self.wall_s
         ));
         let labels: Vec<String> = self
@@ -245,6 +277,16 @@ impl Report {
         }
         s.push_str("\nSuccess as k/N = rate [95 % Wilson interval]; a sub-task counts only if every earlier one succeeded.\n");
         for r in &self.runs {
+            s.push_str(&format!(
+                "\n{}: the twin's controller audit (every physics step, {} of {} episodes reported): {} violations; peak velocity {:.2} and acceleration {:.2} of their limits; {} trajectories dropped by the controller's path tolerance (the arm pushed against something).\n",
+                r.run,
+                r.audit_episodes,
+                r.complete.n,
+                r.audit_violations,
+                r.peak_velocity_ratio,
+                r.peak_acceleration_ratio,
+                r.path_aborts
+            ));
             if r.lockstep_timeouts > 0 {
                 s.push_str(&format!(
                     "\n**{}: {} lockstep timeouts** (the twin went on without the policy's answer): those episodes are not deterministic.\n",

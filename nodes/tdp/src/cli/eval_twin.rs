@@ -124,6 +124,10 @@ pub struct TwinArgs {
     /// 0 = deterministic DDIM from zeros).
     #[arg(long)]
     noise_scale: Option<f64>,
+    /// A tdp_policy parameter for every episode, as on its command line (repeatable),
+    /// e.g. `--policy-param safety.ddq_max_rad_s2:=[8,8,8,8,8,8,8]`.
+    #[arg(long = "policy-param", value_name = "KEY:=VALUE")]
+    policy_params: Vec<String>,
     /// Keep each episode's rosbag2 recording (every topic) in its folder.
     #[arg(long)]
     record: bool,
@@ -195,37 +199,42 @@ impl Nodes {
         None
     }
 
-    /// SIGINT to every node, newest first; SIGKILL after `grace`. Returns the nodes that
-    /// had to be killed or did not exit cleanly.
+    /// SIGINT to every node, newest first, then to the recorder (`tdp bag record`, so
+    /// that it has what the nodes sent until they stopped); SIGKILL after `grace`.
+    /// Returns the nodes that had to be killed or did not exit cleanly.
     fn stop(&mut self, grace: Duration) -> Vec<String> {
         let mut bad = Vec::new();
-        for n in self.0.iter().rev() {
-            // SAFETY: kill(2) on our own child's pid.
-            unsafe { libc::kill(n.child.id() as i32, libc::SIGINT) };
-        }
-        let deadline = Instant::now() + grace;
-        for n in self.0.iter_mut().rev() {
-            loop {
-                match n.child.try_wait() {
-                    Ok(Some(s)) => {
-                        if !s.success() {
-                            bad.push(format!("{} exited with {s} after SIGINT", n.name));
+        let (recorder, nodes): (Vec<NodeProcess>, Vec<NodeProcess>) = std::mem::take(&mut self.0)
+            .into_iter()
+            .partition(|n| n.name == "tdp");
+        for mut group in [nodes, recorder] {
+            for n in group.iter().rev() {
+                // SAFETY: kill(2) on our own child's pid.
+                unsafe { libc::kill(n.child.id() as i32, libc::SIGINT) };
+            }
+            let deadline = Instant::now() + grace;
+            for n in group.iter_mut().rev() {
+                loop {
+                    match n.child.try_wait() {
+                        Ok(Some(s)) => {
+                            if !s.success() {
+                                bad.push(format!("{} exited with {s} after SIGINT", n.name));
+                            }
+                            break;
                         }
-                        break;
-                    }
-                    Ok(None) if Instant::now() < deadline => {
-                        std::thread::sleep(Duration::from_millis(50))
-                    }
-                    _ => {
-                        let _ = n.child.kill();
-                        let _ = n.child.wait();
-                        bad.push(format!("{} did not stop on SIGINT: killed", n.name));
-                        break;
+                        Ok(None) if Instant::now() < deadline => {
+                            std::thread::sleep(Duration::from_millis(50))
+                        }
+                        _ => {
+                            let _ = n.child.kill();
+                            let _ = n.child.wait();
+                            bad.push(format!("{} did not stop on SIGINT: killed", n.name));
+                            break;
+                        }
                     }
                 }
             }
         }
-        self.0.clear();
         bad
     }
 }
@@ -257,13 +266,14 @@ pub struct Protocol {
     pub noise_sigma: f32,
     pub variations: Vec<String>,
     pub noise_scale: Option<f64>,
+    /// tdp_policy parameters set for the evaluation (--policy-param).
+    pub policy_params: Vec<String>,
 }
 
 /// One evaluated run.
 struct RunSpec {
     dir: PathBuf,
     name: String,
-    policy_image: tdp_demo::PolicyImage,
     demo_seeds: Vec<u64>,
     grid: tdp_geometry::VoxelGrid,
 }
@@ -356,7 +366,6 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("{}: not a `tdp train` run", dir.display()))?;
         let info: RunInfo =
             load_json(&run.info()).with_context(|| format!("{}: run.json", dir.display()))?;
-        let img = cfg.dataset.policy_image;
         let name = dir
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
@@ -381,7 +390,6 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
         runs.push(RunSpec {
             dir: dir.clone(),
             name,
-            policy_image: img,
             demo_seeds: info.demo_seeds.clone(),
             grid: cfg
                 .dataset
@@ -400,6 +408,7 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
         noise_sigma: a.noise,
         variations: a.variation.iter().map(|v| format!("{v:?}")).collect(),
         noise_scale: a.noise_scale,
+        policy_params: a.policy_params.clone(),
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     eprintln!(
@@ -497,6 +506,7 @@ struct Seen {
     /// Chunks: (observation stamp, arrival -> ready ms).
     chunk_latency: Vec<(i64, f64)>,
     ready: bool,
+    audit: Option<franka_sim::audit::AuditReport>,
 }
 
 /// `/sim/subtask_result`'s JSON: (sub-task, success, sim time [s]).
@@ -541,11 +551,10 @@ fn run_episode(
     }
     nodes.spawn("franka_sim", &sim_args, dir, a.domain)?;
     // The policy images as the run was trained on them (size and front region).
-    let img = run.policy_image;
-    let mut ingest_args = Vec::new();
-    ingest_args.extend(p(&format!("policy_image.width_px:={}", img.width_px)));
-    ingest_args.extend(p(&format!("policy_image.height_px:={}", img.height_px)));
-    ingest_args.extend(p(&format!("policy_image.front_roi:={:?}", img.front_roi)));
+    let ingest_args = vec![
+        "--policy-image-from".to_string(),
+        run.dir.display().to_string(),
+    ];
     nodes.spawn("camera_ingest", &ingest_args, dir, a.domain)?;
     let mut planner_args = Vec::new();
     match protocol.planner {
@@ -572,8 +581,18 @@ fn run_episode(
     let mut policy_args: Vec<String> = vec!["--checkpoint".into(), run.dir.display().to_string()];
     policy_args.extend(p("node.use_sim_time:=true"));
     policy_args.extend(p("enable.at_start:=true"));
+    if protocol.lockstep {
+        // The twin applies each command this long after its frame: plan for that instant.
+        policy_args.extend(p(&format!(
+            "command.min_latency_ms:={}",
+            protocol.latency_ms
+        )));
+    }
     if let Some(s) = protocol.noise_scale {
         policy_args.extend(p(&format!("sampling.noise_scale:={s}")));
+    }
+    for param in &protocol.policy_params {
+        policy_args.extend(p(param));
     }
     nodes.spawn("tdp_policy", &policy_args, dir, a.domain)?;
     if a.record {
@@ -610,6 +629,8 @@ fn run_episode(
         let mut rt = NodeRuntime::start(settings)?;
         let reliable = QosProfile::ros_default();
         let results = rt.subscription::<RosString>("/sim/subtask_result", reliable)?;
+        let audits =
+            rt.subscription::<RosString>("/sim/controller_audit", tdp_node::qos::latched())?;
         let clock = rt.subscription::<Clock>("/clock", QosProfile::sensor_data())?;
         let chunks = rt.subscription::<ActionChunk>("/tdp/action_chunk", reliable)?;
         let steps = rt.subscription::<PolicyStep>("/tdp/policy/step", reliable)?;
@@ -633,6 +654,7 @@ fn run_episode(
         let mut problem = None;
         {
             let mut results_s = std::pin::pin!(results.async_stream());
+            let mut audits_s = std::pin::pin!(audits.async_stream());
             let mut clock_s = std::pin::pin!(clock.async_stream());
             let mut chunks_s = std::pin::pin!(chunks.async_stream());
             let mut steps_s = std::pin::pin!(steps.async_stream());
@@ -677,6 +699,11 @@ fn run_episode(
                             if !ok || seen.results.len() >= n_subtasks {
                                 seen.end_s.get_or_insert(t_s);
                             }
+                        }
+                    }
+                    Some(Ok((m, _))) = audits_s.next() => {
+                        if let Ok(a) = serde_json::from_str(&m.data) {
+                            seen.audit = Some(a);
                         }
                     }
                     Some(Ok((m, _))) = clock_s.next() => {
@@ -752,7 +779,7 @@ fn run_episode(
             }
         }
         // Entities before the node, so the DDS teardown finds each one to remove.
-        drop((results, clock, chunks, steps, commands, cameras));
+        drop((results, audits, clock, chunks, steps, commands, cameras));
         rt.close().await;
         Ok((seen, problem))
     });
@@ -903,6 +930,7 @@ fn run_episode(
         refusals,
         lockstep_timeouts,
         commands_fingerprint: format!("{fingerprint:016x}"),
+        controller_audit: seen.audit.take(),
         log_dir: dir.display().to_string(),
     })
 }
