@@ -72,10 +72,12 @@ controller:
   # commanded at that instant: franka_ros2's FR3 config, interpolate_from_desired_state
   # / open_loop_control) | measured (where the arm is: the ros2_controllers default).
   start_from: desired
-  # The JTC's path constraint (constraints.<joint>.trajectory in config/franka_ros2): an
-  # arm farther than this behind the running trajectory makes the controller drop it
-  # and hold where the arm is. 0 = off (demo recording never checks it) [rad].
-  path_tolerance_rad: 0.1
+  # The JTC's path constraint (constraints.<joint>.trajectory, 0.1 rad in
+  # config/franka_ros2): an arm farther than this behind the running trajectory makes
+  # the controller drop it and hold where the arm is. Wider than the robot's: the twin's
+  # servos lag more than the FR3's torque loop (0.1 rad in a brisk 2 s move); tdp eval
+  # tells tdp_policy this value. 0 = off (demo recording never checks it) [rad].
+  path_tolerance_rad: 0.25
 
 # The twin checks what its controller commands at every physics step (finite
 # differences of the desired positions) against these and publishes the count on

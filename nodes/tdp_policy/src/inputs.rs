@@ -14,6 +14,9 @@ pub const FR3_Q_MIN_RAD: [f64; JOINTS] =
 pub const FR3_Q_MAX_RAD: [f64; JOINTS] = [2.9007, 1.8361, 2.9007, -0.1169, 2.8763, 4.6216, 3.0508];
 /// The hand's width range [m] (each finger 0 to 0.04).
 pub const GRIPPER_MAX_WIDTH_M: f64 = 0.08;
+/// How far past its travel a measured width may be (fingers overshoot a little when
+/// they open fast) before it counts as a broken reading [m].
+pub const GRIPPER_WIDTH_SLACK_M: f64 = 0.005;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum InputError {
@@ -30,7 +33,7 @@ pub enum InputError {
         min: f64,
         max: f64,
     },
-    #[error("gripper width {0:.4} m is outside 0 to 0.08 m")]
+    #[error("gripper width {0:.4} m is outside 0 to 0.08 m (by more than 5 mm)")]
     GripperWidth(f64),
     #[error("{what} stamp is zero (the driver sends no time)")]
     NoStamp { what: &'static str },
@@ -135,7 +138,7 @@ pub fn arm_positions(
 /// The gripper width: the sum of the finger positions (each is width/2).
 pub fn gripper_width(map: &mut JointMap, msg: &JointState) -> Result<f64, InputError> {
     let w: f64 = map.positions(msg)?.iter().sum();
-    if !(-0.002..=GRIPPER_MAX_WIDTH_M + 0.002).contains(&w) {
+    if !(-GRIPPER_WIDTH_SLACK_M..=GRIPPER_MAX_WIDTH_M + GRIPPER_WIDTH_SLACK_M).contains(&w) {
         return Err(InputError::GripperWidth(w));
     }
     Ok(w.clamp(0.0, GRIPPER_MAX_WIDTH_M))

@@ -30,8 +30,11 @@ use crate::gripper::GripperGoal;
 
 /// How often the engine thread runs its timers, and retries a missing checkpoint.
 const TICK: Duration = Duration::from_millis(5);
-/// How often the node checks that the controller still subscribes to its trajectories.
+/// How often the node checks that the controller still subscribes to its trajectories,
+/// how long it must be missing to count as gone, and how long discovery may take at start.
 const CONTROLLER_CHECK: Duration = Duration::from_millis(250);
+const CONTROLLER_GONE_AFTER: Duration = Duration::from_secs(2);
+const CONTROLLER_STARTUP_GRACE: Duration = Duration::from_secs(15);
 const CHECKPOINT_RETRY: Duration = Duration::from_secs(5);
 
 /// The engine's thread: loads the checkpoint (retrying until it can), then runs inputs
@@ -368,6 +371,7 @@ pub async fn run(
         // The publisher's subscriber count is known once one has matched.
         let mut first_match = std::pin::pin!(trajectory_pub.wait_for_subscription(&node.node));
         let mut matched_once = false;
+        let mut absent_since: Option<std::time::Instant> = None;
         let use_sim_time = v.config.node.use_sim_time;
         let warn = |topic: &str, e: &dyn std::fmt::Debug| tracing::warn!("{topic}: {e:?}");
         loop {
@@ -389,7 +393,17 @@ pub async fn run(
                 _ = controller_check.tick() => {
                     let present =
                         matched_once && trajectory_pub.get_subscription_count(&node.node) > 0;
-                    let settled = present || started.elapsed() > Duration::from_secs(3);
+                    if present {
+                        absent_since = None;
+                    } else {
+                        absent_since.get_or_insert_with(std::time::Instant::now);
+                    }
+                    // Absent only once it stays so (discovery on a loaded PC takes a
+                    // while, a lease may lapse for a moment), and never before the
+                    // start-up grace.
+                    let gone = absent_since.is_some_and(|t| t.elapsed() >= CONTROLLER_GONE_AFTER)
+                        && started.elapsed() >= CONTROLLER_STARTUP_GRACE;
+                    let settled = present || gone;
                     if settled && controller_present != Some(present) {
                         if !present {
                             tracing::warn!("nothing subscribes to {}: no chunks until fr3_arm_controller is active", topics.joint_trajectory);

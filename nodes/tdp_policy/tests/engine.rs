@@ -98,11 +98,23 @@ impl Rig {
     /// Runs the robot's streams from `from` to `to` ms: arm at 1 kHz (every 10 ms here,
     /// enough for the tolerances), gripper at 15 Hz, both cameras at 30 Hz.
     fn run(&mut self, from_ms: i64, to_ms: i64, cameras: bool, q: impl Fn(i64) -> [f64; 7]) {
+        self.run_streams(from_ms, to_ms, cameras, Some(0), q);
+    }
+
+    /// [`Self::run`] with the arm's states stamped `arm_offset_ms` off the clock, or none.
+    fn run_streams(
+        &mut self,
+        from_ms: i64,
+        to_ms: i64,
+        cameras: bool,
+        arm_offset_ms: Option<i64>,
+        q: impl Fn(i64) -> [f64; 7],
+    ) {
         for t_ms in from_ms..to_ms {
             let t = t_ms * MS;
             self.clock.store(t, Ordering::Relaxed);
-            if t_ms % 10 == 0 {
-                let m = arm(&self.robot, t, q(t_ms));
+            if let Some(offset) = arm_offset_ms.filter(|_| t_ms % 10 == 0) {
+                let m = arm(&self.robot, t + offset * MS, q(t_ms));
                 self.feed(Input::ArmState(m));
             }
             if t_ms % 66 == 0 {
@@ -443,49 +455,22 @@ fn a_clock_that_jumps_back_starts_over_instead_of_stalling() {
     assert!(last_status(&rig.out).contains("\"clock_jumps\":1"));
 }
 
-/// Runs the streams like [`Rig::run`], the arm's stamped `arm_offset_ms` off the clock
-/// and only while `arm_on` says so.
-fn run_with_arm(rig: &mut Rig, from_ms: i64, to_ms: i64, arm_offset_ms: i64, arm_on: bool) {
-    for t_ms in from_ms..to_ms {
-        let t = t_ms * MS;
-        rig.clock.store(t, Ordering::Relaxed);
-        if arm_on && t_ms % 10 == 0 {
-            let m = arm(&rig.robot, t + arm_offset_ms * MS, READY_POSE_RAD);
-            rig.feed(Input::ArmState(m));
-        }
-        if t_ms % 66 == 0 {
-            let m = rig.robot.gripper_state(t);
-            rig.feed(Input::GripperState(m));
-        }
-        if t_ms % 33 == 0 {
-            let (w, f) = (rig.robot.image(t), rig.robot.image(t));
-            rig.feed(Input::Image(Camera::Wrist, w, Instant::now()));
-            rig.feed(Input::Image(Camera::Front, f, Instant::now()));
-        }
-        while rig.engine.has_idle_work() {
-            rig.engine.idle_work();
-        }
-        let o = rig.engine.tick();
-        rig.out.extend(o);
-    }
-}
-
 #[test]
 fn each_stream_has_its_own_watchdog_and_only_a_few_ms_of_future_stamps_pass() {
     let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
     // Arm states 5 ms ahead of our clock (a PTP-synchronised PC): fine.
-    run_with_arm(&mut rig, 0, 1_000, 5, true);
+    rig.run_streams(0, 1_000, true, Some(5), ready);
     assert!(!rig.trajectories().is_empty(), "{:?}", rig.engine.stats);
     assert!(last_status(&rig.out).contains("\"input_age_ms\""));
     rig.take();
     // The 1 kHz arm state stops while the cameras go on: nothing is sent, although the
     // images' 300 ms watchdog would still pass.
-    run_with_arm(&mut rig, 1_000, 2_000, 5, false);
+    rig.run_streams(1_000, 2_000, true, None, ready);
     assert!(rig.trajectories().is_empty());
     assert!(rig.engine.stats.refusals["stale_joint_state"] >= 1);
     rig.take();
     // Back, but 30 ms ahead: another clock.
-    run_with_arm(&mut rig, 2_000, 3_000, 30, true);
+    rig.run_streams(2_000, 3_000, true, Some(30), ready);
     assert!(rig.trajectories().is_empty());
     assert!(rig
         .engine
@@ -494,6 +479,6 @@ fn each_stream_has_its_own_watchdog_and_only_a_few_ms_of_future_stamps_pass() {
         .as_ref()
         .is_some_and(|r| r.contains("in the future")));
     rig.take();
-    run_with_arm(&mut rig, 3_000, 4_000, 0, true);
+    rig.run_streams(3_000, 4_000, true, Some(0), ready);
     assert!(!rig.trajectories().is_empty(), "recovers by itself");
 }

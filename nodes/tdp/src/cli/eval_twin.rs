@@ -581,6 +581,12 @@ fn run_episode(
     let mut policy_args: Vec<String> = vec!["--checkpoint".into(), run.dir.display().to_string()];
     policy_args.extend(p("node.use_sim_time:=true"));
     policy_args.extend(p("enable.at_start:=true"));
+    // The twin's controller drops a chunk at its own path tolerance.
+    let twin = franka_sim::config::SimConfig::layered(None, &[])?;
+    policy_args.extend(p(&format!(
+        "command.controller_path_tolerance_rad:={}",
+        twin.controller.path_tolerance_rad
+    )));
     if protocol.lockstep {
         // The twin applies each command this long after its frame: plan for that instant.
         policy_args.extend(p(&format!(
