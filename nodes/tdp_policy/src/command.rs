@@ -612,7 +612,7 @@ pub fn build(
     // and velocities scaled), more time to reach the first point (from a standstill)
     // and to stop at the last one (its velocity is zero).
     let span_ns = (planned_ns[planned_ns.len() - 1] - now_ns) as f64;
-    let mut retimings: Vec<Retiming> = Vec::new();
+    let mut retimings: Vec<(f64, Retiming, Vec<i64>)> = Vec::new();
     let mut k = 1.0f64;
     while k <= cfg.max_time_stretch + 1e-9 {
         for first_extra in [0.0, 0.5, 1.0, 1.5, 2.0] {
@@ -625,28 +625,23 @@ pub fn build(
                 let due = r.apply(now_ns, &planned_ns);
                 let stretch = (due[due.len() - 1] - now_ns) as f64 / span_ns;
                 if stretch <= cfg.max_time_stretch + 1e-9 {
-                    retimings.push(r);
+                    retimings.push((stretch, r, due));
                 }
             }
         }
         k *= STRETCH_STEP;
     }
-    let stretch_of = |r: &Retiming| {
-        let due = r.apply(now_ns, &planned_ns);
-        (due[due.len() - 1] - now_ns) as f64 / span_ns
-    };
-    retimings.sort_by(|a, b| stretch_of(a).total_cmp(&stretch_of(b)));
+    retimings.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut worst = None;
     let mut chosen = None;
-    for r in &retimings {
-        let due = r.apply(now_ns, &planned_ns);
+    for (stretch, r, due) in retimings {
         let v: Vec<[f64; JOINTS]> = velocities.iter().map(|v| v.map(|x| x / r.slower)).collect();
         match check_spline(start, &due, &positions, &v, limits) {
             Ok(()) => {
-                chosen = Some((due, v, stretch_of(r)));
+                chosen = Some((due, v, stretch));
                 break;
             }
-            Err(violation) => worst = Some((violation, stretch_of(r))),
+            Err(violation) => worst = Some((violation, stretch)),
         }
     }
     let Some((due_ns, scaled, stretch)) = chosen else {

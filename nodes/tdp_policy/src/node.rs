@@ -5,7 +5,7 @@
 //! stalls DDS; messages that arrive while a chunk is sampled wait in its queue.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
+use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::Duration;
 
@@ -332,7 +332,6 @@ pub async fn run(
     // Enable, as the operator set it last: set here on arrival and checked again at
     // publish time, so a chunk or gripper goal the engine made before a disable reached
     // it is never sent.
-    let enabled = AtomicBool::new(v.config.enable.at_start);
     let (enabled_tx, enabled_rx) = tokio::sync::watch::channel(v.config.enable.at_start);
     let mut controller_present: Option<bool> = None;
     let mut dropped_after_disable = 0u64;
@@ -416,7 +415,7 @@ pub async fn run(
                 }
                 Some(o) = out_rx.recv() => {
                     let commands_robot = matches!(o, Output::Trajectory(_) | Output::Gripper(_));
-                    if commands_robot && !enabled.load(Ordering::SeqCst) {
+                    if commands_robot && !*enabled_tx.borrow() {
                         dropped_after_disable += 1;
                         tracing::info!("dropped a command made before the disable arrived ({dropped_after_disable} so far)");
                         continue;
@@ -452,7 +451,6 @@ pub async fn run(
                 },
                 Some(m) = enable_s.next() => match m {
                     Ok((msg, info)) => {
-                        enabled.store(msg.data, Ordering::SeqCst);
                         let _ = enabled_tx.send(msg.data);
                         tracing::info!(
                             "{} {:?} from publisher {:?}",
