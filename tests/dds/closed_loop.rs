@@ -215,7 +215,14 @@ fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
     let commands: Vec<(u64, JointTrajectory)> =
         read_topic_at(&bag, "/fr3_arm_controller/joint_trajectory", published);
     let arm: Vec<(u64, JointState)> = read_topic_at(&bag, "/franka/joint_states", published);
-    assert_eq!(commands.len() as u64, episode["commands"].as_u64().unwrap());
+    // The episode's commands: those stamped before it ended (the recorder runs on a
+    // moment longer than the nodes it records).
+    let end_ns = (episode["sim_s"].as_f64().unwrap() * 1e9) as i64;
+    let within = commands
+        .iter()
+        .filter(|(_, t)| stamp_ns(&t.header.stamp) <= end_ns)
+        .count();
+    assert_eq!(within as u64, episode["commands"].as_u64().unwrap());
     assert!(!arm.is_empty());
     let names: Vec<String> = (1..=7).map(|j| format!("fr3_joint{j}")).collect();
     let positions = |m: &JointState| -> [f64; 7] {
