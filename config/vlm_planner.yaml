@@ -111,13 +111,18 @@ validation:
   # starting with close from an open gripper.
   require_alternating: true
 
+# When a sub-task ends: the gripper closes or opens. The same detector and keys as the
+# dataset's (config/tdp.yaml dataset.gripper and control_rate_hz), so the planner moves to
+# the next sub-task at the sample where training split the demonstrations.
 gripper:
-  # A width change this large, settled, is a gripper event (close when narrower) [m].
-  min_change_m: 0.005
-  # Width counts as settled while it moves less than this ... [m]
-  settle_tolerance_m: 0.001
-  # ... for this long [ms].
-  debounce_ms: 200
+  # The width must move this far from its running extreme (max for close, min for open) [m] ...
+  event_delta_m: 0.005
+  # ... and hold it this long; shorter twitches are ignored [s].
+  debounce_s: 0.3
+  # The sub-task ends when the width changes less than this per sample [m].
+  settle_m: 0.001
+  # The summed finger width is sampled at this rate, as the dataset does [Hz].
+  sample_rate_hz: 10.0
 
 # The frame of everything published (the workspace box is in it).
 base_frame: fr3_link0

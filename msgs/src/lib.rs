@@ -23,6 +23,31 @@ pub mod cdr;
 
 include!(concat!(env!("OUT_DIR"), "/messages.rs"));
 
+/// The one conversion between ROS time and nanoseconds. `sec` may be negative (ROS allows
+/// times before the epoch); `nanosec` is always in [0, 1e9).
+impl builtin_interfaces::msg::Time {
+    pub const NANOS_PER_SEC: i64 = 1_000_000_000;
+
+    /// Nanoseconds since the clock's epoch.
+    pub fn to_ns(&self) -> i64 {
+        i64::from(self.sec) * Self::NANOS_PER_SEC + i64::from(self.nanosec)
+    }
+
+    /// The time `ns` nanoseconds after the clock's epoch (saturating at the i32 seconds).
+    pub fn from_ns(ns: i64) -> Self {
+        let sec = ns.div_euclid(Self::NANOS_PER_SEC);
+        Self {
+            sec: sec.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32,
+            nanosec: ns.rem_euclid(Self::NANOS_PER_SEC) as u32,
+        }
+    }
+
+    /// Zero: what a driver that sends no time stamps.
+    pub fn is_zero(&self) -> bool {
+        self.sec == 0 && self.nanosec == 0
+    }
+}
+
 use std::sync::OnceLock;
 
 use ros2msg::{Registry, TypeName};
@@ -64,4 +89,33 @@ pub fn registry() -> &'static Registry {
         }
         registry
     })
+}
+
+#[cfg(test)]
+mod time_tests {
+    use super::builtin_interfaces::msg::Time;
+
+    #[test]
+    fn ros_time_and_nanoseconds_round_trip() {
+        for ns in [
+            0,
+            1,
+            999_999_999,
+            1_000_000_000,
+            1_734_480_000_123_456_789,
+            -1,
+            -1_500_000_000,
+        ] {
+            assert_eq!(Time::from_ns(ns).to_ns(), ns, "{ns}");
+        }
+        assert_eq!(
+            Time::from_ns(-1),
+            Time {
+                sec: -1,
+                nanosec: 999_999_999
+            }
+        );
+        assert_eq!(Time { sec: 3, nanosec: 5 }.to_ns(), 3_000_000_005);
+        assert!(Time::default().is_zero() && !Time::from_ns(1).is_zero());
+    }
 }

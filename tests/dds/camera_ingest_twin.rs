@@ -29,10 +29,6 @@ fn read<T: serde::de::DeserializeOwned>(bag: &Path, topic: &str) -> Vec<(u64, T)
     common::read_topic(bag, topic)
 }
 
-fn stamp_ns(img: &Image) -> i128 {
-    i128::from(img.header.stamp.sec) * 1_000_000_000 + i128::from(img.header.stamp.nanosec)
-}
-
 /// Messages per second over the span of their log times.
 fn rate_hz(log_ns: &[u64]) -> f64 {
     let span = (log_ns[log_ns.len() - 1] - log_ns[0]) as f64 * 1e-9;
@@ -200,7 +196,7 @@ fn a_twin_episode_becomes_policy_images_and_a_top_down_view_matching_ground_trut
     let metres_per_px = (extent.x / f64::from(h)).max(extent.y / f64::from(w));
     let tolerance_m = metres_per_px + 0.01;
     // Ground truth at the view's stamp.
-    let t = stamp_ns(view);
+    let t = i128::from(view.header.stamp.to_ns());
     let (_, at) = objects
         .iter()
         .min_by_key(|(log_ns, _)| (i128::from(*log_ns) - t).abs())

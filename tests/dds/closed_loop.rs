@@ -56,10 +56,6 @@ fn eval(args: &[&str], out: &Path, domain: u16) -> serde_json::Value {
     serde_json::from_str(&text).unwrap()
 }
 
-fn stamp_ns(t: &tdp_msgs::builtin_interfaces::msg::Time) -> i64 {
-    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
-}
-
 /// Every rule a JointTrajectory for the FR3 must keep, checked against the arm state
 /// the twin reported just before the command was published.
 fn audit(t: &JointTrajectory, measured: &[f64; 7]) -> Vec<String> {
@@ -220,7 +216,7 @@ fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
     let end_ns = (episode["sim_s"].as_f64().unwrap() * 1e9) as i64;
     let within = commands
         .iter()
-        .filter(|(_, t)| stamp_ns(&t.header.stamp) <= end_ns)
+        .filter(|(_, t)| t.header.stamp.to_ns() <= end_ns)
         .count();
     assert_eq!(within as u64, episode["commands"].as_u64().unwrap());
     assert!(!arm.is_empty());
@@ -243,7 +239,7 @@ fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
         assert!(
             bad.is_empty(),
             "command stamped {} broke the rules: {bad:?}",
-            stamp_ns(&t.header.stamp)
+            t.header.stamp.to_ns()
         );
     }
 

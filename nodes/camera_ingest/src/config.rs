@@ -21,7 +21,19 @@ pub struct Topics {
     pub topdown_height: String,
 }
 
-pub use crate::resize::PolicyImage;
+impl Topics {
+    /// The inputs a single front-camera frame is read from (`tdp topdown`, `tdp plan`).
+    pub fn frame_topics(&self) -> tdp_vision::bag_frame::FrameTopics {
+        tdp_vision::bag_frame::FrameTopics {
+            front_color: self.front_color.clone(),
+            front_depth: self.front_depth.clone(),
+            front_camera_info: self.front_camera_info.clone(),
+            tf_static: self.tf_static.clone(),
+        }
+    }
+}
+
+pub use tdp_vision::PolicyImage;
 
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]

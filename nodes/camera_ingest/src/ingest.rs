@@ -10,20 +10,19 @@ use std::sync::Arc;
 use fast_image_resize::Resizer;
 use image::RgbImage;
 use nalgebra::Isometry3;
+use tdp_geometry::tf::StaticTransforms;
 use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
 use tdp_msgs::std_msgs::msg::Header;
 use tdp_msgs::tf2_msgs::msg::TFMessage;
-use tdp_vision::GaussianNoise;
+use tdp_vision::{
+    decode_color, decode_depth, CameraError, DepthImage, FrameError, GaussianNoise, Intrinsics,
+};
 
-use crate::camera::{CameraError, Intrinsics};
 use crate::config::Validated;
-use crate::decode::{decode_color, decode_depth, DepthImage, FrameError};
-use crate::tf::StaticTransforms;
 use crate::topdown::{top_down, TopDownError};
 
-/// The robot base frame: the top-down view's frame and the root of the camera pose.
-pub const BASE_FRAME: &str = "fr3_link0";
+pub use tdp_geometry::BASE_FRAME;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum IngestError {
@@ -126,10 +125,6 @@ impl TopDownJob {
     }
 }
 
-fn stamp_ns(t: &Time) -> i128 {
-    i128::from(t.sec) * 1_000_000_000 + i128::from(t.nanosec)
-}
-
 fn rgb_message(header: Header, img: RgbImage) -> Image {
     let (width, height) = img.dimensions();
     Image {
@@ -157,7 +152,7 @@ pub struct Ingest {
     notice: Option<String>,
     color: Option<(Header, Arc<RgbImage>)>,
     depth: Option<(Header, Arc<DepthImage>)>,
-    last_topdown_ns: Option<i128>,
+    last_topdown_ns: Option<i64>,
     /// Whether "waiting for camera_info" was said (once per wait, not per frame).
     waiting_for_info: bool,
 }
@@ -291,16 +286,16 @@ impl Ingest {
         let (Some((ch, _)), Some((dh, _))) = (&self.color, &self.depth) else {
             return None;
         };
-        let t = stamp_ns(&ch.stamp);
-        let tolerance_ns = (self.v.config.pairing_tolerance_ms * 1e6) as i128;
-        if (t - stamp_ns(&dh.stamp)).abs() > tolerance_ns {
+        let t = ch.stamp.to_ns();
+        let tolerance_ns = (self.v.config.pairing_tolerance_ms * 1e6) as i64;
+        if (t - dh.stamp.to_ns()).abs() > tolerance_ns {
             return None;
         }
         let rate = self.v.config.topdown.rate_hz;
         let due = match self.last_topdown_ns {
             None => true,
             Some(_) if rate <= 0.0 => false,
-            Some(last) => t - last >= (1e9 / rate) as i128 || t < last,
+            Some(last) => t - last >= (1e9 / rate) as i64 || t < last,
         };
         if !due {
             return None;

@@ -8,8 +8,7 @@ use image::{Rgb, RgbImage};
 use nalgebra::Isometry3;
 use tdp_geometry::VoxelGrid;
 
-use crate::camera::Intrinsics;
-use crate::decode::DepthImage;
+use tdp_vision::{DepthImage, Intrinsics};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TopDownError {
@@ -203,7 +202,7 @@ mod tests {
     use super::*;
     use nalgebra::{Point3, Vector3};
 
-    use crate::synthetic::{render, table_color, SceneBox};
+    use tdp_vision::synthetic::{render, table_color, SceneBox};
 
     const BOX: [u8; 3] = [220, 30, 30];
 

@@ -21,17 +21,9 @@ pub const HAND_FRAME: &str = "fr3_hand";
 pub const FRONT_OPTICAL_FRAME: &str = "camera_color_optical_frame";
 pub const WRIST_OPTICAL_FRAME: &str = "wrist_camera_color_optical_frame";
 
-/// A ROS time from nanoseconds.
-pub fn ros_time(t_ns: u64) -> Time {
-    Time {
-        sec: (t_ns / 1_000_000_000) as i32,
-        nanosec: (t_ns % 1_000_000_000) as u32,
-    }
-}
-
 pub fn header(t_ns: u64, frame: &str) -> Header {
     Header {
-        stamp: ros_time(t_ns),
+        stamp: Time::from_ns(t_ns as i64),
         frame_id: frame.into(),
     }
 }

@@ -16,10 +16,6 @@ use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 /// How often the first frame is sent again while the policy is not ready.
 pub const RESEND: Duration = Duration::from_millis(500);
 
-fn stamp_ns(t: &tdp_msgs::builtin_interfaces::msg::Time) -> i64 {
-    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
-}
-
 /// What the world should do after a wait ended.
 #[derive(Debug, Default)]
 pub struct Release {
@@ -144,7 +140,7 @@ impl<G> Lockstep<G> {
             .answers
             .iter()
             .rev()
-            .find(|a| stamp_ns(&a.header.stamp) == stamp)
+            .find(|a| a.header.stamp.to_ns() == stamp)
             .cloned();
         if !self.ready {
             match &answer {
@@ -160,7 +156,7 @@ impl<G> Lockstep<G> {
         let trajectory = self
             .trajectories
             .iter()
-            .position(|t| stamp_ns(&t.header.stamp) == stamp);
+            .position(|t| t.header.stamp.to_ns() == stamp);
         let missing = match &answer {
             None => Some(format!("no answer for the frame at {t_s:.3} s")),
             Some(a) if a.commanded && trajectory.is_none() => Some(format!(
@@ -179,11 +175,10 @@ impl<G> Lockstep<G> {
             self.timeouts += 1;
         }
         self.waiting = None;
-        self.answers.retain(|a| stamp_ns(&a.header.stamp) > stamp);
+        self.answers.retain(|a| a.header.stamp.to_ns() > stamp);
         let trajectory = trajectory.map(|i| (t_s + self.latency_s, self.trajectories.remove(i)));
         // Trajectories for earlier frames can no longer take effect in order.
-        self.trajectories
-            .retain(|t| stamp_ns(&t.header.stamp) > stamp);
+        self.trajectories.retain(|t| t.header.stamp.to_ns() > stamp);
         Some(Release {
             trajectory,
             timed_out: missing,
@@ -243,7 +238,7 @@ mod tests {
             (at - 0.171).abs() < 1e-12,
             "takes effect after the charged latency"
         );
-        assert_eq!(stamp_ns(&t.header.stamp), 101_000_000);
+        assert_eq!(t.header.stamp.to_ns(), 101_000_000);
         assert_eq!(l.take_goals(), vec![7]);
     }
 

@@ -244,7 +244,7 @@ fn sim_thread(
         }
         if clock.due(now) {
             let _ = out.send(Outgoing::Clock(Clock {
-                clock: driver::ros_time(t_ns),
+                clock: tdp_msgs::builtin_interfaces::msg::Time::from_ns(t_ns as i64),
             }));
         }
         if cameras.due(now) {
@@ -282,7 +282,7 @@ fn sim_thread(
                             t_ns,
                         )),
                         Outgoing::Clock(Clock {
-                            clock: driver::ros_time(t_ns),
+                            clock: tdp_msgs::builtin_interfaces::msg::Time::from_ns(t_ns as i64),
                         }),
                         front_msg.clone(),
                         wrist_msg.clone(),

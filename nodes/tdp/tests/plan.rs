@@ -196,12 +196,12 @@ fn oracle_mode_plans_what_the_demonstration_did() {
 
 #[test]
 fn image_files_plan_like_a_bag_and_bad_depth_is_refused() {
-    use camera_ingest::synthetic::{render, SceneBox};
+    use tdp_vision::synthetic::{render, SceneBox};
     let dir = tempfile::tempdir().unwrap();
     let ingest = camera_ingest::config::CameraIngestConfig::embedded()
         .validate()
         .unwrap();
-    let k = camera_ingest::Intrinsics::new(300.0, 300.0, 160.0, 120.0, 320, 240).unwrap();
+    let k = tdp_vision::Intrinsics::new(300.0, 300.0, 160.0, 120.0, 320, 240).unwrap();
     let block = SceneBox {
         min_in_base: nalgebra::Point3::new(0.45, 0.05, 0.0),
         max_in_base: nalgebra::Point3::new(0.5, 0.1, 0.05),

@@ -41,8 +41,29 @@ pub struct GripperEvents {
     pub settle_m: f64,
 }
 
+impl GripperEvents {
+    /// The key at fault and why, if the values cannot be used.
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        for (key, v) in [
+            ("event_delta_m", self.event_delta_m),
+            ("settle_m", self.settle_m),
+        ] {
+            if !(v > 0.0 && v < 1.0) {
+                return Err((key, format!("{v} is not a width in (0, 1) m")));
+            }
+        }
+        if !(self.debounce_s >= 0.0 && self.debounce_s < 60.0) {
+            return Err((
+                "debounce_s",
+                format!("{} is not a duration in [0, 60) s", self.debounce_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The policy images the dataset builds: camera_ingest's `policy_image`, the same type.
-pub use camera_ingest::resize::PolicyImage;
+pub use tdp_vision::PolicyImage;
 
 /// The `dataset:` section.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -91,7 +112,7 @@ impl Default for DemoConfig {
             policy_image: PolicyImage {
                 width_px: 96,
                 height_px: 96,
-                front_roi: camera_ingest::resize::FULL_FRAME,
+                front_roi: tdp_vision::resize::FULL_FRAME,
             },
             workspace: WorkspaceConfig {
                 min_m: [0.2, -0.3, 0.0],
@@ -145,21 +166,9 @@ impl DemoConfig {
         if self.min_samples < 2 {
             return Err(bad("min_samples", format!("{} < 2", self.min_samples)));
         }
-        let g = &self.gripper;
-        for (key, v) in [
-            ("gripper.event_delta_m", g.event_delta_m),
-            ("gripper.settle_m", g.settle_m),
-        ] {
-            if !(v > 0.0 && v < 1.0) {
-                return Err(bad(key, format!("{v} is not a width in (0, 1) m")));
-            }
-        }
-        if !(g.debounce_s >= 0.0 && g.debounce_s < 60.0) {
-            return Err(bad(
-                "gripper.debounce_s",
-                format!("{} is not a duration in [0, 60) s", g.debounce_s),
-            ));
-        }
+        self.gripper
+            .check()
+            .map_err(|(key, message)| bad(&format!("gripper.{key}"), message))?;
         self.policy_image
             .check()
             .map_err(|e| bad("policy_image", e))?;

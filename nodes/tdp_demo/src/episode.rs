@@ -3,7 +3,6 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use camera_ingest::decode_color;
 use fast_image_resize::Resizer;
 use image::RgbImage;
 use nalgebra::Point3;
@@ -11,6 +10,7 @@ use tdp_geometry::{fr3, Cell, VoxelGrid};
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::Header;
 use tdp_rosbag::BagReader;
+use tdp_vision::decode_color;
 
 use crate::config::DemoConfig;
 use crate::error::DemoError;
@@ -87,10 +87,6 @@ pub struct LoadOptions {
     /// Decode the front and wrist frames of every sample into policy images (a second
     /// pass over the bag; the planner does not need them, training does).
     pub images: bool,
-}
-
-fn stamp_ns(h: &Header) -> i64 {
-    i64::from(h.stamp.sec) * 1_000_000_000 + i64::from(h.stamp.nanosec)
 }
 
 /// Joint positions by name, in the config's order.
@@ -253,7 +249,7 @@ pub fn load_episode(
                     value: *v,
                 });
             }
-            let t = stamp_ns(&js.header);
+            let t = js.header.stamp.to_ns();
             if is_arm {
                 arm.push(t, values);
             } else {
@@ -268,7 +264,7 @@ pub fn load_episode(
             } else {
                 &mut wrist
             };
-            frames.push((stamp_ns(&h), m.index));
+            frames.push((h.stamp.to_ns(), m.index));
         }
     }
     let missing = |topic: &str| DemoError::MissingTopic {

@@ -1,12 +1,12 @@
 //! The first aligned RGB-D frame of a bag, for the planner's top-down view of a
-//! demonstration: camera_ingest's `bag_frame` reads it, decoded here with its decoders.
+//! demonstration: tdp_vision's `bag_frame` reads it, decoded with its decoders.
 
 use std::path::Path;
 
-use camera_ingest::config::CameraIngestConfig;
-use camera_ingest::{decode_color, decode_depth, DepthImage, Intrinsics};
 use image::RgbImage;
 use nalgebra::Isometry3;
+use tdp_vision::bag_frame::{front_frame, FrameTopics};
+use tdp_vision::{decode_color, decode_depth, DepthImage, Intrinsics};
 
 use crate::config::DemoConfig;
 use crate::error::DemoError;
@@ -24,19 +24,16 @@ pub struct RgbdFrame {
 /// Reads the first colour + depth pair with equal stamps (plus camera_info).
 pub fn first_rgbd_frame(bag_path: &Path, cfg: &DemoConfig) -> Result<RgbdFrame, DemoError> {
     let t = &cfg.topics;
-    // camera_ingest's topic set with this dataset's inputs (its outputs are not read).
-    let topics = camera_ingest::config::Topics {
+    let topics = FrameTopics {
         front_color: t.front_color.clone(),
         front_depth: t.front_depth.clone(),
         front_camera_info: t.front_camera_info.clone(),
-        wrist_color: t.wrist_color.clone(),
-        ..CameraIngestConfig::embedded().topics
+        // Static transforms are always on ROS's /tf_static.
+        tf_static: "/tf_static".into(),
     };
-    let frame = camera_ingest::bag_frame::front_frame(bag_path, &topics, 0.0).map_err(|e| {
-        DemoError::NoRgbdFrame {
-            bag: bag_path.into(),
-            message: e.to_string(),
-        }
+    let frame = front_frame(bag_path, &topics, 0.0).map_err(|e| DemoError::NoRgbdFrame {
+        bag: bag_path.into(),
+        message: e.to_string(),
     })?;
     let image_err = |topic: &str, e: String| DemoError::Image {
         bag: bag_path.into(),

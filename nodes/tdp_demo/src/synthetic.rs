@@ -4,13 +4,11 @@
 //! The arm moves in joint space between four key poses (start, pick, place, retreat)
 //! with smooth blends; the gripper closes at the pick and opens at the place. The front
 //! camera (pose from camera_ingest's shipped config) and a wrist camera looking along
-//! the TCP's z axis are ray-cast by `camera_ingest::synthetic`, with a red block that
+//! the TCP's z axis are ray-cast by `tdp_vision::synthetic`, with a red block that
 //! travels in the gripper between close and open, so images carry the task state.
 
 use std::path::{Path, PathBuf};
 
-use camera_ingest::synthetic::{render, to_messages, SceneBox};
-use camera_ingest::Intrinsics;
 use nalgebra::{Isometry3, Point3, Vector3};
 use tdp_geometry::fr3;
 use tdp_msgs::builtin_interfaces::msg::Time;
@@ -19,6 +17,8 @@ use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
 use tdp_msgs::std_msgs::msg::Header;
 use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_rosbag::{BagError, BagWriter, Durability, QosProfile, WriterOptions};
+use tdp_vision::synthetic::{render, to_messages, SceneBox};
+use tdp_vision::Intrinsics;
 
 use crate::config::DemoConfig;
 
@@ -142,12 +142,16 @@ fn camera_info(k: &Intrinsics, h: Header) -> CameraInfo {
     }
 }
 
-/// The pose of the front camera's optical frame that camera_ingest's shipped config uses.
+/// The synthetic scene's front camera (its optical frame in the base frame, written to the
+/// bag's /tf_static): 1.3 m in front of the robot, 0.9 m up, looking at the table centre,
+/// like the default `T_base_camera` of config/camera_ingest.yaml.
 pub fn front_camera_pose() -> Isometry3<f64> {
-    let c = camera_ingest::config::CameraIngestConfig::embedded();
-    c.validate()
-        .map(|v| v.base_from_camera)
-        .unwrap_or_else(|_| Isometry3::identity())
+    tdp_geometry::PoseConfig {
+        translation_m: [1.3, 0.0, 0.9],
+        rotation_xyzw: [-0.660948, -0.660948, 0.251292, 0.251292],
+    }
+    .to_isometry()
+    .expect("a unit quaternion")
 }
 
 /// Writes the demonstration to `path` (a rosbag2 directory, or a bare file if it ends in

@@ -112,7 +112,7 @@ fn policy_images_come_from_camera_ingest_at_the_policy_size() {
     assert_ne!(images.wrist[0], images.wrist[25]);
     // What the node would publish for that frame: decode + resize + centre crop.
     let frame = first_rgbd_frame(&bag, &cfg).unwrap();
-    let expected = camera_ingest::resize_center_crop(
+    let expected = tdp_vision::resize_center_crop(
         &frame.color,
         96,
         96,

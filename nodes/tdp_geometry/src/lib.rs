@@ -5,11 +5,16 @@
 //! - [`pose`]: rigid transforms as config files write them.
 //! - [`markers`]: RViz/Foxglove markers of voxel paths and polylines.
 //! - [`fr3`]: forward kinematics of the Franka FR3 / Panda (modified DH), flange and TCP.
+//! - [`tf`]: `/tf_static` edges as a tree and the pose they chain to.
 
 pub mod fr3;
 pub mod grid;
 pub mod markers;
 pub mod pose;
+pub mod tf;
+
+/// The robot base frame (franka_ros2's `fr3_link0`): the root of every pose we compute.
+pub const BASE_FRAME: &str = "fr3_link0";
 
 pub use grid::{Cell, GridError, VoxelGrid, WorkspaceConfig, MAX_DIM};
 pub use pose::PoseConfig;

@@ -35,7 +35,7 @@ pub enum CheckpointError {
     #[error("{}: {source}", path.display())]
     Config {
         path: PathBuf,
-        source: tdp_node::ConfigError,
+        source: tdp_config::ConfigError,
     },
     #[error("{}: checkpoint was trained with {key} = {theirs}, this config has {ours}", run.display())]
     Mismatch {
@@ -100,7 +100,7 @@ pub fn recorded_seeds(dir: &Path) -> Vec<u64> {
     let Ok(text) = std::fs::read_to_string(dir.join("summary.yaml")) else {
         return Vec::new();
     };
-    tdp_node::parse_yaml::<Summary>(&text, "summary.yaml")
+    tdp_config::parse_yaml::<Summary>(&text, "summary.yaml")
         .map(|s| {
             s.results
                 .iter()

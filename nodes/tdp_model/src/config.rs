@@ -5,8 +5,8 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+use tdp_config::ConfigError;
 use tdp_demo::DemoConfig;
-use tdp_node::ConfigError;
 
 /// TDP (conditioned on the sub-task's voxel trajectory) or plain DP (no trajectory input).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
@@ -227,11 +227,11 @@ impl TdpConfig {
     }
 
     pub fn parse(text: &str, source_name: &str) -> Result<Self, ConfigError> {
-        tdp_node::parse_yaml(text, source_name)
+        tdp_config::parse_yaml(text, source_name)
     }
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        tdp_node::load_yaml(path)
+        tdp_config::load_yaml(path)
     }
 
     /// Robot state / action size: the arm joints + the gripper width.

@@ -8,12 +8,11 @@
 //! stamp, positions and velocities (cubic interpolation in the JTC).
 
 use tdp_geometry::fr3::JOINTS;
-use tdp_msgs::builtin_interfaces::msg::Duration;
+use tdp_msgs::builtin_interfaces::msg::{Duration, Time};
 use tdp_msgs::std_msgs::msg::Header;
 use tdp_msgs::trajectory_msgs::msg::{JointTrajectory, JointTrajectoryPoint};
 
 use crate::config::{CommandConfig, EndVelocity, Limits};
-use crate::inputs::time_of_ns;
 
 /// Why a chunk (or a gripper goal) was not sent. Each kind is counted in the status.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -197,7 +196,7 @@ impl Sent {
     /// The points of a received JointTrajectory (absolute due times from its stamp);
     /// `None` for an empty or malformed one.
     pub fn from_trajectory(t: &JointTrajectory) -> Option<Self> {
-        let stamp = crate::inputs::stamp_ns(&t.header.stamp);
+        let stamp = t.header.stamp.to_ns();
         let mut sent = Sent {
             start: None,
             due_ns: Vec::new(),
@@ -671,7 +670,7 @@ pub fn build(
         .zip(&scaled)
         .zip(&due_ns)
         .map(|((p, v), due)| {
-            let t = time_of_ns(due - timing.obs_stamp_ns);
+            let t = Time::from_ns(due - timing.obs_stamp_ns);
             JointTrajectoryPoint {
                 positions: p.to_vec(),
                 velocities: v.to_vec(),
@@ -686,7 +685,7 @@ pub fn build(
     Ok(Command {
         trajectory: JointTrajectory {
             header: Header {
-                stamp: time_of_ns(timing.obs_stamp_ns),
+                stamp: Time::from_ns(timing.obs_stamp_ns),
                 frame_id: String::new(),
             },
             joint_names: joint_names.to_vec(),

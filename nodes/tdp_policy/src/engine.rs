@@ -12,22 +12,23 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use camera_ingest::decode_color;
 use serde_json::json;
 use tch::Tensor;
 use tdp_geometry::fr3::{self, JOINTS};
 use tdp_geometry::{markers, Cell, VoxelGrid};
 use tdp_model::policy::{Camera, ObsFeatures, Policy};
+use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{ColorRGBA, Header};
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, SubTask, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_msgs::visualization_msgs::msg::MarkerArray;
+use tdp_vision::decode_color;
 
 use crate::command::{self, ChunkTiming, Refusal, Seam, Sent, StartState};
 use crate::config::{ControllerStart, Validated};
 use crate::gripper::{GripperCommander, GripperGoal, Hand};
-use crate::inputs::{self, stamp_ns, time_of_ns, History, InputError, JointMap};
+use crate::inputs::{self, History, InputError, JointMap};
 
 /// What the loop consumes.
 #[derive(Debug, Clone)]
@@ -436,7 +437,7 @@ impl Engine {
     }
 
     fn on_arm(&mut self, msg: &JointState) -> Result<(), InputError> {
-        let stamp = stamp_ns(&msg.header.stamp);
+        let stamp = msg.header.stamp.to_ns();
         if stamp == 0 {
             return Err(InputError::NoStamp {
                 what: "arm joint state",
@@ -478,7 +479,7 @@ impl Engine {
     }
 
     fn on_gripper(&mut self, msg: &JointState) -> Result<(), InputError> {
-        let stamp = stamp_ns(&msg.header.stamp);
+        let stamp = msg.header.stamp.to_ns();
         if stamp == 0 {
             return Err(InputError::NoStamp {
                 what: "gripper joint state",
@@ -495,7 +496,7 @@ impl Engine {
             Camera::Front => "front image",
             Camera::Wrist => "wrist image",
         };
-        let stamp = stamp_ns(&msg.header.stamp);
+        let stamp = msg.header.stamp.to_ns();
         let (w, h) = self.image_size;
         let decoded = if stamp == 0 {
             Err(format!("{what} stamp is zero"))
@@ -1110,7 +1111,7 @@ impl Engine {
 
     fn header(&self, t: i64) -> Header {
         Header {
-            stamp: time_of_ns(t),
+            stamp: Time::from_ns(t),
             frame_id: self.v.config.joints.base_frame.clone(),
         }
     }

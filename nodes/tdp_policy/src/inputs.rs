@@ -4,7 +4,6 @@
 use std::collections::VecDeque;
 
 use tdp_geometry::fr3::JOINTS;
-use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::JointState;
 
 /// FR3 hardware position limits [rad]: a measured state outside them (by more than the
@@ -39,23 +38,12 @@ pub enum InputError {
     NoStamp { what: &'static str },
 }
 
-pub fn stamp_ns(t: &Time) -> i64 {
-    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
-}
-
 /// The system clock as a ROS stamp would carry it [ns since the epoch].
 pub fn system_time_ns() -> i64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as i64)
         .unwrap_or(0)
-}
-
-pub fn time_of_ns(ns: i64) -> Time {
-    Time {
-        sec: ns.div_euclid(1_000_000_000) as i32,
-        nanosec: ns.rem_euclid(1_000_000_000) as u32,
-    }
 }
 
 /// Maps a JointState by name: the indices of our joints in the message's order, cached
@@ -310,7 +298,5 @@ mod tests {
         assert_eq!(h.len(), 1, "older than keep_ns behind the newest: dropped");
         h.push(10, 10);
         assert_eq!(h.len(), 1, "a clock jump back starts over");
-        assert_eq!(time_of_ns(-1).nanosec, 999_999_999);
-        assert_eq!(stamp_ns(&time_of_ns(1_234_567_890_123)), 1_234_567_890_123);
     }
 }

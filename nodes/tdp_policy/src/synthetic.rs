@@ -4,10 +4,9 @@
 //! follow the commanded trajectory).
 
 use tdp_geometry::fr3::{JOINTS, READY_POSE_RAD};
+use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::Header;
-
-use crate::inputs::time_of_ns;
 
 pub struct SyntheticRobot {
     image_px: u32,
@@ -21,7 +20,7 @@ pub struct SyntheticRobot {
 
 fn header(stamp_ns: i64) -> Header {
     Header {
-        stamp: time_of_ns(stamp_ns),
+        stamp: Time::from_ns(stamp_ns),
         frame_id: String::new(),
     }
 }

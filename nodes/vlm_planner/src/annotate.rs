@@ -3,8 +3,7 @@
 //! on the right. Text uses the public-domain 8x8 bitmap font of `font8x8`, scaled by
 //! whole pixels so it stays crisp.
 
-use fast_image_resize::images::{Image as FirImage, ImageRef};
-use fast_image_resize::{FilterType, PixelType, ResizeAlg, ResizeOptions, Resizer};
+use fast_image_resize::Resizer;
 use image::codecs::png::{CompressionType, FilterType as PngFilter, PngEncoder};
 use image::{ImageEncoder, Rgb, RgbImage};
 use tdp_geometry::{Cell, VoxelGrid};
@@ -152,23 +151,9 @@ pub fn draw_path(img: &mut RgbImage, grid: &VoxelGrid, size_px: u32, cells: &[Ce
     }
 }
 
-/// `src` scaled to `width_px` x `height_px` (bilinear convolution, SIMD).
+/// `src` scaled to `width_px` x `height_px` (tdp_vision's resizer).
 pub fn scale(src: &RgbImage, width_px: u32, height_px: u32) -> RgbImage {
-    if src.dimensions() == (width_px, height_px) || src.width() == 0 || src.height() == 0 {
-        return src.clone();
-    }
-    let source = ImageRef::new(src.width(), src.height(), src.as_raw(), PixelType::U8x3)
-        .expect("an RgbImage buffer is width x height x 3");
-    let mut destination = FirImage::new(width_px, height_px, PixelType::U8x3);
-    Resizer::new()
-        .resize(
-            &source,
-            &mut destination,
-            &ResizeOptions::new().resize_alg(ResizeAlg::Convolution(FilterType::Bilinear)),
-        )
-        .expect("same pixel type on both sides");
-    RgbImage::from_raw(width_px, height_px, destination.into_vec())
-        .expect("buffer sized for the destination")
+    tdp_vision::resize::scale(src, width_px, height_px, &mut Resizer::new())
 }
 
 /// PNG bytes, fast compression (the prompt image is encoded per request).

@@ -13,22 +13,8 @@ use tdp_geometry::{Cell, VoxelGrid};
 
 use crate::config::ValidationSettings;
 
-/// The gripper action that ends a sub-task.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum GripperEvent {
-    Close,
-    Open,
-}
-
-impl GripperEvent {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            GripperEvent::Close => "close",
-            GripperEvent::Open => "open",
-        }
-    }
-}
+/// The gripper action that ends a sub-task (the demonstrations' type: one spelling).
+pub use tdp_demo::GripperEvent;
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SubTaskSpec {

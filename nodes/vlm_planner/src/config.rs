@@ -118,12 +118,31 @@ pub struct ValidationSettings {
     pub require_alternating: bool,
 }
 
+/// When a sub-task ends: the dataset's gripper-event keys and rate (config/tdp.yaml
+/// `dataset.gripper`, `dataset.control_rate_hz`), so the planner advances where training
+/// split the demonstrations.
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GripperSettings {
-    pub min_change_m: f64,
-    pub settle_tolerance_m: f64,
-    pub debounce_ms: u64,
+    /// The width must move this far from its running extreme [m] (default 0.005).
+    pub event_delta_m: f64,
+    /// ... and hold it this long [s] (default 0.3).
+    pub debounce_s: f64,
+    /// The sub-task ends when the width changes less than this per sample [m] (default 0.001).
+    pub settle_m: f64,
+    /// The width is sampled at this rate, as the dataset samples it [Hz] (default 10).
+    pub sample_rate_hz: f64,
+}
+
+impl GripperSettings {
+    /// The detector's settings.
+    pub fn events(&self) -> tdp_demo::GripperEvents {
+        tdp_demo::GripperEvents {
+            event_delta_m: self.event_delta_m,
+            debounce_s: self.debounce_s,
+            settle_m: self.settle_m,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -301,21 +320,16 @@ impl PlannerConfig {
             ));
         }
         let g = &self.gripper;
-        if !(g.min_change_m > 0.0 && g.min_change_m < 0.1) {
+        if !(g.sample_rate_hz.is_finite() && g.sample_rate_hz >= 1.0 && g.sample_rate_hz <= 1000.0)
+        {
             return Err(invalid(
-                "gripper.min_change_m",
-                format!("{} is outside (0, 0.1) m", g.min_change_m),
+                "gripper.sample_rate_hz",
+                format!("{} is outside [1, 1000] Hz", g.sample_rate_hz),
             ));
         }
-        if !(g.settle_tolerance_m > 0.0 && g.settle_tolerance_m < g.min_change_m) {
-            return Err(invalid(
-                "gripper.settle_tolerance_m",
-                format!(
-                    "{} must be > 0 and below gripper.min_change_m",
-                    g.settle_tolerance_m
-                ),
-            ));
-        }
+        g.events()
+            .check()
+            .map_err(|(key, message)| invalid(&format!("gripper.{key}"), message))?;
         if self.base_frame.trim().is_empty() {
             return Err(invalid("base_frame", "must not be empty".into()));
         }
@@ -442,7 +456,7 @@ mod tests {
                 "image_detail: max",
                 "vlm.image_detail",
             ),
-            ("debounce_ms", "debounce", "gripper"),
+            ("debounce_s", "debounce", "gripper"),
         ] {
             let err = tdp_node::parse_yaml::<PlannerConfig>(&text.replace(from, to), "t")
                 .unwrap_err()

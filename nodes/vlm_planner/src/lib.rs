@@ -18,7 +18,6 @@ pub mod answer;
 pub mod cache;
 pub mod client;
 pub mod config;
-pub mod images;
 pub mod node;
 pub mod oracle;
 pub mod planner;

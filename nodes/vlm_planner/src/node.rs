@@ -20,7 +20,7 @@ use tdp_rosbag::QosProfile;
 use crate::config::{Mode, Validated};
 use crate::planner::{Backend, Plan, PlanError, Planner, Trajectory, View};
 use crate::publish;
-use crate::sequence::{GripperEventDetector, Progress, Sequence, Step};
+use crate::sequence::{GripperTracker, Progress, Sequence, Step};
 
 enum Job {
     Plan(Result<Plan, PlanError>),
@@ -42,8 +42,9 @@ impl Latest {
         let (Some(img), Some(h)) = (&self.topdown, &self.height) else {
             return Err("no top-down view yet (is camera_ingest running?)".into());
         };
-        let rgb = crate::images::rgb(img).map_err(|e| format!("top-down image: {e}"))?;
-        let height_m = crate::images::f32_map(h).map_err(|e| format!("top-down height: {e}"))?;
+        let rgb = tdp_vision::decode_color(img).map_err(|e| format!("top-down image: {e}"))?;
+        let height_m =
+            tdp_vision::decode::decode_f32(h).map_err(|e| format!("top-down height: {e}"))?;
         if (h.width, h.height) != rgb.dimensions() {
             return Err(format!(
                 "top-down image is {:?} but its height map {}x{}",
@@ -156,7 +157,7 @@ impl Session {
         let Some(instruction) = self.pending_instruction.take() else {
             return;
         };
-        let image = match crate::images::rgb(front) {
+        let image = match tdp_vision::decode_color(front) {
             Ok(i) => i,
             Err(e) => {
                 self.plan = None;
@@ -387,7 +388,7 @@ pub async fn run(
         topics.voxel_trajectory
     );
     let (jobs, mut results) = tokio::sync::mpsc::channel(4);
-    let mut detector = GripperEventDetector::new(v.config.gripper);
+    let mut gripper_events = GripperTracker::new(v.config.gripper);
     let started = Instant::now();
     let mut session = Session {
         planner: Arc::new(Planner::new(v.clone(), backend)),
@@ -444,9 +445,16 @@ pub async fn run(
                 },
                 Some(m) = gripper_s.next() => if let Ok((msg, _)) = m {
                     if let Some(w) = gripper_width(&msg) {
-                        if let Some(event) = detector.update(w, started.elapsed().as_secs_f64()) {
-                            tracing::info!("gripper {} (width {w:.3} m)", event.as_str());
-                            session.on_gripper_event(event);
+                        // The driver's stamps (ROS or sim time); a driver that stamps
+                        // nothing is sampled on arrival.
+                        let stamp_ns = if msg.header.stamp.is_zero() {
+                            started.elapsed().as_nanos() as i64
+                        } else {
+                            msg.header.stamp.to_ns()
+                        };
+                        for event in gripper_events.update(w, stamp_ns) {
+                            tracing::info!("gripper {} (width {w:.3} m)", event.kind.as_str());
+                            session.on_gripper_event(event.kind);
                         }
                     }
                 },

@@ -7,7 +7,6 @@
 use futures::StreamExt;
 use nalgebra::Point3;
 use tdp_geometry::{Cell, VoxelGrid};
-use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::geometry_msgs::msg::PoseArray;
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{SubTask, TaskPlan, VoxelTrajectory};
@@ -35,10 +34,6 @@ pub struct OracleRelay {
     last_path: Option<PoseArray>,
     perturb: Option<PerturbSettings>,
     source: &'static str,
-}
-
-fn stamp_ns(t: &Time) -> i128 {
-    i128::from(t.sec) * 1_000_000_000 + i128::from(t.nanosec)
 }
 
 impl OracleRelay {
@@ -95,7 +90,7 @@ impl OracleRelay {
         // A path stamped at or after the sub-task belongs to it (latched topics arrive in
         // any order).
         if let (true, Some(path)) = (changed, self.last_path.clone()) {
-            if stamp_ns(&path.header.stamp) >= stamp_ns(&st.header.stamp) {
+            if path.header.stamp.to_ns() >= st.header.stamp.to_ns() {
                 out.extend(self.trajectory(&path));
             }
         }
@@ -277,6 +272,7 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tdp_msgs::builtin_interfaces::msg::Time;
     use tdp_msgs::geometry_msgs::msg::Pose;
 
     fn subtask(index: u32, description: &str, sec: i32) -> SubTask {

@@ -1,65 +1,85 @@
 //! Sub-task sequencing without DDS: gripper events from the finger joint states, and the
 //! plan's progress through its sub-tasks.
 
+use tdp_demo::segment::GripperEventDetector;
+
 use crate::answer::GripperEvent;
 use crate::config::GripperSettings;
 
-/// Turns a stream of gripper widths into close/open events: the width must settle
-/// (move less than `settle_tolerance_m` for `debounce_ms`) at least `min_change_m` away
-/// from the last settled width. Works for any object size (a grasp stops at the
-/// object's width, not at a fixed threshold).
+/// Gripper events from the live finger joint states, with the demonstrations' detector:
+/// the width is sampled at the dataset's rate, linearly interpolated between messages as
+/// the dataset interpolates it, so a sub-task ends at the sample where training ended it.
 #[derive(Debug, Clone)]
-pub struct GripperEventDetector {
+pub struct GripperTracker {
+    detector: GripperEventDetector,
     settings: GripperSettings,
-    settled_m: Option<f64>,
-    window_ref_m: f64,
-    window_start_s: f64,
+    period_ns: i64,
+    /// The first sample's time (sample k is at `first_ns + k * period_ns`).
+    first_ns: Option<i64>,
+    /// The newest width and its stamp.
+    last: Option<(i64, f64)>,
 }
 
-impl GripperEventDetector {
+/// A gripper event and the time of the sub-task's last sample (the message clock).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrackedEvent {
+    pub kind: GripperEvent,
+    pub end_ns: i64,
+}
+
+impl GripperTracker {
     pub fn new(settings: GripperSettings) -> Self {
+        let period_s = 1.0 / settings.sample_rate_hz;
         Self {
+            detector: GripperEventDetector::new(settings.events(), period_s),
             settings,
-            settled_m: None,
-            window_ref_m: f64::NAN,
-            window_start_s: 0.0,
+            period_ns: (period_s * 1e9).round() as i64,
+            first_ns: None,
+            last: None,
         }
     }
 
-    /// The last settled width, once there is one.
-    pub fn width_m(&self) -> Option<f64> {
-        self.settled_m
-    }
-
-    /// Feeds one width at time `t_s` (any monotonic clock); returns an event when one
-    /// completes.
-    pub fn update(&mut self, width_m: f64, t_s: f64) -> Option<GripperEvent> {
+    /// Feeds one width stamped `stamp_ns`; returns the events that completed. Non-finite
+    /// widths and repeated stamps are ignored; a stamp more than a sample older than the
+    /// last (a bag replayed again, sim time reset) starts the detector over.
+    pub fn update(&mut self, width_m: f64, stamp_ns: i64) -> Vec<TrackedEvent> {
         if !width_m.is_finite() {
-            return None;
+            return Vec::new();
         }
-        // NaN (no window yet) starts one too.
-        let moved = (width_m - self.window_ref_m).abs();
-        if moved.is_nan() || moved > self.settings.settle_tolerance_m {
-            self.window_ref_m = width_m;
-            self.window_start_s = t_s;
-        }
-        let settled_for_s = t_s - self.window_start_s;
-        if settled_for_s * 1e3 < self.settings.debounce_ms as f64 {
-            return None;
-        }
-        let Some(settled) = self.settled_m else {
-            self.settled_m = Some(width_m);
-            return None;
+        let (Some(first), Some((last_ns, last_m))) = (self.first_ns, self.last) else {
+            self.first_ns = Some(stamp_ns);
+            self.last = Some((stamp_ns, width_m));
+            return self.push(width_m);
         };
-        if (width_m - settled).abs() < self.settings.min_change_m {
-            return None;
+        if stamp_ns < last_ns - self.period_ns {
+            *self = Self::new(self.settings);
+            return self.update(width_m, stamp_ns);
         }
-        self.settled_m = Some(width_m);
-        Some(if width_m < settled {
-            GripperEvent::Close
-        } else {
-            GripperEvent::Open
-        })
+        if stamp_ns <= last_ns {
+            return Vec::new();
+        }
+        let mut events = Vec::new();
+        // Every sample time in (last_ns, stamp_ns]: interpolated between the two messages.
+        let mut tick = first + self.detector.samples() as i64 * self.period_ns;
+        while tick <= stamp_ns {
+            let f = (tick - last_ns) as f64 / (stamp_ns - last_ns) as f64;
+            events.extend(self.push(last_m + (width_m - last_m) * f));
+            tick += self.period_ns;
+        }
+        self.last = Some((stamp_ns, width_m));
+        events
+    }
+
+    fn push(&mut self, width_m: f64) -> Vec<TrackedEvent> {
+        let first = self.first_ns.unwrap_or_default();
+        self.detector
+            .push(width_m)
+            .into_iter()
+            .map(|e| TrackedEvent {
+                kind: e.kind,
+                end_ns: first + e.end as i64 * self.period_ns,
+            })
+            .collect()
     }
 }
 
@@ -167,8 +187,8 @@ mod tests {
     use super::*;
     use GripperEvent::*;
 
-    fn detector() -> GripperEventDetector {
-        GripperEventDetector::new(
+    fn tracker() -> GripperTracker {
+        GripperTracker::new(
             crate::config::PlannerConfig::embedded()
                 .validate()
                 .unwrap()
@@ -177,9 +197,9 @@ mod tests {
         )
     }
 
-    /// Widths at 100 Hz: `(from_m, to_m, seconds)` ramps.
-    fn feed(d: &mut GripperEventDetector, ramps: &[(f64, f64, f64)]) -> Vec<(GripperEvent, f64)> {
-        let mut t = 0.0;
+    /// Widths at 100 Hz: `(from_m, to_m, seconds)` ramps; the events with their times.
+    fn feed(d: &mut GripperTracker, ramps: &[(f64, f64, f64)]) -> Vec<(GripperEvent, f64)> {
+        let mut t_ns = 5_000_000_000_i64;
         let mut out = Vec::new();
         for (from, to, secs) in ramps {
             let n = (secs * 100.0) as usize;
@@ -187,10 +207,10 @@ mod tests {
                 let w = from + (to - from) * (s as f64 / n.max(1) as f64).min(1.0);
                 // Sensor noise well below the settle tolerance.
                 let w = w + if s % 2 == 0 { 2e-4 } else { -2e-4 };
-                if let Some(e) = d.update(w, t) {
-                    out.push((e, t));
+                for e in d.update(w, t_ns) {
+                    out.push((e.kind, t_ns as f64 * 1e-9 - 5.0));
                 }
-                t += 0.01;
+                t_ns += 10_000_000;
             }
         }
         out
@@ -198,7 +218,7 @@ mod tests {
 
     #[test]
     fn grasps_and_releases_are_events_once_settled() {
-        let mut d = detector();
+        let mut d = tracker();
         let events = feed(
             &mut d,
             &[
@@ -211,16 +231,35 @@ mod tests {
         );
         let kinds: Vec<GripperEvent> = events.iter().map(|e| e.0).collect();
         assert_eq!(kinds, [Close, Open]);
-        // Reported once the width has held still for the debounce (0.2 s).
-        assert!((events[0].1 - 1.7).abs() < 0.05, "{events:?}");
-        // Holding still, noise, or a wobble under min_change: no events.
-        let mut d = detector();
+        // Closed at 1.5 s; reported one sample (0.1 s) after it settled.
+        assert!((events[0].1 - 1.6).abs() < 0.06, "{events:?}");
+        // Holding still, noise, or a wobble under event_delta_m: no events.
+        let mut d = tracker();
         assert!(feed(
             &mut d,
             &[(0.08, 0.08, 1.0), (0.08, 0.077, 0.2), (0.077, 0.077, 1.0)]
         )
         .is_empty());
-        assert!(d.update(f64::NAN, 10.0).is_none());
+        assert!(d.update(f64::NAN, 10).is_empty());
+    }
+
+    #[test]
+    fn time_going_back_starts_the_detector_over() {
+        let mut d = tracker();
+        for k in 0..30 {
+            assert!(d.update(0.08, k * 100_000_000).is_empty());
+        }
+        // The bag starts again (stamps from 0): it closes after 1 s; seen as it happens,
+        // not once the stamps pass where the first run stopped (3 s).
+        let mut closed_at_s = None;
+        for k in 0..40 {
+            let w = if k < 10 { 0.08 } else { 0.0 };
+            if d.update(w, k * 100_000_000).iter().any(|e| e.kind == Close) {
+                closed_at_s = Some(k as f64 * 0.1);
+            }
+        }
+        let t = closed_at_s.expect("the close is found");
+        assert!((1.0..1.6).contains(&t), "close reported at {t} s");
     }
 
     #[test]

@@ -7,13 +7,13 @@ use std::time::{Duration, Instant};
 
 use camera_ingest::config::CameraIngestConfig;
 use camera_ingest::ingest::{Ingest, Output};
-use camera_ingest::synthetic::{render, to_messages, SceneBox};
-use camera_ingest::Intrinsics;
 use clap::Args;
 use nalgebra::Point3;
 use tdp_msgs::sensor_msgs::msg::CameraInfo;
 use tdp_msgs::sensor_msgs::msg::Image;
 use tdp_msgs::std_msgs::msg::Header;
+use tdp_vision::synthetic::{render, to_messages, SceneBox};
+use tdp_vision::Intrinsics;
 
 use super::bench_dds::cpu_seconds;
 

@@ -6,10 +6,11 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use camera_ingest::config::CameraIngestConfig;
-use camera_ingest::synthetic::{render, SceneBox};
-use camera_ingest::{top_down, Intrinsics};
+use camera_ingest::top_down;
 use clap::Args;
 use nalgebra::Point3;
+use tdp_vision::synthetic::{render, SceneBox};
+use tdp_vision::Intrinsics;
 use vlm_planner::annotate::{encode_png, prompt_images};
 use vlm_planner::config::PlannerConfig;
 

@@ -25,7 +25,7 @@ use tdp_msgs::tdp_msgs::msg::{ActionChunk, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_node::{NodeRuntime, NodeSettings};
 use tdp_policy::command::{audit, seam, Sent};
-use tdp_policy::inputs::{stamp_ns, system_time_ns};
+use tdp_policy::inputs::system_time_ns;
 use tdp_policy::synthetic::SyntheticRobot;
 use tdp_rosbag::QosProfile;
 
@@ -192,7 +192,7 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
                 }
                 Some(Ok((t, _))) = traj_s.next() => {
                     let now = system_time_ns();
-                    let obs = stamp_ns(&t.header.stamp);
+                    let obs = t.header.stamp.to_ns();
                     let measured = current.as_ref().map_or(READY_POSE_RAD, |s| s.sample(now).0);
                     violations.extend(audit(&t, now, Some(&measured), &limits, dt_ns));
                     let Some(sent) = Sent::from_trajectory(&t) else { continue };
@@ -214,7 +214,7 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
                 }
                 Some(Ok((m, _))) = status_s.next() => last_status = m.data,
                 Some(Ok((c, _))) = chunk_s.next() => {
-                    chunk_ms.insert(stamp_ns(&c.header.stamp), c.inference_ms);
+                    chunk_ms.insert(c.header.stamp.to_ns(), c.inference_ms);
                 }
             }
         }

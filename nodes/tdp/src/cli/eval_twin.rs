@@ -31,7 +31,6 @@ use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_node::{NodeRuntime, NodeSettings};
 use tdp_policy::command::{seam, Sent};
-use tdp_policy::inputs::stamp_ns;
 use tdp_rosbag::QosProfile;
 
 use super::eval_report::{self, EpisodeResult, SubTaskOutcome};
@@ -713,10 +712,10 @@ fn run_episode(
                         }
                     }
                     Some(Ok((m, _))) = clock_s.next() => {
-                        seen.sim_s = seen.sim_s.max(stamp_ns(&m.clock) as f64 * 1e-9);
+                        seen.sim_s = seen.sim_s.max(m.clock.to_ns() as f64 * 1e-9);
                     }
                     Some(Ok((m, _))) = chunks_s.next() => {
-                        seen.chunk_latency.push((stamp_ns(&m.header.stamp), m.inference_ms));
+                        seen.chunk_latency.push((m.header.stamp.to_ns(), m.inference_ms));
                     }
                     Some(Ok((m, _))) = steps_s.next() => {
                         // From the frame after the first ready one: what the first
@@ -726,14 +725,14 @@ fn run_episode(
                         if counted {
                             seen.steps += 1;
                             if !m.refusal_kind.is_empty() {
-                                seen.refusals.push((stamp_ns(&m.header.stamp), m.refusal_kind));
+                                seen.refusals.push((m.header.stamp.to_ns(), m.refusal_kind));
                             }
                         }
                     }
                     Some(Ok((m, _))) = commands_s.next() => seen.trajectories.push(m),
                     Some(m) = front_s.next() => {
                         if let Some(v) = video.as_mut() {
-                            v.on_front(&m, stamp_ns(&m.header.stamp) as f64 * 1e-9);
+                            v.on_front(&m, m.header.stamp.to_ns() as f64 * 1e-9);
                         }
                     }
                     Some(m) = wrist_s.next() => {
@@ -794,8 +793,7 @@ fn run_episode(
     // the episode: it depends on how quickly they were stopped.
     let end_ns = seen.end_s.unwrap_or(limit_s) * 1e9;
     let within = |t_ns: i64| (t_ns as f64) <= end_ns;
-    seen.trajectories
-        .retain(|t| within(stamp_ns(&t.header.stamp)));
+    seen.trajectories.retain(|t| within(t.header.stamp.to_ns()));
     let mut refusals: BTreeMap<String, u64> = BTreeMap::new();
     for (_, kind) in seen.refusals.iter().filter(|r| within(r.0)) {
         *refusals.entry(kind.clone()).or_default() += 1;
@@ -911,7 +909,7 @@ fn run_episode(
     // FNV-1a over every stamp and position's bits: stable across builds and machines.
     let mut fingerprint = fnv::FnvHasher::default();
     for t in &seen.trajectories {
-        fingerprint.write(&(stamp_ns(&t.header.stamp) as u64).to_le_bytes());
+        fingerprint.write(&(t.header.stamp.to_ns() as u64).to_le_bytes());
         for p in &t.points {
             for x in &p.positions {
                 fingerprint.write(&x.to_bits().to_le_bytes());

@@ -234,7 +234,7 @@ impl VideoRecorder {
 /// A colour image, scaled to `height_px` high when given; a frame that cannot be decoded
 /// is counted in `undecodable`.
 fn decode(undecodable: &mut usize, msg: &Image, height_px: Option<u32>) -> Option<RgbImage> {
-    let Ok(img) = camera_ingest::decode::decode_color(msg) else {
+    let Ok(img) = tdp_vision::decode_color(msg) else {
         *undecodable += 1;
         return None;
     };

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, ensure, Context};
 use camera_ingest::config::CameraIngestConfig;
-use camera_ingest::{decode_color, decode_depth, top_down, DepthImage, Intrinsics};
+use camera_ingest::top_down;
 use clap::{Args, ValueEnum};
 use image::RgbImage;
 use nalgebra::{Isometry3, Point3};
@@ -19,6 +19,7 @@ use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::JointState;
 use tdp_msgs::std_msgs::msg::Header;
 use tdp_rosbag::BagReader;
+use tdp_vision::{decode_color, decode_depth, DepthImage, Intrinsics};
 use vlm_planner::annotate::{draw_path, encode_png};
 use vlm_planner::config::{Mode, PlannerConfig};
 use vlm_planner::{Backend, Plan, Planner, Trajectory, View};
@@ -269,7 +270,8 @@ fn trajectory_json(grid: &tdp_geometry::VoxelGrid, t: &Trajectory, waypoints: &[
 
 fn observe(a: &PlanArgs, ingest: &camera_ingest::config::Validated) -> anyhow::Result<Observation> {
     let (rgb, depth, k, base_from_camera, ee, stamp) = if let Some(bag) = &a.bag {
-        let frame = camera_ingest::bag_frame::front_frame(bag, &ingest.config.topics, a.at)?;
+        let frame =
+            tdp_vision::bag_frame::front_frame(bag, &ingest.config.topics.frame_topics(), a.at)?;
         let base_from_camera: Isometry3<f64> =
             frame.base_from_camera.unwrap_or(ingest.base_from_camera);
         let ee = ee_from_bag(bag, frame.log_time_ns)?;
@@ -430,10 +432,7 @@ fn oracle(
                 st.index + 1,
                 st.ends_with.as_str()
             ),
-            ends_with_gripper: match st.ends_with {
-                tdp_demo::GripperEvent::Close => vlm_planner::GripperEvent::Close,
-                tdp_demo::GripperEvent::Open => vlm_planner::GripperEvent::Open,
-            },
+            ends_with_gripper: st.ends_with,
         })
         .collect();
     let stem = bag

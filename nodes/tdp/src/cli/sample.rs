@@ -5,8 +5,6 @@ use std::f64::consts::PI;
 use std::path::Path;
 
 use camera_ingest::config::CameraIngestConfig;
-use camera_ingest::synthetic::{render, to_messages, SceneBox};
-use camera_ingest::Intrinsics;
 use nalgebra::Point3;
 use tdp_geometry::{Cell, VoxelGrid};
 use tdp_msgs::builtin_interfaces::msg::{Duration as RosDuration, Time};
@@ -17,6 +15,8 @@ use tdp_msgs::tdp_msgs::msg::{ActionChunk, SubTask, TaskPlan, VoxelTrajectory};
 use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_msgs::trajectory_msgs::msg::{JointTrajectory, JointTrajectoryPoint};
 use tdp_rosbag::{BagWriter, Durability, QosProfile, WriterOptions};
+use tdp_vision::synthetic::{render, to_messages, SceneBox};
+use tdp_vision::Intrinsics;
 
 /// Fixed start (2025-12-06T05:33:20Z) so the file is byte-for-byte reproducible.
 const START_NS: u64 = 1_765_000_000_000_000_000;

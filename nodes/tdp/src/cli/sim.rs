@@ -120,37 +120,22 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn to_rgb(img: &Image) -> anyhow::Result<RgbImage> {
-    match img.encoding.as_str() {
-        "rgb8" => {
-            let mut out = RgbImage::new(img.width, img.height);
-            for y in 0..img.height {
-                let row = &img.data[(y * img.step) as usize..][..(img.width * 3) as usize];
-                for x in 0..img.width {
-                    let p = &row[(x * 3) as usize..][..3];
-                    out.put_pixel(x, y, image::Rgb([p[0], p[1], p[2]]));
-                }
+    if matches!(img.encoding.as_str(), "16UC1" | "mono16" | "32FC1") {
+        // Depth as grey: near = bright, 0.5 m to 2 m, black where there is no reading.
+        let depth = tdp_vision::decode_depth(img)?;
+        let grey = |m: f32| {
+            if m.is_nan() {
+                0
+            } else {
+                (255.0 * (1.0 - ((m - 0.5) / 1.5).clamp(0.0, 1.0))) as u8
             }
-            Ok(out)
-        }
-        "16UC1" => {
-            // Depth as grey: near = bright, 0.5 m to 2 m.
-            let mut out = RgbImage::new(img.width, img.height);
-            for y in 0..img.height {
-                for x in 0..img.width {
-                    let i = (y * img.step + x * 2) as usize;
-                    let mm = u16::from_le_bytes([img.data[i], img.data[i + 1]]) as f32;
-                    let v = if mm == 0.0 {
-                        0
-                    } else {
-                        (255.0 * (1.0 - ((mm - 500.0) / 1500.0).clamp(0.0, 1.0))) as u8
-                    };
-                    out.put_pixel(x, y, image::Rgb([v, v, v]));
-                }
-            }
-            Ok(out)
-        }
-        other => anyhow::bail!("cannot draw encoding {other}"),
+        };
+        return Ok(RgbImage::from_fn(depth.width, depth.height, |x, y| {
+            let v = grey(depth.at(x, y));
+            image::Rgb([v, v, v])
+        }));
     }
+    Ok(tdp_vision::decode_color(img)?)
 }
 
 fn montage(a: MontageArgs) -> anyhow::Result<ExitCode> {

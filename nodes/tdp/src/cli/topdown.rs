@@ -4,9 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use camera_ingest::config::CameraIngestConfig;
-use camera_ingest::{decode_color, decode_depth, top_down, Intrinsics};
+use camera_ingest::top_down;
 use clap::Args;
 use image::{GrayImage, Luma};
+use tdp_vision::{decode_color, decode_depth, Intrinsics};
 
 #[derive(Debug, Args)]
 pub struct TopDownArgs {
@@ -30,7 +31,7 @@ pub fn run(a: TopDownArgs) -> anyhow::Result<ExitCode> {
     };
     let v = config.validate()?;
     let topics = &v.config.topics;
-    let frame = camera_ingest::bag_frame::front_frame(&a.bag, topics, a.at)?;
+    let frame = tdp_vision::bag_frame::front_frame(&a.bag, &topics.frame_topics(), a.at)?;
     let (color, depth, info) = (frame.color, frame.depth, frame.info);
     let base_from_camera = match frame.base_from_camera {
         Some(p) => {

@@ -87,11 +87,39 @@ pub fn resize_region(
         top += (height - keep) / 2.0;
         height = keep;
     }
+    resize_crop(
+        src,
+        [left, top, width, height],
+        width_px,
+        height_px,
+        resizer,
+    )
+}
+
+/// `src` scaled to exactly `width_px` x `height_px` (stretched if the aspect differs).
+pub fn scale(src: &RgbImage, width_px: u32, height_px: u32, resizer: &mut Resizer) -> RgbImage {
+    let whole = [0.0, 0.0, f64::from(src.width()), f64::from(src.height())];
+    resize_crop(src, whole, width_px, height_px, resizer)
+}
+
+/// The pixel region `[left, top, width, height]` of `src` scaled to `width_px` x `height_px`
+/// (bilinear convolution, SIMD).
+fn resize_crop(
+    src: &RgbImage,
+    [left, top, width, height]: [f64; 4],
+    width_px: u32,
+    height_px: u32,
+    resizer: &mut Resizer,
+) -> RgbImage {
+    let (sw, sh) = (f64::from(src.width()), f64::from(src.height()));
     if (left, top, width, height) == (0.0, 0.0, sw, sh)
         && src.width() == width_px
         && src.height() == height_px
     {
         return src.clone();
+    }
+    if src.width() == 0 || src.height() == 0 {
+        return RgbImage::new(width_px, height_px);
     }
     let source = ImageRef::new(src.width(), src.height(), src.as_raw(), PixelType::U8x3)
         .expect("an RgbImage buffer is width x height x 3");

@@ -9,9 +9,17 @@ use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
 use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_rosbag::BagReader;
 
-use crate::config::Topics;
-use crate::ingest::BASE_FRAME;
-use crate::tf::StaticTransforms;
+use tdp_geometry::tf::StaticTransforms;
+use tdp_geometry::BASE_FRAME;
+
+/// The topics a front-camera frame is read from.
+#[derive(Debug, Clone)]
+pub struct FrameTopics {
+    pub front_color: String,
+    pub front_depth: String,
+    pub front_camera_info: String,
+    pub tf_static: String,
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum BagFrameError {
@@ -41,7 +49,11 @@ pub struct BagFrame {
 }
 
 /// Reads the first colour + depth pair at or after `at_s` seconds from the bag's start.
-pub fn front_frame(bag_path: &Path, topics: &Topics, at_s: f64) -> Result<BagFrame, BagFrameError> {
+pub fn front_frame(
+    bag_path: &Path,
+    topics: &FrameTopics,
+    at_s: f64,
+) -> Result<BagFrame, BagFrameError> {
     let name = bag_path.display().to_string();
     let err = |message: String| BagFrameError::Bag {
         bag: name.clone(),

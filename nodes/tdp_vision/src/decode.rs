@@ -1,5 +1,6 @@
 //! sensor_msgs/Image → pixels. Colour: rgb8, bgr8, rgba8, bgra8, mono8 → RGB. Depth:
-//! 16UC1 (millimetres, 0 = no data) and 32FC1 (metres, NaN/0 = no data) → metres.
+//! 16UC1 (millimetres, 0 = no data) and 32FC1 (metres, NaN/0 = no data) → metres. Any
+//! 32FC1 map (camera_ingest's height map) → its floats as they are.
 
 use image::RgbImage;
 use tdp_msgs::sensor_msgs::msg::Image;
@@ -94,6 +95,26 @@ pub fn decode_color(msg: &Image) -> Result<RgbImage, FrameError> {
     )
 }
 
+/// Decodes a 32FC1 image to its values, row-major, in the sender's byte order.
+pub fn decode_f32(msg: &Image) -> Result<Vec<f32>, FrameError> {
+    if msg.encoding != "32FC1" {
+        return Err(FrameError::UnknownEncoding(msg.encoding.clone()));
+    }
+    let big = msg.is_bigendian != 0;
+    let mut out = Vec::with_capacity(msg.width as usize * msg.height as usize);
+    for row in rows(msg, 4)? {
+        out.extend(row.chunks_exact(4).map(|b| {
+            let bytes = [b[0], b[1], b[2], b[3]];
+            if big {
+                f32::from_be_bytes(bytes)
+            } else {
+                f32::from_le_bytes(bytes)
+            }
+        }));
+    }
+    Ok(out)
+}
+
 /// Decodes a depth image to metres.
 pub fn decode_depth(msg: &Image) -> Result<DepthImage, FrameError> {
     let big = msg.is_bigendian != 0;
@@ -115,23 +136,13 @@ pub fn decode_depth(msg: &Image) -> Result<DepthImage, FrameError> {
                 }));
             }
         }
-        "32FC1" => {
-            for row in rows(msg, 4)? {
-                depth_m.extend(row.chunks_exact(4).map(|b| {
-                    let bytes = [b[0], b[1], b[2], b[3]];
-                    let m = if big {
-                        f32::from_be_bytes(bytes)
-                    } else {
-                        f32::from_le_bytes(bytes)
-                    };
-                    if m.is_finite() && m > 0.0 {
-                        m
-                    } else {
-                        f32::NAN
-                    }
-                }));
+        "32FC1" => depth_m.extend(decode_f32(msg)?.into_iter().map(|m| {
+            if m.is_finite() && m > 0.0 {
+                m
+            } else {
+                f32::NAN
             }
-        }
+        })),
         other => return Err(FrameError::UnknownEncoding(other.into())),
     }
     Ok(DepthImage {
@@ -154,6 +165,42 @@ mod tests {
             data,
             ..Image::default()
         }
+    }
+
+    #[test]
+    fn float_maps_keep_every_value_in_either_byte_order() {
+        let le = image(
+            "32FC1",
+            2,
+            1,
+            12,
+            [(-0.5f32).to_le_bytes(), 1.5f32.to_le_bytes(), [9; 4]].concat(),
+        );
+        assert_eq!(decode_f32(&le).unwrap(), [-0.5, 1.5]);
+        let be = Image {
+            is_bigendian: 1,
+            data: [0.0f32.to_be_bytes(), 2.0f32.to_be_bytes()].concat(),
+            step: 8,
+            ..le.clone()
+        };
+        assert_eq!(decode_f32(&be).unwrap(), [0.0, 2.0]);
+        // As depth, what is not a positive distance is "no reading".
+        let depth = decode_depth(&le).unwrap();
+        assert!(depth.depth_m[0].is_nan());
+        assert_eq!(depth.depth_m[1], 1.5);
+        let short = Image {
+            data: vec![0; 7],
+            step: 8,
+            ..le.clone()
+        };
+        assert!(matches!(
+            decode_f32(&short),
+            Err(FrameError::DataTooShort { .. })
+        ));
+        assert!(matches!(
+            decode_f32(&image("16UC1", 1, 1, 2, vec![0, 0])),
+            Err(FrameError::UnknownEncoding(_))
+        ));
     }
 
     #[test]
