@@ -111,6 +111,14 @@ validation:
   # starting with close from an open gripper.
   require_alternating: true
 
+joints:
+  # The robot's names of the FR3's 7 arm joints in kinematic order (the end effector's
+  # position is their forward kinematics); mapped by name, so another order or a prefix
+  # (left_fr3_joint1, ...) only needs this list.
+  arm: [fr3_joint1, fr3_joint2, fr3_joint3, fr3_joint4, fr3_joint5, fr3_joint6, fr3_joint7]
+  # Gripper width = the sum of these (each finger is width/2) [m].
+  fingers: [fr3_finger_joint1, fr3_finger_joint2]
+
 # When a sub-task ends: the gripper closes or opens. The same detector and keys as the
 # dataset's (config/tdp.yaml dataset.gripper and control_rate_hz), so the planner moves to
 # the next sub-task at the sample where training split the demonstrations.

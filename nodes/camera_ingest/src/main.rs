@@ -12,44 +12,30 @@ use clap::Parser;
 #[derive(Debug, Parser)]
 #[command(version)]
 struct Args {
-    /// Config file, layered over the shipped config/camera_ingest.yaml (give only what
-    /// differs).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// ROS-style parameter overrides, e.g. `-p policy_image.width_px:=48`.
-    #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
-    params: Vec<String>,
+    #[command(flatten)]
+    node: tdp_node::NodeArgs,
     /// Publish the policy images this `tdp train` run was trained on (size and front
     /// region from RUN_DIR/config.yaml), over the config's policy_image: a checkpoint
     /// trained on other images refuses them, or, with another region, sees a different
     /// scene than it learned.
     #[arg(long, value_name = "RUN_DIR")]
     policy_image_from: Option<PathBuf>,
-    /// Check the config and exit.
-    #[arg(long)]
-    check: bool,
 }
 
 fn main() -> ExitCode {
     let rosout = tdp_node::logging::init();
     let args = Args::parse();
-    let config =
-        CameraIngestConfig::layered(args.config.as_deref(), &args.params).and_then(|c| match &args
-            .policy_image_from
-        {
+    let config = CameraIngestConfig::layered(args.node.config.as_deref(), &args.node.params)
+        .and_then(|c| match &args.policy_image_from {
             Some(run) => c.with_policy_image_of(run),
             None => Ok(c),
         });
     let validated = match config.and_then(CameraIngestConfig::validate) {
         Ok(v) => v,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return tdp_node::args::config_error(e),
     };
-    if args.check {
-        println!("config ok");
-        return ExitCode::SUCCESS;
+    if args.node.check {
+        return tdp_node::args::config_ok("");
     }
     tdp_node::run_node_main(|shutdown| async move {
         camera_ingest::node::run(validated, &rosout, shutdown).await

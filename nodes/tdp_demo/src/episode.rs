@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use fast_image_resize::Resizer;
 use image::RgbImage;
 use nalgebra::Point3;
-use tdp_geometry::{fr3, Cell, VoxelGrid};
+use tdp_geometry::{fr3, Cell, JointMap, JointMapError, VoxelGrid};
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::Header;
 use tdp_rosbag::BagReader;
@@ -89,55 +89,6 @@ pub struct LoadOptions {
     pub images: bool,
 }
 
-/// Joint positions by name, in the config's order.
-struct NameMap {
-    names: Vec<String>,
-    index: Vec<usize>,
-}
-
-impl NameMap {
-    fn resolve(
-        &mut self,
-        wanted: &[String],
-        msg: &JointState,
-        bag: &Path,
-        topic: &str,
-        index: u64,
-    ) -> Result<(), DemoError> {
-        if self.names == msg.name && !self.index.is_empty() {
-            return Ok(());
-        }
-        let mut found = Vec::with_capacity(wanted.len());
-        for w in wanted {
-            let Some(i) = msg.name.iter().position(|n| n == w) else {
-                return Err(DemoError::JointNames {
-                    bag: bag.into(),
-                    topic: topic.into(),
-                    index,
-                    missing: w.clone(),
-                    names: msg.name.clone(),
-                });
-            };
-            if i >= msg.position.len() {
-                return Err(DemoError::Decode {
-                    bag: bag.into(),
-                    topic: topic.into(),
-                    index,
-                    message: format!(
-                        "{} names but {} positions",
-                        msg.name.len(),
-                        msg.position.len()
-                    ),
-                });
-            }
-            found.push(i);
-        }
-        self.names = msg.name.clone();
-        self.index = found;
-        Ok(())
-    }
-}
-
 /// A time series of fixed-width vectors, for linear interpolation.
 #[derive(Default)]
 struct Series {
@@ -208,14 +159,8 @@ pub fn load_episode(
     let (mut arm, mut gripper) = (Series::default(), Series::default());
     let (mut front, mut wrist): (Frames, Frames) = (Vec::new(), Vec::new());
     let (mut arm_names, mut finger_names) = (
-        NameMap {
-            names: vec![],
-            index: vec![],
-        },
-        NameMap {
-            names: vec![],
-            index: vec![],
-        },
+        JointMap::new(&cfg.arm_joints),
+        JointMap::new(&cfg.finger_joints),
     );
     let decode_err = |topic: &str, index: u64, e: tdp_msgs::cdr::CdrError| DemoError::Decode {
         bag: bag_path.into(),
@@ -233,22 +178,33 @@ pub fn load_episode(
         if is_arm || is_gripper {
             let js: JointState =
                 tdp_msgs::cdr::decode(&m.data).map_err(|e| decode_err(topic, m.index, e))?;
-            let (names, wanted) = if is_arm {
-                (&mut arm_names, &cfg.arm_joints)
+            let names = if is_arm {
+                &mut arm_names
             } else {
-                (&mut finger_names, &cfg.finger_joints)
+                &mut finger_names
             };
-            names.resolve(wanted, &js, bag_path, topic, m.index)?;
-            let values: Vec<f64> = names.index.iter().map(|i| js.position[*i]).collect();
-            if let Some((j, v)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                return Err(DemoError::NonFinite {
+            let values = names.positions(&js).map_err(|e| match e {
+                JointMapError::Missing(missing, names) => DemoError::JointNames {
                     bag: bag_path.into(),
                     topic: topic.into(),
                     index: m.index,
-                    joint: wanted[j].clone(),
-                    value: *v,
-                });
-            }
+                    missing,
+                    names,
+                },
+                JointMapError::NonFinite(joint, value) => DemoError::NonFinite {
+                    bag: bag_path.into(),
+                    topic: topic.into(),
+                    index: m.index,
+                    joint,
+                    value,
+                },
+                lengths @ JointMapError::Lengths { .. } => DemoError::Decode {
+                    bag: bag_path.into(),
+                    topic: topic.into(),
+                    index: m.index,
+                    message: lengths.to_string(),
+                },
+            })?;
             let t = js.header.stamp.to_ns();
             if is_arm {
                 arm.push(t, values);

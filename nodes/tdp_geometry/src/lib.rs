@@ -5,10 +5,12 @@
 //! - [`pose`]: rigid transforms as config files write them.
 //! - [`markers`]: RViz/Foxglove markers of voxel paths and polylines.
 //! - [`fr3`]: forward kinematics of the Franka FR3 / Panda (modified DH), flange and TCP.
+//! - [`joints`]: joint states by configured name (any order, prefixes), the one mapping.
 //! - [`tf`]: `/tf_static` edges as a tree and the pose they chain to.
 
 pub mod fr3;
 pub mod grid;
+pub mod joints;
 pub mod markers;
 pub mod pose;
 pub mod tf;
@@ -17,4 +19,5 @@ pub mod tf;
 pub const BASE_FRAME: &str = "fr3_link0";
 
 pub use grid::{Cell, GridError, VoxelGrid, WorkspaceConfig, MAX_DIM};
+pub use joints::{JointMap, JointMapError};
 pub use pose::PoseConfig;

@@ -1,5 +1,6 @@
 //! The node runtime every VLM-TDP node (and `tdp topic` / `tdp bag play|record`) uses.
 //!
+//! - [`args`]: the command line every node takes (`--config`, `-p key:=value`, `--check`).
 //! - [`config`]: the one YAML loader (unknown keys refused, errors name the key) and the
 //!   `node:` section every node config has (name, namespace, domain, sim time, remaps, QoS).
 //! - [`qos`]: named QoS presets and explicit profiles, and their DDS forms.
@@ -8,12 +9,14 @@
 //!   and shutdown on SIGINT/SIGTERM.
 //! - [`raw`]: publish and receive CDR payloads of any type without a Rust struct.
 
+pub mod args;
 pub mod config;
 pub mod logging;
 pub mod qos;
 pub mod raw;
 pub mod runtime;
 
+pub use args::NodeArgs;
 pub use config::{
     load_layered, load_yaml, overrides_layer, parse_yaml, parse_yaml_layers, ConfigError, Layer,
     NodeSettings,

@@ -19,12 +19,8 @@ pub const GRIPPER_WIDTH_SLACK_M: f64 = 0.005;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum InputError {
-    #[error("joint state has no joint '{0}' (names: {1:?}); set joints.arm / joints.fingers")]
-    MissingJoint(String, Vec<String>),
-    #[error("joint state has {names} names but {positions} positions")]
-    Lengths { names: usize, positions: usize },
-    #[error("joint '{0}' position {1} is not finite")]
-    NonFinite(String, f64),
+    #[error("{0}; set joints.arm / joints.fingers")]
+    Joints(#[from] tdp_geometry::JointMapError),
     #[error("joint '{name}' at {value:.4} rad is outside the FR3's range [{min}, {max}]")]
     OutOfRange {
         name: String,
@@ -46,59 +42,7 @@ pub fn system_time_ns() -> i64 {
         .unwrap_or(0)
 }
 
-/// Maps a JointState by name: the indices of our joints in the message's order, cached
-/// while the message's name list stays the same (drivers send the same list each time).
-#[derive(Debug, Clone)]
-pub struct JointMap {
-    names: Vec<String>,
-    cached_for: Vec<String>,
-    indices: Vec<usize>,
-}
-
-impl JointMap {
-    pub fn new(names: &[String]) -> Self {
-        Self {
-            names: names.to_vec(),
-            cached_for: Vec::new(),
-            indices: Vec::new(),
-        }
-    }
-
-    /// Positions of our joints, in our order.
-    pub fn positions(&mut self, msg: &JointState) -> Result<Vec<f64>, InputError> {
-        if msg.name.len() != msg.position.len() {
-            return Err(InputError::Lengths {
-                names: msg.name.len(),
-                positions: msg.position.len(),
-            });
-        }
-        if self.cached_for != msg.name {
-            let mut indices = Vec::with_capacity(self.names.len());
-            for n in &self.names {
-                let i = msg
-                    .name
-                    .iter()
-                    .position(|m| m == n)
-                    .ok_or_else(|| InputError::MissingJoint(n.clone(), msg.name.clone()))?;
-                indices.push(i);
-            }
-            self.indices = indices;
-            self.cached_for = msg.name.clone();
-        }
-        self.indices
-            .iter()
-            .zip(&self.names)
-            .map(|(&i, n)| {
-                let v = msg.position[i];
-                if v.is_finite() {
-                    Ok(v)
-                } else {
-                    Err(InputError::NonFinite(n.clone(), v))
-                }
-            })
-            .collect()
-    }
-}
+pub use tdp_geometry::JointMap;
 
 /// The arm's 7 positions, checked against the FR3 hardware range (+ margin).
 pub fn arm_positions(
@@ -108,7 +52,7 @@ pub fn arm_positions(
 ) -> Result<[f64; JOINTS], InputError> {
     let v = map.positions(msg)?;
     let mut q = [0.0; JOINTS];
-    for (j, (value, name)) in v.iter().zip(&map.names).enumerate() {
+    for (j, (value, name)) in v.iter().zip(map.names()).enumerate() {
         let (min, max) = (FR3_Q_MIN_RAD[j] - margin_rad, FR3_Q_MAX_RAD[j] + margin_rad);
         if !(min..=max).contains(value) {
             return Err(InputError::OutOfRange {
@@ -125,7 +69,7 @@ pub fn arm_positions(
 
 /// The gripper width: the sum of the finger positions (each is width/2).
 pub fn gripper_width(map: &mut JointMap, msg: &JointState) -> Result<f64, InputError> {
-    let w: f64 = map.positions(msg)?.iter().sum();
+    let w = map.sum(msg)?;
     if !(-GRIPPER_WIDTH_SLACK_M..=GRIPPER_MAX_WIDTH_M + GRIPPER_WIDTH_SLACK_M).contains(&w) {
         return Err(InputError::GripperWidth(w));
     }
@@ -234,6 +178,7 @@ mod tests {
 
     #[test]
     fn joints_are_mapped_by_name_in_any_order_and_with_a_prefix() {
+        use tdp_geometry::JointMapError;
         let ready = tdp_geometry::fr3::READY_POSE_RAD;
         let names = fr3("left_");
         let mut map = JointMap::new(&names);
@@ -247,13 +192,14 @@ mod tests {
         let err = arm_positions(&mut JointMap::new(&fr3("")), &state(&msg_names, &pos), 0.05)
             .unwrap_err();
         assert!(
-            matches!(err, InputError::MissingJoint(ref n, _) if n == "fr3_joint1"),
+            matches!(err, InputError::Joints(JointMapError::Missing(ref n, _)) if n == "fr3_joint1"),
             "{err}"
         );
     }
 
     #[test]
     fn nan_out_of_range_and_ragged_states_are_refused() {
+        use tdp_geometry::JointMapError;
         let names = fr3("");
         let n: Vec<&str> = names.iter().map(String::as_str).collect();
         let mut map = JointMap::new(&names);
@@ -261,7 +207,7 @@ mod tests {
         q[2] = f64::NAN;
         assert!(matches!(
             arm_positions(&mut map, &state(&n, &q), 0.05),
-            Err(InputError::NonFinite(..))
+            Err(InputError::Joints(JointMapError::NonFinite(..)))
         ));
         q[2] = 3.5;
         assert!(matches!(
@@ -270,7 +216,7 @@ mod tests {
         ));
         assert!(matches!(
             arm_positions(&mut map, &state(&n, &q[..3]), 0.05),
-            Err(InputError::Lengths { .. })
+            Err(InputError::Joints(JointMapError::Lengths { .. }))
         ));
         let fingers: Vec<String> = vec!["f1".into(), "f2".into()];
         let mut fmap = JointMap::new(&fingers);

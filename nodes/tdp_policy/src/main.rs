@@ -16,58 +16,39 @@ use tdp_policy::PolicyNodeConfig;
 #[derive(Debug, Parser)]
 #[command(version)]
 struct Args {
-    /// Config file, layered over the shipped config/tdp_policy.yaml (give only what
-    /// differs; config/tdp_policy_sim.yaml is the twin's).
-    #[arg(long)]
-    config: Option<PathBuf>,
+    /// (config/tdp_policy_sim.yaml is the twin's config file.)
+    #[command(flatten)]
+    node: tdp_node::NodeArgs,
     /// The `tdp train` run directory (overrides `checkpoint:`).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// ROS-style parameter overrides, e.g. `-p safety.watchdog_ms:=200`.
-    #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
-    params: Vec<String>,
-    /// Check the config and that the checkpoint loads, then exit.
-    #[arg(long)]
-    check: bool,
 }
 
 fn main() -> ExitCode {
     let rosout = tdp_node::logging::init();
     let args = Args::parse();
-    let mut params = args.params.clone();
+    let mut params = args.node.params.clone();
     if let Some(c) = &args.checkpoint {
         params.push(format!(
             "checkpoint:={}",
             serde_json::to_string(&c.display().to_string()).expect("a string serialises")
         ));
     }
-    let validated = match PolicyNodeConfig::layered(args.config.as_deref(), &params)
+    let validated = match PolicyNodeConfig::layered(args.node.config.as_deref(), &params)
         .and_then(PolicyNodeConfig::validate)
     {
         Ok(v) => v,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return tdp_node::args::config_error(e),
     };
-    if args.check {
+    if args.node.check {
+        let checkpoint = validated.config.checkpoint.display();
         return match tdp_model::Policy::load(&validated.config.checkpoint, tch::Device::Cpu) {
-            Ok(p) => {
-                println!(
-                    "config ok; checkpoint {} loads ({}, {} Hz)",
-                    validated.config.checkpoint.display(),
-                    p.cfg.model.variant.as_str(),
-                    p.cfg.dataset.control_rate_hz
-                );
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!(
-                    "error: checkpoint {}: {e}",
-                    validated.config.checkpoint.display()
-                );
-                ExitCode::from(2)
-            }
+            Ok(p) => tdp_node::args::config_ok(&format!(
+                "checkpoint {checkpoint} loads ({}, {} Hz)",
+                p.cfg.model.variant.as_str(),
+                p.cfg.dataset.control_rate_hz
+            )),
+            Err(e) => tdp_node::args::config_error(format!("checkpoint {checkpoint}: {e}")),
         };
     }
     tdp_node::run_node_main(|shutdown| async move {

@@ -118,6 +118,16 @@ pub struct ValidationSettings {
     pub require_alternating: bool,
 }
 
+/// The robot's joint names (mapped by name: any order, a prefix).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointNames {
+    /// The 7 arm joints in kinematic order (default fr3_joint1..7).
+    pub arm: Vec<String>,
+    /// The finger joints; their sum is the gripper width (default fr3_finger_joint1/2).
+    pub fingers: Vec<String>,
+}
+
 /// When a sub-task ends: the dataset's gripper-event keys and rate (config/tdp.yaml
 /// `dataset.gripper`, `dataset.control_rate_hz`), so the planner advances where training
 /// split the demonstrations.
@@ -156,6 +166,7 @@ pub struct PlannerConfig {
     pub prompts: PromptPaths,
     pub annotation: AnnotationSettings,
     pub validation: ValidationSettings,
+    pub joints: JointNames,
     pub gripper: GripperSettings,
     pub base_frame: String,
     pub workspace: WorkspaceConfig,
@@ -317,6 +328,22 @@ impl PlannerConfig {
             return Err(invalid(
                 "validation.max_gap_cells",
                 "must be at least 1 (1 = adjacent cells only)".into(),
+            ));
+        }
+        if self.joints.arm.len() != tdp_geometry::fr3::JOINTS {
+            return Err(invalid(
+                "joints.arm",
+                format!(
+                    "{} names, the FR3 has {}",
+                    self.joints.arm.len(),
+                    tdp_geometry::fr3::JOINTS
+                ),
+            ));
+        }
+        if self.joints.fingers.is_empty() {
+            return Err(invalid(
+                "joints.fingers",
+                "must name at least one joint".into(),
             ));
         }
         let g = &self.gripper;

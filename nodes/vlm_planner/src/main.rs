@@ -1,6 +1,5 @@
 //! `vlm_planner`: instruction -> sub-tasks -> a voxel trajectory per sub-task.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
@@ -13,32 +12,20 @@ use vlm_planner::config::PlannerConfig;
 #[derive(Debug, Parser)]
 #[command(version)]
 struct Args {
-    /// Config file, layered over the shipped config/vlm_planner.yaml (give only what
-    /// differs).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// ROS-style parameter overrides, e.g. `-p mode:=oracle`.
-    #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
-    params: Vec<String>,
-    /// Check the config (and the prompt files it names) and exit.
-    #[arg(long)]
-    check: bool,
+    #[command(flatten)]
+    node: tdp_node::NodeArgs,
 }
 
 fn main() -> ExitCode {
     let rosout = tdp_node::logging::init();
     let args = Args::parse();
-    let config = PlannerConfig::layered(args.config.as_deref(), &args.params);
+    let config = PlannerConfig::layered(args.node.config.as_deref(), &args.node.params);
     let validated = match config.and_then(PlannerConfig::validate) {
         Ok(v) => v,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return tdp_node::args::config_error(e),
     };
-    if args.check {
-        println!("config ok");
-        return ExitCode::SUCCESS;
+    if args.node.check {
+        return tdp_node::args::config_ok("");
     }
     tdp_node::run_node_main(|shutdown| async move {
         vlm_planner::node::run(validated, &rosout, shutdown).await

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use futures::StreamExt;
 use nalgebra::Point3;
-use tdp_geometry::fr3;
+use tdp_geometry::{fr3, JointMap};
 use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
@@ -72,29 +72,6 @@ fn now() -> Time {
         sec: d.as_secs() as i32,
         nanosec: d.subsec_nanos(),
     }
-}
-
-/// The arm's joint positions in FR3 order, if all seven are in the message.
-fn arm_joints(js: &JointState) -> Option<[f64; fr3::JOINTS]> {
-    let mut q = [0.0; fr3::JOINTS];
-    for (n, slot) in q.iter_mut().enumerate() {
-        let name = format!("fr3_joint{}", n + 1);
-        let p = js.name.iter().position(|x| *x == name)?;
-        *slot = *js.position.get(p)?;
-    }
-    q.iter().all(|v| v.is_finite()).then_some(q)
-}
-
-/// The gripper width: the sum of the finger joints (each is half the width).
-fn gripper_width(js: &JointState) -> Option<f64> {
-    let fingers: Vec<f64> = js
-        .name
-        .iter()
-        .zip(&js.position)
-        .filter(|(n, _)| n.contains("finger_joint"))
-        .map(|(_, p)| *p)
-        .collect();
-    (!fingers.is_empty()).then(|| fingers.iter().sum())
 }
 
 struct Outputs {
@@ -389,6 +366,8 @@ pub async fn run(
     );
     let (jobs, mut results) = tokio::sync::mpsc::channel(4);
     let mut gripper_events = GripperTracker::new(v.config.gripper);
+    let mut arm_map = JointMap::new(&v.config.joints.arm);
+    let mut finger_map = JointMap::new(&v.config.joints.fingers);
     let started = Instant::now();
     let mut session = Session {
         planner: Arc::new(Planner::new(v.clone(), backend)),
@@ -438,13 +417,20 @@ pub async fn run(
                     session.view_arrived();
                 },
                 Some(m) = joints_s.next() => if let Ok((msg, _)) = m {
-                    match arm_joints(&msg) {
-                        Some(q) => session.latest.ee_in_base = Some(fr3::base_from_tcp(&q) * Point3::origin()),
-                        None => bad_input.log(&format!("{}: not all of fr3_joint1..7 (or NaN)", topics.joint_states)),
+                    match arm_map.positions(&msg) {
+                        Ok(q) => {
+                            let q: [f64; fr3::JOINTS] = std::array::from_fn(|j| q[j]);
+                            session.latest.ee_in_base = Some(fr3::base_from_tcp(&q) * Point3::origin());
+                        }
+                        Err(e) => bad_input.log(&format!("{}: {e}; set joints.arm", topics.joint_states)),
                     }
                 },
                 Some(m) = gripper_s.next() => if let Ok((msg, _)) = m {
-                    if let Some(w) = gripper_width(&msg) {
+                    let width = finger_map.sum(&msg);
+                    if let Err(e) = &width {
+                        bad_input.log(&format!("{}: {e}; set joints.fingers", topics.gripper_joint_states));
+                    }
+                    if let Ok(w) = width {
                         // The driver's stamps (ROS or sim time); a driver that stamps
                         // nothing is sampled on arrival.
                         let stamp_ns = if msg.header.stamp.is_zero() {

@@ -35,6 +35,8 @@ pub struct VideoRecorder {
     path: Vec<Cell>,
     /// The newest complete arm joint positions, and the TCP at each kept frame.
     q_rad: Option<[f64; 7]>,
+    /// The arm's joints by the planner's names (what the twin publishes).
+    arm: tdp_geometry::JointMap,
     trail: Vec<Point3<f64>>,
     /// The planner's annotated top-down view with each sub-task's path.
     annotation: vlm_planner::config::AnnotationSettings,
@@ -48,6 +50,7 @@ pub struct VideoRecorder {
 impl VideoRecorder {
     /// `grid`: the voxel grid the top-down view covers.
     pub fn new(grid: VoxelGrid) -> Self {
+        let planner = vlm_planner::config::PlannerConfig::embedded();
         Self {
             grid,
             frames: Vec::new(),
@@ -55,8 +58,9 @@ impl VideoRecorder {
             topdown: None,
             path: Vec::new(),
             q_rad: None,
+            arm: tdp_geometry::JointMap::new(&planner.joints.arm),
             trail: Vec::new(),
-            annotation: vlm_planner::config::PlannerConfig::embedded().annotation,
+            annotation: planner.annotation,
             plans: Vec::new(),
             unplanned: None,
             undecodable: 0,
@@ -111,19 +115,10 @@ impl VideoRecorder {
         Ok(written)
     }
 
-    /// The arm's joint state (FR3 names `fr3_joint1` .. `fr3_joint7`, any order).
+    /// The arm's joint state (by name, any order); incomplete or NaN states are skipped.
     pub fn on_joint_state(&mut self, msg: &JointState) {
-        let mut q = [f64::NAN; 7];
-        for (name, p) in msg.name.iter().zip(&msg.position) {
-            let joint = name
-                .strip_prefix("fr3_joint")
-                .and_then(|n| n.parse::<usize>().ok());
-            if let Some(j @ 1..=7) = joint {
-                q[j - 1] = *p;
-            }
-        }
-        if q.iter().all(|v| v.is_finite()) {
-            self.q_rad = Some(q);
+        if let Ok(q) = self.arm.positions(msg) {
+            self.q_rad = Some(std::array::from_fn(|j| q[j]));
         }
     }
 

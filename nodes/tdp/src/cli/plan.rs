@@ -14,7 +14,7 @@ use image::RgbImage;
 use nalgebra::{Isometry3, Point3};
 use serde::Deserialize;
 use serde_json::{json, Value};
-use tdp_geometry::fr3;
+use tdp_geometry::{fr3, JointMap};
 use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::JointState;
 use tdp_msgs::std_msgs::msg::Header;
@@ -140,7 +140,7 @@ pub fn run(a: PlanArgs) -> anyhow::Result<ExitCode> {
         ingest.grid == v.grid,
         "the workspace boxes of the vlm_planner and camera_ingest configs differ; the top-down view must cover the planner's grid"
     );
-    let obs = observe(&a, &ingest)?;
+    let obs = observe(&a, &ingest, &v.config)?;
     let mode = v.config.mode;
     let base_frame = v.config.base_frame.clone();
     let grid = v.grid.clone();
@@ -268,13 +268,17 @@ fn trajectory_json(grid: &tdp_geometry::VoxelGrid, t: &Trajectory, waypoints: &[
     })
 }
 
-fn observe(a: &PlanArgs, ingest: &camera_ingest::config::Validated) -> anyhow::Result<Observation> {
+fn observe(
+    a: &PlanArgs,
+    ingest: &camera_ingest::config::Validated,
+    planner: &vlm_planner::config::PlannerConfig,
+) -> anyhow::Result<Observation> {
     let (rgb, depth, k, base_from_camera, ee, stamp) = if let Some(bag) = &a.bag {
         let frame =
             tdp_vision::bag_frame::front_frame(bag, &ingest.config.topics.frame_topics(), a.at)?;
         let base_from_camera: Isometry3<f64> =
             frame.base_from_camera.unwrap_or(ingest.base_from_camera);
-        let ee = ee_from_bag(bag, frame.log_time_ns)?;
+        let ee = ee_from_bag(bag, frame.log_time_ns, planner)?;
         (
             decode_color(&frame.color)?,
             decode_depth(&frame.depth)?,
@@ -367,39 +371,40 @@ fn read_depth_png(path: &Path) -> anyhow::Result<DepthImage> {
 
 /// The TCP at the last arm joint state logged at or before `at_ns` (the first one if
 /// none is earlier); the ready pose if the bag has none.
-fn ee_from_bag(bag: &Path, at_ns: u64) -> anyhow::Result<Point3<f64>> {
+/// The end effector at the frame: forward kinematics of the last arm joint state at or
+/// before it, joints found by the planner config's names.
+fn ee_from_bag(
+    bag: &Path,
+    at_ns: u64,
+    planner: &vlm_planner::config::PlannerConfig,
+) -> anyhow::Result<Point3<f64>> {
     let reader = BagReader::open(bag)?;
+    let topic = &planner.topics.joint_states;
+    let mut map = JointMap::new(&planner.joints.arm);
     let mut best: Option<[f64; fr3::JOINTS]> = None;
+    let mut last_error = None;
     for m in reader.messages() {
         let m = m?;
-        if m.topic.name != "/franka/joint_states" {
+        if m.topic.name != *topic {
             continue;
         }
         if best.is_some() && m.log_time_ns > at_ns {
             break;
         }
         let js: JointState = tdp_msgs::cdr::decode(&m.data)?;
-        let mut q = [0.0; fr3::JOINTS];
-        let mut found = 0;
-        for (n, slot) in q.iter_mut().enumerate() {
-            let name = format!("fr3_joint{}", n + 1);
-            if let Some(p) = js.name.iter().position(|x| *x == name) {
-                if let Some(v) = js.position.get(p) {
-                    *slot = *v;
-                    found += 1;
-                }
-            }
-        }
-        if found == fr3::JOINTS {
-            best = Some(q);
+        match map.positions(&js) {
+            Ok(q) => best = Some(std::array::from_fn(|j| q[j])),
+            Err(e) => last_error = Some(e),
         }
     }
     Ok(match best {
         Some(q) => fr3::base_from_tcp(&q) * Point3::origin(),
         None => {
-            eprintln!(
-                "gripper start: no /franka/joint_states in the bag, using the FR3 ready pose"
+            let why = last_error.map_or_else(
+                || format!("no {topic} in the bag"),
+                |e| format!("{topic}: {e} (set joints.arm)"),
             );
+            eprintln!("gripper start: {why}; using the FR3 ready pose");
             fr3::base_from_tcp(&fr3::READY_POSE_RAD) * Point3::origin()
         }
     })
@@ -411,9 +416,21 @@ fn oracle(
     bag: &Path,
     v: &vlm_planner::config::Validated,
 ) -> anyhow::Result<(Plan, Vec<Trajectory>)> {
+    // Split as the planner would live: its joints, topics and gripper-event settings.
+    let defaults = tdp_demo::DemoConfig::default();
+    let c = &v.config;
     let cfg = tdp_demo::DemoConfig {
-        workspace: v.config.workspace.clone(),
-        ..tdp_demo::DemoConfig::default()
+        workspace: c.workspace.clone(),
+        arm_joints: c.joints.arm.clone(),
+        finger_joints: c.joints.fingers.clone(),
+        gripper: c.gripper.events(),
+        control_rate_hz: c.gripper.sample_rate_hz,
+        topics: tdp_demo::DemoTopics {
+            arm_joint_states: c.topics.joint_states.clone(),
+            gripper_joint_states: c.topics.gripper_joint_states.clone(),
+            ..defaults.topics.clone()
+        },
+        ..defaults
     };
     let grid = cfg.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     let episode = tdp_demo::load_episode(bag, &cfg, &grid, tdp_demo::LoadOptions::default())
