@@ -1,11 +1,10 @@
 //! camera_ingest between real processes: a bag of RealSense-like topics played in, its
 //! outputs recorded, checked by an independent reader. Runs inside netns-run.
 
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::process::Command;
 
 mod common;
-use common::{bin, repo_root};
+use common::{bin, repo_root, Running};
 
 #[test]
 fn sample_frames_become_policy_images_and_a_top_down_view() {
@@ -17,58 +16,36 @@ fn sample_frames_become_policy_images_and_a_top_down_view() {
     let domain = "31";
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ingest.mcap");
-    let mut ingest = Command::new(bin("camera_ingest"))
-        .env("ROS_DOMAIN_ID", domain)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut record = Command::new(bin("tdp"))
-        .env("ROS_DOMAIN_ID", domain)
-        .args(["bag", "record"])
-        .arg(&out)
-        .args([
-            "--topics",
+    let ingest = Running::spawn(
+        "camera_ingest",
+        Command::new(bin("camera_ingest")).env("ROS_DOMAIN_ID", domain),
+    );
+    let recorder = common::record(
+        domain,
+        &out,
+        &[
             "/tdp/front/image",
             "/tdp/topdown/image",
             "/tdp/topdown/height",
-            "--duration",
-            "25",
-        ])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs(3));
-    let play = Command::new(bin("tdp"))
-        .env("ROS_DOMAIN_ID", domain)
-        .args(["bag", "play"])
-        .arg(repo_root().join("bags/tdp_sample.mcap"))
-        .args([
+        ],
+        25,
+    );
+    common::play_through(
+        ingest,
+        recorder,
+        domain,
+        &repo_root().join("bags/tdp_sample.mcap"),
+        &[
             "--topics",
             "/camera/camera/color/image_raw",
             "/camera/camera/aligned_depth_to_color/image_raw",
             "/camera/camera/color/camera_info",
-        ])
-        .args(["--wait-for-subscribers", "10", "--delay", "2"])
-        .output()
-        .unwrap();
-    assert!(
-        play.status.success(),
-        "{}",
-        String::from_utf8_lossy(&play.stderr)
+            "--wait-for-subscribers",
+            "10",
+            "--delay",
+            "2",
+        ],
     );
-    std::thread::sleep(Duration::from_secs(3));
-    let _ = Command::new("kill")
-        .args(["-INT", &record.id().to_string()])
-        .status();
-    assert!(record.wait().unwrap().success());
-    let _ = Command::new("kill")
-        .args(["-INT", &ingest.id().to_string()])
-        .status();
-    let status = ingest.wait().unwrap();
-    let mut err = String::new();
-    std::io::Read::read_to_string(ingest.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert!(status.success(), "camera_ingest: {err}");
 
     let info = Command::new(bin("tdp"))
         .args(["bag", "echo"])

@@ -7,8 +7,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::process::Command;
 
 use camera_ingest::config::CameraIngestConfig;
 use franka_sim::tasks::{Episode, ObjectKind, TaskKind, Variations};
@@ -16,7 +15,7 @@ use tdp_msgs::sensor_msgs::msg::Image;
 use tdp_msgs::tf2_msgs::msg::TFMessage;
 
 mod common;
-use common::{bin, repo_root};
+use common::{bin, repo_root, Running};
 
 const DOMAIN: &str = "33";
 const SEED: u64 = 0;
@@ -85,67 +84,50 @@ fn a_twin_episode_becomes_policy_images_and_a_top_down_view_matching_ground_trut
     std::fs::write(&config, &config_text).unwrap();
 
     let out = dir.path().join("ingest.mcap");
-    let mut ingest = Command::new(bin("camera_ingest"))
-        .arg("--config")
-        .arg(&config)
-        .env("ROS_DOMAIN_ID", DOMAIN)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut record = Command::new(bin("tdp"))
-        .env("ROS_DOMAIN_ID", DOMAIN)
-        .args(["bag", "record"])
-        .arg(&out)
-        .args([
-            "--topics",
+    let ingest = Running::spawn(
+        "camera_ingest",
+        Command::new(bin("camera_ingest"))
+            .arg("--config")
+            .arg(&config)
+            .env("ROS_DOMAIN_ID", DOMAIN),
+    );
+    let recorder = common::record(
+        DOMAIN,
+        &out,
+        &[
             "/tdp/front/image",
             "/tdp/wrist/image",
             "/tdp/topdown/image",
             "/tdp/topdown/height",
-            "--duration",
-            "60",
-        ])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs(3));
-    let play = Command::new(bin("tdp"))
-        .env("ROS_DOMAIN_ID", DOMAIN)
-        .args(["bag", "play"])
-        .arg(&episode)
-        .args([
+        ],
+        60,
+    );
+    let log = common::play_through(
+        ingest,
+        recorder,
+        DOMAIN,
+        &episode,
+        &[
             "--topics",
             COLOR,
             "/camera/camera/aligned_depth_to_color/image_raw",
             "/camera/camera/color/camera_info",
             WRIST,
             "/tf_static",
-        ])
-        .args(["--wait-for-subscribers", "10", "--delay", "2"])
-        .output()
-        .unwrap();
-    assert!(
-        play.status.success(),
-        "{}",
-        String::from_utf8_lossy(&play.stderr)
+            "--wait-for-subscribers",
+            "10",
+            "--delay",
+            "2",
+        ],
     );
-    std::thread::sleep(Duration::from_secs(2));
-    let _ = Command::new("kill")
-        .args(["-INT", &record.id().to_string()])
-        .status();
-    assert!(record.wait().unwrap().success());
-    let _ = Command::new("kill")
-        .args(["-INT", &ingest.id().to_string()])
-        .status();
-    let status = ingest.wait().unwrap();
-    let mut log = String::new();
-    std::io::Read::read_to_string(ingest.stderr.as_mut().unwrap(), &mut log).unwrap();
-    assert!(status.success(), "camera_ingest: {log}");
     assert!(
         log.contains("front camera pose from /tf_static"),
         "camera_ingest did not take the pose from /tf_static: {log}"
     );
+    // A normal start (frames before camera_info, before /tf_static) and a SIGINT stop:
+    // nothing an operator should read as data lost.
+    let errors: Vec<&str> = log.lines().filter(|l| l.contains("ERROR")).collect();
+    assert!(errors.is_empty(), "camera_ingest logged ERROR: {errors:#?}");
 
     // Policy images: every camera frame (best effort on loopback: a few may be lost), at
     // the configured size, at the camera's rate.

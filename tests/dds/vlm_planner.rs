@@ -4,8 +4,7 @@
 //! checked. Runs inside netns-run.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::process::Command;
 
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
@@ -14,7 +13,7 @@ use tdp_rosbag::{BagWriter, QosProfile, WriterOptions};
 use vlm_planner::scripted::{planner_script, request_text, Reply, ScriptedServer};
 
 mod common;
-use common::bin;
+use common::{bin, Running};
 
 const READY: [f64; 7] = [
     0.0,
@@ -171,56 +170,32 @@ fn the_node_plans_and_advances_through_sub_tasks_on_gripper_events() {
     std::fs::write(&config, text).unwrap();
     let out = dir.path().join("planner.mcap");
 
-    let mut planner = Command::new(bin("vlm_planner"))
-        .env("ROS_DOMAIN_ID", domain)
-        .env_remove("OPENAI_API_KEY")
-        .arg("--config")
-        .arg(&config)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut record = Command::new(bin("tdp"))
-        .env("ROS_DOMAIN_ID", domain)
-        .args(["bag", "record"])
-        .arg(&out)
-        .args([
-            "--topics",
+    let planner = Running::spawn(
+        "vlm_planner",
+        Command::new(bin("vlm_planner"))
+            .env("ROS_DOMAIN_ID", domain)
+            .env_remove("OPENAI_API_KEY")
+            .arg("--config")
+            .arg(&config),
+    );
+    let recorder = common::record(
+        domain,
+        &out,
+        &[
             "/tdp/plan",
             "/tdp/subtask",
             "/tdp/voxel_trajectory",
             "/tdp/planner/status",
-            "--duration",
-            "40",
-        ])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs(3));
-    let play = Command::new(bin("tdp"))
-        .env("ROS_DOMAIN_ID", domain)
-        .args(["bag", "play"])
-        .arg(&input)
-        .args(["--wait-for-subscribers", "10", "--delay", "1"])
-        .output()
-        .unwrap();
-    assert!(
-        play.status.success(),
-        "{}",
-        String::from_utf8_lossy(&play.stderr)
+        ],
+        40,
     );
-    std::thread::sleep(Duration::from_secs(3));
-    let _ = Command::new("kill")
-        .args(["-INT", &record.id().to_string()])
-        .status();
-    assert!(record.wait().unwrap().success());
-    let _ = Command::new("kill")
-        .args(["-INT", &planner.id().to_string()])
-        .status();
-    let status = planner.wait().unwrap();
-    let mut err = String::new();
-    std::io::Read::read_to_string(planner.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert!(status.success(), "vlm_planner: {err}");
+    let err = common::play_through(
+        planner,
+        recorder,
+        domain,
+        &input,
+        &["--wait-for-subscribers", "10", "--delay", "1"],
+    );
 
     assert_eq!(
         server.received().len(),

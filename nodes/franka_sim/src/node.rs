@@ -337,7 +337,7 @@ fn serve_gripper_action<G, R>(
     to_sim: std_mpsc::Sender<Incoming>,
     convert: fn(&G) -> GripperGoal,
     result: fn(&GripperOutcome) -> R,
-) -> anyhow::Result<()>
+) -> anyhow::Result<tokio::task::JoinHandle<()>>
 where
     G: Message + Clone + Send + Sync + 'static,
     R: Message + Clone + Send + Sync + 'static,
@@ -354,7 +354,7 @@ where
         )
         .map_err(|e| anyhow::anyhow!("creating the {full} action server: {e:?}"))?;
     let server = AsyncActionServer::new(server);
-    tokio::spawn(async move {
+    Ok(tokio::spawn(async move {
         loop {
             let handle = match server.receive_new_goal().await {
                 Ok(h) => h,
@@ -395,8 +395,7 @@ where
                 tracing::warn!("{full}: result not delivered: {e:?}");
             }
         }
-    });
-    Ok(())
+    }))
 }
 
 /// Hands every message of `sub` to the sim thread as `wrap(msg)`; undecodable ones are
@@ -477,7 +476,7 @@ pub async fn run(
         .spawn(move || sim_thread(sim_config, from_dds, to_dds))?;
 
     let base = t.gripper_actions.clone();
-    serve_gripper_action::<GraspGoal, GraspResult>(
+    let grasp_task = serve_gripper_action::<GraspGoal, GraspResult>(
         &mut rt,
         &base,
         "grasp",
@@ -495,7 +494,7 @@ pub async fn run(
             error: o.error.clone(),
         },
     )?;
-    serve_gripper_action::<MoveGoal, MoveResult>(
+    let move_task = serve_gripper_action::<MoveGoal, MoveResult>(
         &mut rt,
         &base,
         "move",
@@ -510,7 +509,7 @@ pub async fn run(
             error: o.error.clone(),
         },
     )?;
-    serve_gripper_action::<HomingGoal, HomingResult>(
+    let homing_task = serve_gripper_action::<HomingGoal, HomingResult>(
         &mut rt,
         &base,
         "homing",
@@ -606,14 +605,35 @@ pub async fn run(
         _ = publish => tracing::error!("the simulation thread stopped"),
     }
     let _ = to_sim.send(Incoming::Stop);
-    traj_task.abort();
-    if let Some(t) = step_task {
+    // Every task holding a DDS entity ends (and drops it) before the node closes, so
+    // RustDDS removes each from a participant that is still there.
+    let tasks: Vec<_> = [
+        Some(traj_task),
+        step_task,
+        Some(grasp_task),
+        Some(move_task),
+        Some(homing_task),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    for t in &tasks {
         t.abort();
     }
-    match sim.join() {
-        Ok(Err(e)) => tracing::error!("simulation failed: {e:#}"),
-        Err(_) => tracing::error!("simulation thread panicked"),
-        Ok(Ok(())) => {}
+    for t in tasks {
+        let _ = t.await;
+    }
+    // The sim thread stops at its next step; joined off the async workers, bounded.
+    let joined = tokio::time::timeout(
+        Duration::from_secs(5),
+        tokio::task::spawn_blocking(move || sim.join()),
+    )
+    .await;
+    match joined {
+        Ok(Ok(Ok(Err(e)))) => tracing::error!("simulation failed: {e:#}"),
+        Ok(Ok(Err(_))) | Ok(Err(_)) => tracing::error!("simulation thread panicked"),
+        Err(_) => tracing::warn!("the simulation thread did not stop within 5 s"),
+        Ok(Ok(Ok(Ok(())))) => {}
     }
     rt.close().await;
     Ok(())

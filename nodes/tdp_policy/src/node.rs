@@ -478,7 +478,17 @@ pub async fn run(
         }
     }
     drop(in_tx);
-    let _ = tokio::task::spawn_blocking(move || engine.join()).await;
+    // The engine ends when its input closes (after at most one inference); bounded, so a
+    // wedged libtorch call cannot keep the node from leaving the graph.
+    if tokio::time::timeout(
+        Duration::from_secs(5),
+        tokio::task::spawn_blocking(move || engine.join()),
+    )
+    .await
+    .is_err()
+    {
+        tracing::warn!("the engine thread did not stop within 5 s");
+    }
     drop((
         front,
         wrist,
