@@ -41,8 +41,13 @@ pub fn decode(
         .get(root)
         .ok_or_else(|| DynamicError::UnknownType(root.ros_name()))?;
     let (order, body) = split_header(payload)?;
-    let seed = MessageSeed {
+    let ctx = DecodeContext {
         registry,
+        body_len: body.len(),
+        values: std::cell::Cell::new(0),
+    };
+    let seed = MessageSeed {
+        ctx: &ctx,
         spec,
         depth: 0,
     };
@@ -118,8 +123,20 @@ fn lookup<'a, E: de::Error>(
 // ---------------------------------------------------------------------------------------
 // Decoding
 
-struct MessageSeed<'a> {
+/// What every decoding step checks against: a payload of `body_len` bytes can hold at most
+/// that many elements (every type takes at least one byte: zero-size types are refused
+/// when parsed), and at most [`MAX_VALUES`] values in all.
+struct DecodeContext<'a> {
     registry: &'a Registry,
+    body_len: usize,
+    values: std::cell::Cell<usize>,
+}
+
+/// Values one message may decode to (a 16 M-element sequence of bytes is one value).
+pub const MAX_VALUES: usize = 1 << 24;
+
+struct MessageSeed<'a> {
+    ctx: &'a DecodeContext<'a>,
     spec: &'a MsgSpec,
     depth: usize,
 }
@@ -152,7 +169,7 @@ impl<'de> Visitor<'de> for MessageSeed<'_> {
         let mut fields = Vec::with_capacity(self.spec.fields.len());
         for field in &self.spec.fields {
             let seed = FieldSeed {
-                registry: self.registry,
+                ctx: self.ctx,
                 ty: &field.ty,
                 depth: self.depth,
             };
@@ -167,7 +184,7 @@ impl<'de> Visitor<'de> for MessageSeed<'_> {
 }
 
 struct FieldSeed<'a> {
-    registry: &'a Registry,
+    ctx: &'a DecodeContext<'a>,
     ty: &'a FieldType,
     depth: usize,
 }
@@ -177,34 +194,41 @@ impl<'de> DeserializeSeed<'de> for FieldSeed<'_> {
 
     fn deserialize<D: de::Deserializer<'de>>(self, d: D) -> Result<Value, D::Error> {
         let element = ElementSeed {
-            registry: self.registry,
+            ctx: self.ctx,
             base: &self.ty.base,
             depth: self.depth,
         };
         let octets = matches!(self.ty.base, BaseType::Primitive(p) if p.is_octet());
         match self.ty.array {
             ArrayKind::Scalar => element.deserialize(d),
-            ArrayKind::Fixed(n) if octets => d.deserialize_tuple(n, OctetArrayVisitor(n)),
+            ArrayKind::Fixed(n) if octets => d.deserialize_tuple(n, OctetArrayVisitor(n, None)),
             ArrayKind::Fixed(n) => d.deserialize_tuple(
                 n,
                 ArrayVisitor {
                     element,
                     len: Some(n),
+                    bound: None,
                 },
             ),
-            ArrayKind::Bounded(_) | ArrayKind::Unbounded if octets => {
-                d.deserialize_bytes(OctetArrayVisitor(0))
-            }
-            ArrayKind::Bounded(_) | ArrayKind::Unbounded => {
-                d.deserialize_seq(ArrayVisitor { element, len: None })
-            }
+            ArrayKind::Bounded(b) if octets => d.deserialize_bytes(OctetArrayVisitor(0, Some(b))),
+            ArrayKind::Unbounded if octets => d.deserialize_bytes(OctetArrayVisitor(0, None)),
+            ArrayKind::Bounded(b) => d.deserialize_seq(ArrayVisitor {
+                element,
+                len: None,
+                bound: Some(b),
+            }),
+            ArrayKind::Unbounded => d.deserialize_seq(ArrayVisitor {
+                element,
+                len: None,
+                bound: None,
+            }),
         }
     }
 }
 
 #[derive(Clone, Copy)]
 struct ElementSeed<'a> {
-    registry: &'a Registry,
+    ctx: &'a DecodeContext<'a>,
     base: &'a BaseType,
     depth: usize,
 }
@@ -213,6 +237,13 @@ impl<'de> DeserializeSeed<'de> for ElementSeed<'_> {
     type Value = Value;
 
     fn deserialize<D: de::Deserializer<'de>>(self, d: D) -> Result<Value, D::Error> {
+        let values = self.ctx.values.get() + 1;
+        if values > MAX_VALUES {
+            return Err(de::Error::custom(format!(
+                "more than {MAX_VALUES} values in one message"
+            )));
+        }
+        self.ctx.values.set(values);
         match self.base {
             BaseType::Primitive(p) => {
                 let v = PrimitiveVisitor(*p);
@@ -233,9 +264,9 @@ impl<'de> DeserializeSeed<'de> for ElementSeed<'_> {
             BaseType::String { .. } => d.deserialize_string(StringVisitor),
             BaseType::WString { .. } => Err(de::Error::custom("wstring fields are not supported")),
             BaseType::Message(name) => {
-                let spec = lookup(self.registry, name, self.depth + 1)?;
+                let spec = lookup(self.ctx.registry, name, self.depth + 1)?;
                 MessageSeed {
-                    registry: self.registry,
+                    ctx: self.ctx,
                     spec,
                     depth: self.depth + 1,
                 }
@@ -248,6 +279,8 @@ impl<'de> DeserializeSeed<'de> for ElementSeed<'_> {
 struct ArrayVisitor<'a> {
     element: ElementSeed<'a>,
     len: Option<usize>,
+    /// `T[<=N]`: at most N elements.
+    bound: Option<usize>,
 }
 
 impl<'de> Visitor<'de> for ArrayVisitor<'_> {
@@ -258,6 +291,18 @@ impl<'de> Visitor<'de> for ArrayVisitor<'_> {
     }
 
     fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Value, A::Error> {
+        if let Some(count) = seq.size_hint() {
+            check_count(count, self.bound)?;
+            // Refused before the first element: a corrupt count fails at once.
+            let min = min_size(self.element.ctx.registry, self.element.base, 0);
+            if count.saturating_mul(min) > self.element.ctx.body_len {
+                return Err(de::Error::custom(format!(
+                    "a sequence of {count} elements needs at least {} bytes, the message has {}",
+                    count.saturating_mul(min),
+                    self.element.ctx.body_len
+                )));
+            }
+        }
         // Cap the pre-allocation: a corrupt length must not reserve gigabytes.
         let hint = self.len.or(seq.size_hint()).unwrap_or(0).min(4096);
         let mut items = Vec::with_capacity(hint);
@@ -268,7 +313,8 @@ impl<'de> Visitor<'de> for ArrayVisitor<'_> {
     }
 }
 
-struct OctetArrayVisitor(usize);
+/// Bytes: (fixed length, `[<=N]` bound).
+struct OctetArrayVisitor(usize, Option<usize>);
 
 impl<'de> Visitor<'de> for OctetArrayVisitor {
     type Value = Value;
@@ -278,6 +324,7 @@ impl<'de> Visitor<'de> for OctetArrayVisitor {
     }
 
     fn visit_bytes<E: de::Error>(self, v: &[u8]) -> Result<Value, E> {
+        check_count(v.len(), self.1)?;
         Ok(Value::Bytes(v.to_vec()))
     }
 
@@ -287,6 +334,42 @@ impl<'de> Visitor<'de> for OctetArrayVisitor {
             bytes.push(b);
         }
         Ok(Value::Bytes(bytes))
+    }
+}
+
+fn check_count<E: de::Error>(count: usize, bound: Option<usize>) -> Result<(), E> {
+    match bound {
+        Some(b) if count > b => Err(E::custom(format!(
+            "{count} elements in a sequence bounded to {b}"
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// The fewest CDR bytes a value of `base` takes (alignment aside): what a sequence count is
+/// checked against. Strings: the length and the NUL.
+fn min_size(registry: &Registry, base: &BaseType, depth: usize) -> usize {
+    match base {
+        BaseType::Primitive(p) => p.size(),
+        BaseType::String { .. } | BaseType::WString { .. } => 5,
+        BaseType::Message(name) => match registry.get(name) {
+            // Unknown or too deep: decoding says so; count as the least possible.
+            _ if depth > MAX_DEPTH => 1,
+            None => 1,
+            Some(spec) if spec.fields.is_empty() => 1,
+            Some(spec) => spec
+                .fields
+                .iter()
+                .map(|f| match f.ty.array {
+                    ArrayKind::Scalar => min_size(registry, &f.ty.base, depth + 1),
+                    ArrayKind::Fixed(n) => {
+                        n.saturating_mul(min_size(registry, &f.ty.base, depth + 1))
+                    }
+                    ArrayKind::Bounded(_) | ArrayKind::Unbounded => 4,
+                })
+                .fold(0usize, usize::saturating_add)
+                .max(1),
+        },
     }
 }
 
@@ -692,6 +775,51 @@ mod tests {
         assert!(err.to_string().contains("field a"), "{err}");
         let err = encode(&r, &t, &Value::from_json(&serde_json::json!({"nope": 1}))).unwrap_err();
         assert!(err.to_string().contains("no field 'nope'"), "{err}");
+    }
+
+    #[test]
+    fn hostile_counts_fail_at_once_without_allocating() {
+        let r = crate::registry::test_registry(&[
+            (
+                "p/Points",
+                "int32[] values\nstring[] names\np/Pair[] pairs\n",
+            ),
+            ("p/Pair", "float64 a\nfloat64 b\n"),
+            ("p/Small", "int16[<=3] small\nuint8[<=2] bytes\n"),
+        ]);
+        let points = TypeName::msg("p", "Points");
+        // A 4-billion-element sequence in a 12-byte body: refused before the first element.
+        for field in 0..3 {
+            let mut body = vec![0u8; 12];
+            body[4 * field..4 * field + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+            let payload = [&CDR_LE_HEADER[..], &body].concat();
+            let started = std::time::Instant::now();
+            let err = decode(&r, &points, &payload).unwrap_err().to_string();
+            assert!(err.contains("needs at least"), "field {field}: {err}");
+            assert!(started.elapsed() < std::time::Duration::from_millis(100));
+        }
+        // Bounded sequences hold to their bound on decode too.
+        let small = TypeName::msg("p", "Small");
+        let mut body = 4u32.to_le_bytes().to_vec();
+        body.extend([0u8; 8]);
+        body.extend(0u32.to_le_bytes());
+        let err = decode(&r, &small, &[&CDR_LE_HEADER[..], &body].concat())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("bounded to 3"), "{err}");
+        let mut body = 0u32.to_le_bytes().to_vec();
+        body.extend(3u32.to_le_bytes());
+        body.extend([1, 2, 3]);
+        let err = decode(&r, &small, &[&CDR_LE_HEADER[..], &body].concat())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("bounded to 2"), "{err}");
+        // Zero-size element types never get into a schema.
+        let mut zero = Registry::new();
+        let err = zero
+            .insert_text(&TypeName::msg("p", "Z"), "uint8[0] nothing\n")
+            .unwrap_err();
+        assert!(err.to_string().contains("at least one element"), "{err}");
     }
 
     #[test]

@@ -66,6 +66,16 @@ impl Primitive {
         }
     }
 
+    /// Its CDR size in bytes.
+    pub fn size(self) -> usize {
+        match self {
+            Self::Bool | Self::Byte | Self::Char | Self::Int8 | Self::UInt8 => 1,
+            Self::Int16 | Self::UInt16 => 2,
+            Self::Int32 | Self::UInt32 | Self::Float32 => 4,
+            Self::Int64 | Self::UInt64 | Self::Float64 => 8,
+        }
+    }
+
     /// One byte wide and unsigned: sequences of these are raw byte buffers.
     pub fn is_octet(self) -> bool {
         matches!(self, Self::Byte | Self::UInt8 | Self::Char)
@@ -282,7 +292,16 @@ pub(crate) fn parse_field_type(text: &str, package: &str) -> Result<FieldType, S
             } else if let Some(n) = inner.strip_prefix("<=") {
                 ArrayKind::Bounded(parse_bound(n)?)
             } else {
-                ArrayKind::Fixed(parse_bound(inner)?)
+                // A zero-length array has no size on the wire: a sequence of them would
+                // decode forever from a few bytes (rosidl refuses it too).
+                match parse_bound(inner)? {
+                    0 => {
+                        return Err(format!(
+                            "'{text}': a fixed array needs at least one element"
+                        ))
+                    }
+                    n => ArrayKind::Fixed(n),
+                }
             };
             (&text[..open], array)
         }

@@ -28,7 +28,7 @@ fn bundled_sample_is_reproducible_and_complete() {
     assert_eq!(
         std::fs::read(&fresh).unwrap(),
         std::fs::read(&bundled).unwrap(),
-        "bags/tdp_sample.mcap is stale: regenerate with `tdp bag sample bags/tdp_sample.mcap`"
+        "bags/tdp_sample.mcap is stale: regenerate with `tdp bag sample bags/tdp_sample.mcap --overwrite`"
     );
     let info: serde_json::Value = serde_json::from_str(&tdp_ok(&[
         "bag",
@@ -109,4 +109,54 @@ fn unknown_topic_lists_the_topics_there_are() {
         stderr.contains("/nope") && stderr.contains("/franka/joint_states"),
         "{stderr}"
     );
+}
+
+#[test]
+fn our_tools_never_destroy_a_bag() {
+    let dir = tempfile::tempdir().unwrap();
+    let sample = dir.path().join("sample.mcap");
+    let sample_s = sample.to_str().unwrap();
+    tdp_ok(&["bag", "sample", sample_s]);
+    let original = std::fs::read(&sample).unwrap();
+    let stderr = |args: &[&str]| {
+        let out = tdp(args);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        String::from_utf8(out.stderr).unwrap()
+    };
+    // In place: refused, even with --overwrite, and through another spelling of the path.
+    let other_spelling = dir.path().join(".").join("sample.mcap");
+    for output in [sample_s, other_spelling.to_str().unwrap()] {
+        for extra in [&[][..], &["--overwrite"]] {
+            let mut args = vec!["bag", "filter", sample_s, output];
+            args.extend(extra);
+            let err = stderr(&args);
+            assert!(err.contains("in place"), "{err}");
+        }
+    }
+    // An existing output: refused without --overwrite (the file untouched), replaced with.
+    let out = dir.path().join("out.mcap");
+    let out_s = out.to_str().unwrap();
+    tdp_ok(&[
+        "bag",
+        "filter",
+        sample_s,
+        out_s,
+        "--topics",
+        "/franka/joint_states",
+    ]);
+    let err = stderr(&["bag", "sample", out_s]);
+    assert!(
+        err.contains("already exists") && err.contains("--overwrite"),
+        "{err}"
+    );
+    let err = stderr(&["bag", "filter", sample_s, out_s]);
+    assert!(err.contains("already exists"), "{err}");
+    tdp_ok(&["bag", "filter", sample_s, out_s, "--overwrite"]);
+    assert_eq!(
+        std::fs::read(&sample).unwrap(),
+        original,
+        "the input changed"
+    );
+    let info = tdp_ok(&["bag", "info", out_s, "--json"]);
+    assert!(info.contains("/camera/camera/color/image_raw"), "{info}");
 }

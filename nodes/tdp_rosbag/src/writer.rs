@@ -24,6 +24,9 @@ pub struct WriterOptions {
     pub compress: bool,
     /// Target uncompressed chunk size in bytes (rosbag2's default is 768 KiB).
     pub chunk_size: u64,
+    /// Replace a bag that exists at the path (default: refuse). The old file is unlinked,
+    /// never truncated, so a reader that has it open (memory-mapped) keeps reading it.
+    pub overwrite: bool,
 }
 
 impl Default for WriterOptions {
@@ -31,6 +34,7 @@ impl Default for WriterOptions {
         Self {
             compress: true,
             chunk_size: 768 * 1024,
+            overwrite: false,
         }
     }
 }
@@ -55,15 +59,27 @@ pub struct BagWriter {
 impl BagWriter {
     pub fn create(path: impl AsRef<Path>, options: &WriterOptions) -> Result<Self, BagError> {
         let path = path.as_ref();
+        let io = |source| BagError::Io {
+            path: path.into(),
+            source,
+        };
+        if path.symlink_metadata().is_ok() {
+            if !options.overwrite {
+                return Err(BagError::Invalid {
+                    path: path.into(),
+                    message: "already exists; choose a new name (or overwrite it: --overwrite)"
+                        .into(),
+                });
+            }
+            if path.is_dir() {
+                std::fs::remove_dir_all(path).map_err(io)?;
+            } else {
+                std::fs::remove_file(path).map_err(io)?;
+            }
+        }
         let (file, dir) = if path.extension().is_some_and(|e| e == "mcap") {
             (path.to_path_buf(), None)
         } else {
-            if path.exists() {
-                return Err(BagError::Invalid {
-                    path: path.into(),
-                    message: "already exists; choose a new bag directory".into(),
-                });
-            }
             std::fs::create_dir_all(path).map_err(|source| BagError::Io {
                 path: path.into(),
                 source,
@@ -74,7 +90,7 @@ impl BagWriter {
                 Some(path.to_path_buf()),
             )
         };
-        let out = File::create(&file).map_err(|source| BagError::Io {
+        let out = File::create_new(&file).map_err(|source| BagError::Io {
             path: file.clone(),
             source,
         })?;

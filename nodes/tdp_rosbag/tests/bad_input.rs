@@ -34,6 +34,7 @@ fn write_sample(path: &Path, compress: bool) -> PathBuf {
     let options = WriterOptions {
         compress,
         chunk_size: 2048,
+        ..WriterOptions::default()
     };
     let mut w = BagWriter::create(path, &options).unwrap();
     let js = w
@@ -65,7 +66,10 @@ fn write_sample(path: &Path, compress: bool) -> PathBuf {
 }
 
 fn read_all(path: &Path) -> (Vec<tdp_rosbag::BagMessage>, Option<BagError>) {
-    let bag = BagReader::open(path).unwrap();
+    read_all_from(&BagReader::open(path).unwrap())
+}
+
+fn read_all_from(bag: &BagReader) -> (Vec<tdp_rosbag::BagMessage>, Option<BagError>) {
     let mut out = Vec::new();
     for m in bag.messages() {
         match m {
@@ -354,4 +358,35 @@ fn newer_metadata_layouts_are_read_and_file_compression_is_refused_clearly() {
     std::fs::write(bag.join("metadata.yaml"), compressed).unwrap();
     let e = BagReader::open(&bag).unwrap_err().to_string();
     assert!(e.contains("ros2 bag decompress"), "{e}");
+}
+
+#[test]
+fn replacing_a_bag_leaves_an_open_reader_intact() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_sample(&dir.path().join("replaced.mcap"), false);
+    let reader = BagReader::open(&path).unwrap();
+    // Refused by default: nothing is truncated under anyone.
+    let err = BagWriter::create(&path, &WriterOptions::default())
+        .err()
+        .expect("an existing bag is refused");
+    assert!(err.to_string().contains("already exists"), "{err}");
+    // Replaced on request: the old file is unlinked, the open (memory-mapped) one reads on.
+    let mut w = BagWriter::create(
+        &path,
+        &WriterOptions {
+            overwrite: true,
+            ..WriterOptions::default()
+        },
+    )
+    .unwrap();
+    let topic = w
+        .add_typed_topic::<JointState>("/other", &[tdp_rosbag::QosProfile::ros_default()])
+        .unwrap();
+    w.write_message(topic, 1, &joint_state(0)).unwrap();
+    w.finish().unwrap();
+    let (old, err) = read_all_from(&reader);
+    assert!(err.is_none(), "{err:?}");
+    assert!(old.len() > 1 && old.iter().all(|m| m.topic.name != "/other"));
+    let (new, _) = read_all(&path);
+    assert_eq!(new.len(), 1);
 }

@@ -328,6 +328,37 @@ impl ChatClient {
         })
     }
 
+    /// The response body, refused past [`MAX_RESPONSE_BYTES`] (a chat completion is a few
+    /// kB; a server that streams without end must not take the robot PC's memory).
+    async fn read_capped(&self, mut response: reqwest::Response) -> Result<String, Failure> {
+        let too_large = |got: u64| {
+            Failure::Fatal(VlmError::BadResponse {
+                url: self.url.clone(),
+                message: format!(
+                    "the response is larger than {} MiB ({got} bytes or more)",
+                    MAX_RESPONSE_BYTES >> 20
+                ),
+            })
+        };
+        if let Some(len) = response
+            .content_length()
+            .filter(|l| *l > MAX_RESPONSE_BYTES)
+        {
+            return Err(too_large(len));
+        }
+        let mut body = Vec::new();
+        while let Some(chunk) = response.chunk().await.map_err(|e| Failure::Retry {
+            reason: transport_reason(&e),
+            after: None,
+        })? {
+            body.extend_from_slice(&chunk);
+            if body.len() as u64 > MAX_RESPONSE_BYTES {
+                return Err(too_large(body.len() as u64));
+            }
+        }
+        Ok(String::from_utf8_lossy(&body).into_owned())
+    }
+
     async fn attempt(&self, body: &Value) -> Result<Value, Failure> {
         let mut request = self.http.post(&self.url).json(body);
         if let Some(key) = &self.api_key {
@@ -339,10 +370,7 @@ impl ChatClient {
         })?;
         let status = response.status().as_u16();
         let after = retry_after(response.headers());
-        let text = response.text().await.map_err(|e| Failure::Retry {
-            reason: transport_reason(&e),
-            after: None,
-        })?;
+        let text = self.read_capped(response).await?;
         if (200..300).contains(&status) {
             return serde_json::from_str(&text).map_err(|e| {
                 Failure::Fatal(VlmError::BadResponse {
@@ -445,6 +473,9 @@ fn error_message(text: &str) -> String {
         })
         .unwrap_or_else(|| truncate(text, 200))
 }
+
+/// The largest response body read [bytes].
+pub const MAX_RESPONSE_BYTES: u64 = 8 << 20;
 
 fn truncate(text: &str, max: usize) -> String {
     match text.char_indices().nth(max) {

@@ -202,6 +202,35 @@ pub struct Validated {
     pub prompts: Prompts,
 }
 
+/// The VLM's URL: https, or plain http only to this machine or a private network named by
+/// its address (`localhost`, 127.0.0.0/8, ::1, 10/8, 172.16/12, 192.168/16, fc00::/7):
+/// the API key goes in every request's header, and must not cross the internet in clear.
+pub fn check_base_url(url: &str) -> Result<(), String> {
+    let parsed = reqwest::Url::parse(url).map_err(|e| format!("'{url}' is not a URL ({e})"))?;
+    match parsed.scheme() {
+        "https" => Ok(()),
+        "http" => {
+            let local = match parsed.host() {
+                Some(url::Host::Domain(d)) => d.eq_ignore_ascii_case("localhost"),
+                Some(url::Host::Ipv4(ip)) => ip.is_loopback() || ip.is_private(),
+                Some(url::Host::Ipv6(ip)) => {
+                    ip.is_loopback() || (ip.segments()[0] & 0xfe00) == 0xfc00
+                }
+                None => false,
+            };
+            if local {
+                Ok(())
+            } else {
+                Err(format!(
+                    "'{url}' would send the API key in clear text: use https:// (plain http \
+                     only to localhost or a loopback/private IP address)"
+                ))
+            }
+        }
+        other => Err(format!("'{url}': {other}:// is not http:// or https://")),
+    }
+}
+
 fn invalid(key: &str, message: String) -> ConfigError {
     ConfigError::Invalid {
         source_name: "vlm_planner config".into(),
@@ -254,12 +283,7 @@ impl PlannerConfig {
             self.vlm.base_url = url.trim().to_string();
         }
         let v = &self.vlm;
-        if !(v.base_url.starts_with("http://") || v.base_url.starts_with("https://")) {
-            return Err(invalid(
-                &url_from,
-                format!("'{}' is not an http:// or https:// URL", v.base_url),
-            ));
-        }
+        check_base_url(&v.base_url).map_err(|m| invalid(&url_from, m))?;
         if v.model.trim().is_empty() {
             return Err(invalid("vlm.model", "must not be empty".into()));
         }

@@ -24,6 +24,8 @@ pub enum Reply {
     Slow(Duration, Box<Reply>),
     /// Accepts the request and never answers (until the server stops).
     Hang,
+    /// 200 with no length, then bytes without end (until the client hangs up).
+    Endless,
 }
 
 impl Reply {
@@ -241,6 +243,17 @@ fn serve(
             }
             Reply::Hang => {
                 sleep_unless_stopped(Duration::from_secs(3600), stop);
+                return Ok(());
+            }
+            Reply::Endless => {
+                stream.write_all(
+                    b"HTTP/1.1 200 OK\r\ncontent-type: application/json\r\nconnection: close\r\n\r\n{\"choices\": \"",
+                )?;
+                let block = vec![b'a'; 64 * 1024];
+                while !stop.load(Ordering::SeqCst) {
+                    // Fails once the client has closed the connection.
+                    stream.write_all(&block)?;
+                }
                 return Ok(());
             }
             Reply::Http {

@@ -203,3 +203,60 @@ async fn nothing_listening_is_a_connection_error_after_retries() {
     let err = client.send(&body()).await.unwrap_err().to_string();
     assert!(err.contains("3 attempt"), "{err}");
 }
+
+#[tokio::test]
+async fn oversized_or_endless_answers_are_refused_not_buffered() {
+    use vlm_planner::client::MAX_RESPONSE_BYTES;
+    let big = "x".repeat(MAX_RESPONSE_BYTES as usize + 1);
+    for reply in [
+        Reply::Http {
+            status: 200,
+            headers: vec![],
+            body: big,
+        },
+        Reply::Endless,
+    ] {
+        let server = ScriptedServer::always(reply).unwrap();
+        let mut s = settings(&server);
+        s.timeout_s = 20.0;
+        let client = ChatClient::with_key(&s, None).unwrap();
+        let t = Instant::now();
+        let err = client.send(&body()).await.unwrap_err().to_string();
+        assert!(err.contains("larger than 8 MiB"), "{err}");
+        assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
+        assert_eq!(server.received().len(), 1, "not retried");
+    }
+}
+
+#[test]
+fn the_key_goes_in_clear_text_only_to_this_machine_or_a_private_address() {
+    use vlm_planner::config::check_base_url;
+    for ok in [
+        "https://api.openai.com/v1",
+        "https://my-vllm.lab:8443/v1",
+        "http://localhost:8000/v1",
+        "http://127.0.0.1:9/v1",
+        "http://10.1.2.3:8000/v1",
+        "http://192.168.0.20/v1",
+        "http://172.16.5.5/v1",
+        "http://[::1]:8000/v1",
+        "http://[fd12::1]/v1",
+    ] {
+        assert!(check_base_url(ok).is_ok(), "{ok}: {:?}", check_base_url(ok));
+    }
+    for bad in [
+        "http://api.openai.com/v1",
+        "http://my-vllm.lab/v1",
+        "http://8.8.8.8/v1",
+        "http://172.32.0.1/v1",
+        "http://[2001:db8::1]/v1",
+        "ftp://localhost/v1",
+        "localhost:8000",
+    ] {
+        let err = check_base_url(bad).unwrap_err();
+        assert!(err.contains(bad), "{bad}: {err}");
+    }
+    assert!(check_base_url("http://api.openai.com/v1")
+        .unwrap_err()
+        .contains("clear text"));
+}

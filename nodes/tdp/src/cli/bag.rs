@@ -2,7 +2,7 @@
 
 use std::collections::BTreeSet;
 use std::io::{self, BufWriter, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, UNIX_EPOCH};
 
@@ -37,6 +37,9 @@ pub enum BagCommand {
     Sample {
         /// Output: a path ending in .mcap writes a bare file, any other a rosbag2 directory.
         output: PathBuf,
+        /// Replace the output if it exists.
+        #[arg(long)]
+        overwrite: bool,
     },
 }
 
@@ -86,6 +89,9 @@ pub struct FilterArgs {
     /// Write chunks without zstd compression.
     #[arg(long)]
     no_compression: bool,
+    /// Replace the output if it exists (never the input: filtering in place is refused).
+    #[arg(long)]
+    overwrite: bool,
 }
 
 pub fn run(command: BagCommand) -> anyhow::Result<ExitCode> {
@@ -95,8 +101,8 @@ pub fn run(command: BagCommand) -> anyhow::Result<ExitCode> {
         BagCommand::Filter(a) => filter(a),
         BagCommand::Play(a) => super::bag_dds::play(a),
         BagCommand::Record(a) => super::bag_dds::record(a),
-        BagCommand::Sample { output } => {
-            let count = super::sample::write(&output)
+        BagCommand::Sample { output, overwrite } => {
+            let count = super::sample::write(&output, overwrite)
                 .with_context(|| format!("writing {}", output.display()))?;
             eprintln!("wrote {count} messages to {}", output.display());
             Ok(ExitCode::SUCCESS)
@@ -270,6 +276,12 @@ fn echo(args: EchoArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn filter(args: FilterArgs) -> anyhow::Result<ExitCode> {
+    if same_file(&args.input, &args.output) {
+        bail!(
+            "{} is the input: filtering in place would destroy it; write a new bag",
+            args.output.display()
+        );
+    }
     let bag = open(&args.input)?;
     let info = BagInfo::read(&bag)?;
     let known: BTreeSet<&str> = info.topics.iter().map(|t| t.name.as_str()).collect();
@@ -300,6 +312,7 @@ fn filter(args: FilterArgs) -> anyhow::Result<ExitCode> {
     }
     let options = WriterOptions {
         compress: !args.no_compression,
+        overwrite: args.overwrite,
         ..WriterOptions::default()
     };
     let mut writer = BagWriter::create(&args.output, &options)
@@ -347,4 +360,23 @@ fn filter(args: FilterArgs) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// Whether `output` names `input` or a file inside it (a rosbag2 directory), whether or not
+/// `output` exists yet.
+fn same_file(input: &Path, output: &Path) -> bool {
+    let resolve = |p: &Path| -> Option<PathBuf> {
+        if let Ok(c) = p.canonicalize() {
+            return Some(c);
+        }
+        let parent = p
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        Some(parent.canonicalize().ok()?.join(p.file_name()?))
+    };
+    match (resolve(input), resolve(output)) {
+        (Some(i), Some(o)) => o == i || o.starts_with(&i) || i.starts_with(&o),
+        _ => false,
+    }
 }

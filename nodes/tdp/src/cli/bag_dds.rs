@@ -66,6 +66,9 @@ pub struct RecordArgs {
     /// Write zstd-compressed chunks.
     #[arg(long)]
     compress: bool,
+    /// Replace the output if it exists.
+    #[arg(long)]
+    overwrite: bool,
 }
 
 fn now_ns() -> u64 {
@@ -308,6 +311,7 @@ fn compatible_qos(offered: &[QosProfile]) -> QosProfile {
 pub fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
     let options = WriterOptions {
         compress: a.compress,
+        overwrite: a.overwrite,
         ..WriterOptions::default()
     };
     let mut bag = BagWriter::create(&a.output, &options)

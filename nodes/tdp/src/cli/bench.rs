@@ -91,6 +91,8 @@ fn generate_image_bag(path: &Path, size_mb: u64) -> anyhow::Result<()> {
         &partial,
         &WriterOptions {
             compress: false,
+            // Our own scratch file, left by an interrupted run.
+            overwrite: true,
             ..WriterOptions::default()
         },
     )?;

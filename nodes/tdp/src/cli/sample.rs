@@ -58,12 +58,13 @@ fn arm_position(t_s: f64) -> [f64; JOINTS] {
     std::array::from_fn(|j| ready[j] + 0.1 * (2.0 * PI * 0.5 * t_s + j as f64).sin())
 }
 
-pub fn write(path: &Path) -> anyhow::Result<u64> {
+pub fn write(path: &Path, overwrite: bool) -> anyhow::Result<u64> {
     // Small chunks, so that even this little file has several (as long recordings do).
     let mut bag = BagWriter::create(
         path,
         &WriterOptions {
             chunk_size: 8 * 1024,
+            overwrite,
             ..WriterOptions::default()
         },
     )?;
