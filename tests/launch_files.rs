@@ -423,13 +423,12 @@ fn end_velocity(path: &Path) -> Option<String> {
 fn end_velocity_agrees_with_tdp_policy_config() {
     let config = repo_root().join("config");
     let robot = config.join("tdp_policy.yaml");
-    let Some(robot_end) = end_velocity(&robot) else {
-        println!(
-            "note: {} (or its command.end_velocity) does not exist yet; end-velocity check skipped",
+    let robot_end = end_velocity(&robot).unwrap_or_else(|| {
+        panic!(
+            "{} has no command.end_velocity: the check needs it",
             robot.display()
-        );
-        return;
-    };
+        )
+    });
     assert!(
         robot_end == "zero" || robot_end == "continue",
         "command.end_velocity must be zero or continue, not {robot_end}"

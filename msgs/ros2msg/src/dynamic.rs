@@ -43,7 +43,6 @@ pub fn decode(
     let (order, body) = split_header(payload)?;
     let ctx = DecodeContext {
         registry,
-        body_len: body.len(),
         values: std::cell::Cell::new(0),
     };
     let seed = MessageSeed {
@@ -123,12 +122,11 @@ fn lookup<'a, E: de::Error>(
 // ---------------------------------------------------------------------------------------
 // Decoding
 
-/// What every decoding step checks against: a payload of `body_len` bytes can hold at most
-/// that many elements (every type takes at least one byte: zero-size types are refused
-/// when parsed), and at most [`MAX_VALUES`] values in all.
+/// What every decoding step checks against. Every element takes at least one byte
+/// (zero-size types are refused when parsed), so a corrupt count runs out of payload
+/// after at most `body_len` elements; and at most [`MAX_VALUES`] values in all.
 struct DecodeContext<'a> {
     registry: &'a Registry,
-    body_len: usize,
     values: std::cell::Cell<usize>,
 }
 
@@ -291,23 +289,12 @@ impl<'de> Visitor<'de> for ArrayVisitor<'_> {
     }
 
     fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Value, A::Error> {
-        if let Some(count) = seq.size_hint() {
-            check_count(count, self.bound)?;
-            // Refused before the first element: a corrupt count fails at once.
-            let min = min_size(self.element.ctx.registry, self.element.base, 0);
-            if count.saturating_mul(min) > self.element.ctx.body_len {
-                return Err(de::Error::custom(format!(
-                    "a sequence of {count} elements needs at least {} bytes, the message has {}",
-                    count.saturating_mul(min),
-                    self.element.ctx.body_len
-                )));
-            }
-        }
         // Cap the pre-allocation: a corrupt length must not reserve gigabytes.
         let hint = self.len.or(seq.size_hint()).unwrap_or(0).min(4096);
         let mut items = Vec::with_capacity(hint);
         while let Some(v) = seq.next_element_seed(self.element)? {
             items.push(v);
+            check_count(items.len(), self.bound)?;
         }
         Ok(Value::Array(items))
     }
@@ -340,36 +327,9 @@ impl<'de> Visitor<'de> for OctetArrayVisitor {
 fn check_count<E: de::Error>(count: usize, bound: Option<usize>) -> Result<(), E> {
     match bound {
         Some(b) if count > b => Err(E::custom(format!(
-            "{count} elements in a sequence bounded to {b}"
+            "{count} or more elements in a sequence bounded to {b}"
         ))),
         _ => Ok(()),
-    }
-}
-
-/// The fewest CDR bytes a value of `base` takes (alignment aside): what a sequence count is
-/// checked against. Strings: the length and the NUL.
-fn min_size(registry: &Registry, base: &BaseType, depth: usize) -> usize {
-    match base {
-        BaseType::Primitive(p) => p.size(),
-        BaseType::String { .. } | BaseType::WString { .. } => 5,
-        BaseType::Message(name) => match registry.get(name) {
-            // Unknown or too deep: decoding says so; count as the least possible.
-            _ if depth > MAX_DEPTH => 1,
-            None => 1,
-            Some(spec) if spec.fields.is_empty() => 1,
-            Some(spec) => spec
-                .fields
-                .iter()
-                .map(|f| match f.ty.array {
-                    ArrayKind::Scalar => min_size(registry, &f.ty.base, depth + 1),
-                    ArrayKind::Fixed(n) => {
-                        n.saturating_mul(min_size(registry, &f.ty.base, depth + 1))
-                    }
-                    ArrayKind::Bounded(_) | ArrayKind::Unbounded => 4,
-                })
-                .fold(0usize, usize::saturating_add)
-                .max(1),
-        },
     }
 }
 
@@ -788,14 +748,15 @@ mod tests {
             ("p/Small", "int16[<=3] small\nuint8[<=2] bytes\n"),
         ]);
         let points = TypeName::msg("p", "Points");
-        // A 4-billion-element sequence in a 12-byte body: refused before the first element.
+        // A 4-billion-element sequence in a 12-byte body: every element takes a byte, so
+        // it runs out of payload at once.
         for field in 0..3 {
             let mut body = vec![0u8; 12];
             body[4 * field..4 * field + 4].copy_from_slice(&u32::MAX.to_le_bytes());
             let payload = [&CDR_LE_HEADER[..], &body].concat();
             let started = std::time::Instant::now();
             let err = decode(&r, &points, &payload).unwrap_err().to_string();
-            assert!(err.contains("needs at least"), "field {field}: {err}");
+            assert!(err.contains("end of input"), "field {field}: {err}");
             assert!(started.elapsed() < std::time::Duration::from_millis(100));
         }
         // Bounded sequences hold to their bound on decode too.

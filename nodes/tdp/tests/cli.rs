@@ -4,18 +4,43 @@ mod common;
 
 use common::*;
 
+/// The subcommands a `--help` text lists under "Commands:" (not `help` itself).
+fn subcommands(help: &str) -> Vec<String> {
+    help.lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        // A command's line; deeper indents continue a wrapped description.
+        .filter(|l| !l.starts_with("   "))
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|c| *c != "help")
+        .map(str::to_string)
+        .collect()
+}
+
 #[test]
 fn help_answers_for_every_subcommand() {
-    for args in [
-        &["--help"][..],
-        &["bag", "--help"],
-        &["bag", "echo", "--help"],
-        &["bag", "filter", "--help"],
-        &["bench", "bag-echo", "--help"],
-    ] {
-        let out = tdp_ok(args);
+    // Walk the whole command tree from `tdp --help`: every command and subcommand has
+    // a help text with a usage line and a description.
+    let mut pending = vec![vec![]];
+    let mut seen = 0;
+    while let Some(path) = pending.pop() {
+        let mut args: Vec<&str> = path.iter().map(String::as_str).collect();
+        args.push("--help");
+        let out = tdp_ok(&args);
         assert!(out.contains("Usage:"), "{args:?}: {out}");
+        assert!(
+            out.lines().next().is_some_and(|l| !l.trim().is_empty()),
+            "{args:?} has no description: {out}"
+        );
+        seen += 1;
+        for c in subcommands(&out) {
+            let mut next = path.clone();
+            next.push(c);
+            pending.push(next);
+        }
     }
+    assert!(seen >= 30, "only {seen} commands found");
     assert!(tdp_ok(&["bag", "echo", "--help"]).contains("--json"));
 }
 

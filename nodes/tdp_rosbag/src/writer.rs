@@ -63,7 +63,13 @@ impl BagWriter {
             path: path.into(),
             source,
         };
-        if path.symlink_metadata().is_ok() {
+        // Devices and pipes (`/dev/null`, a FIFO) are sinks, written into; a file or a
+        // directory is a bag that must not be lost.
+        let existing = std::fs::metadata(path).ok();
+        let sink = existing
+            .as_ref()
+            .is_some_and(|m| !m.is_file() && !m.is_dir());
+        if existing.is_some() && !sink {
             if !options.overwrite {
                 return Err(BagError::Invalid {
                     path: path.into(),
@@ -77,7 +83,7 @@ impl BagWriter {
                 std::fs::remove_file(path).map_err(io)?;
             }
         }
-        let (file, dir) = if path.extension().is_some_and(|e| e == "mcap") {
+        let (file, dir) = if sink || path.extension().is_some_and(|e| e == "mcap") {
             (path.to_path_buf(), None)
         } else {
             std::fs::create_dir_all(path).map_err(|source| BagError::Io {
@@ -90,7 +96,12 @@ impl BagWriter {
                 Some(path.to_path_buf()),
             )
         };
-        let out = File::create_new(&file).map_err(|source| BagError::Io {
+        let opened = if sink {
+            File::options().write(true).open(&file)
+        } else {
+            File::create_new(&file)
+        };
+        let out = opened.map_err(|source| BagError::Io {
             path: file.clone(),
             source,
         })?;

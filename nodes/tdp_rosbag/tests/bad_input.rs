@@ -66,10 +66,7 @@ fn write_sample(path: &Path, compress: bool) -> PathBuf {
 }
 
 fn read_all(path: &Path) -> (Vec<tdp_rosbag::BagMessage>, Option<BagError>) {
-    read_all_from(&BagReader::open(path).unwrap())
-}
-
-fn read_all_from(bag: &BagReader) -> (Vec<tdp_rosbag::BagMessage>, Option<BagError>) {
+    let bag = BagReader::open(path).unwrap();
     let mut out = Vec::new();
     for m in bag.messages() {
         match m {
@@ -365,6 +362,9 @@ fn replacing_a_bag_leaves_an_open_reader_intact() {
     let dir = tempfile::tempdir().unwrap();
     let path = write_sample(&dir.path().join("replaced.mcap"), false);
     let reader = BagReader::open(&path).unwrap();
+    // Mid-read: the file is mapped.
+    let mut stream = reader.messages();
+    let first = stream.next().unwrap().unwrap();
     // Refused by default: nothing is truncated under anyone.
     let err = BagWriter::create(&path, &WriterOptions::default())
         .err()
@@ -384,9 +384,11 @@ fn replacing_a_bag_leaves_an_open_reader_intact() {
         .unwrap();
     w.write_message(topic, 1, &joint_state(0)).unwrap();
     w.finish().unwrap();
-    let (old, err) = read_all_from(&reader);
-    assert!(err.is_none(), "{err:?}");
-    assert!(old.len() > 1 && old.iter().all(|m| m.topic.name != "/other"));
+    let rest: Vec<_> = stream.map(|m| m.unwrap()).collect();
+    assert_eq!(rest.len() + 1, 60, "the old bag reads to its end");
+    assert!(std::iter::once(&first)
+        .chain(&rest)
+        .all(|m| m.topic.name != "/other"));
     let (new, _) = read_all(&path);
     assert_eq!(new.len(), 1);
 }

@@ -2,6 +2,7 @@
 //! frame pair (ray-cast scene), timed in-process; then the same work paced as a 30 Hz
 //! stream, for the CPU it takes and the frames it would drop.
 
+use super::stats::percentile;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -28,10 +29,6 @@ pub struct IngestArgs {
     /// Frame rate of the paced stream [Hz].
     #[arg(long, default_value_t = 30.0)]
     stream_hz: f64,
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
 }
 
 pub fn run(a: IngestArgs) -> anyhow::Result<ExitCode> {

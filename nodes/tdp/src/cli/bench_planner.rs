@@ -2,6 +2,7 @@
 //! 1280x720 RealSense-sized frame pair (ray-cast scene): top-down view + height map,
 //! grid annotation, and PNG encoding of the two prompt images, timed in-process.
 
+use super::stats::percentile;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -23,10 +24,6 @@ pub struct PlannerArgs {
 
 /// The target for the whole pre-processing [ms].
 const TARGET_MS: f64 = 50.0;
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
-}
 
 pub fn run(a: PlannerArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(a.runs > 0, "--runs must be at least 1");

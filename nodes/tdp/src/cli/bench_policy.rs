@@ -3,6 +3,7 @@
 //! tch (ours) and the PyTorch implementation of the same network
 //! (`tests/peers/tdp_torch.py`) with the same weights, CPU and thread count.
 
+use super::stats::percentile;
 use std::path::PathBuf;
 use std::process::{Command, ExitCode};
 use std::time::Instant;
@@ -57,11 +58,6 @@ struct Numbers {
     p99_ms: f64,
     mean_ms: f64,
     train_samples_per_s: f64,
-}
-
-pub(super) fn percentile(sorted: &[f64], p: f64) -> f64 {
-    let i = (p / 100.0 * (sorted.len() - 1) as f64).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
 }
 
 pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
@@ -279,12 +275,9 @@ fn bench_tch(
         }
     }
     Ok(Numbers {
-        parts_ms: Some((
-            percentile(&enc_times, 50.0),
-            percentile(&sample_times, 50.0),
-        )),
-        p50_ms: percentile(&times, 50.0),
-        p99_ms: percentile(&times, 99.0),
+        parts_ms: Some((percentile(&enc_times, 0.5), percentile(&sample_times, 0.5))),
+        p50_ms: percentile(&times, 0.5),
+        p99_ms: percentile(&times, 0.99),
         mean_ms: times.iter().sum::<f64>() / times.len() as f64,
         train_samples_per_s: (b as f64 * a.train_steps as f64) / step_s.max(1e-9),
     })

@@ -7,8 +7,9 @@
 //! Reported: observation stamp → JointTrajectory received (p50/p99), the node's own
 //! newest-frame-arrival → chunk-ready time (ActionChunk.inference_ms), the rest (DDS +
 //! scheduling), and the hand-over seam of consecutive chunks. Budgets: DESIGN 5 "policy
-//! latency + 20 ms" and issue 7's 40 ms arrival → chunk.
+//! latency + 20 ms" and the 40 ms arrival → chunk goal.
 
+use super::stats::percentile;
 use std::path::PathBuf;
 use std::process::{Command, ExitCode, Stdio};
 use std::time::Duration;
@@ -28,15 +29,6 @@ use tdp_policy::command::{audit, seam, Sent};
 use tdp_policy::inputs::system_time_ns;
 use tdp_policy::synthetic::SyntheticRobot;
 use tdp_rosbag::QosProfile;
-
-/// The `p`th percentile of `v` (sorted in place), NaN when empty.
-fn percentile_of(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    super::bench_policy::percentile(v, p)
-}
 
 #[derive(Debug, Args)]
 pub struct PolicyNodeBenchArgs {
@@ -223,7 +215,7 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
         rt.close().await;
         anyhow::Ok((latencies, inference, overhead, seam_p, seam_v, violations, last_status))
     })?;
-    let (mut lat, mut inf, mut over, mut sp, mut sv, violations, last_status) = report;
+    let (lat, inf, over, sp, sv, violations, last_status) = report;
     if lat.is_empty() {
         bail!("fewer than two chunks arrived; nothing to report");
     }
@@ -234,28 +226,28 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
     );
     println!(
         "  observation stamp -> JointTrajectory received   p50 {:6.1} ms   p99 {:6.1} ms",
-        percentile_of(&mut lat, 50.0),
-        percentile_of(&mut lat, 99.0)
+        percentile(&lat, 0.5),
+        percentile(&lat, 0.99)
     );
     println!(
         "  newest frame arrival -> chunk ready (node)      p50 {:6.1} ms   p99 {:6.1} ms   (target p50 <= 40 ms)",
-        percentile_of(&mut inf, 50.0),
-        percentile_of(&mut inf, 99.0)
+        percentile(&inf, 0.5),
+        percentile(&inf, 0.99)
     );
     println!(
         "  the rest: DDS in and out, queueing              p50 {:6.1} ms   p99 {:6.1} ms   (budget 20 ms)",
-        percentile_of(&mut over, 50.0),
-        percentile_of(&mut over, 99.0)
+        percentile(&over, 0.5),
+        percentile(&over, 0.99)
     );
     println!(
         "  seam at hand-over: position max-joint           p50 {:.4} rad  max {:.4} rad",
-        percentile_of(&mut sp, 50.0),
-        percentile_of(&mut sp, 100.0)
+        percentile(&sp, 0.5),
+        percentile(&sp, 1.0)
     );
     println!(
         "  seam at hand-over: velocity max-joint           p50 {:.4} rad/s max {:.4} rad/s",
-        percentile_of(&mut sv, 50.0),
-        percentile_of(&mut sv, 100.0)
+        percentile(&sv, 0.5),
+        percentile(&sv, 1.0)
     );
     println!("  the node's last status: {last_status}");
     println!(

@@ -2,6 +2,7 @@
 //! render time per camera frame, the real-time factor while publishing-rate work runs
 //! (1 kHz joint states, both cameras at 10 Hz), and the time to record demos.
 
+use super::stats::percentile;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -23,10 +24,6 @@ pub struct SimBenchArgs {
     /// Expert demos to record for the recording time (0 = skip); stack1, default config.
     #[arg(long, default_value_t = 40)]
     demos: usize,
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
 fn scene(config: &SimConfig, w: u32, h: u32) -> anyhow::Result<Cell> {

@@ -89,13 +89,8 @@ pub fn wilson(k: usize, n: usize) -> (f64, f64) {
 }
 
 /// The `p` quantile (0..=1) of the finite values of `v`, `None` when there are none.
-fn percentile(v: &[f64], p: f64) -> Option<f64> {
-    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    if s.is_empty() {
-        return None;
-    }
-    s.sort_by(f64::total_cmp);
-    Some(super::bench_policy::percentile(&s, p * 100.0))
+fn percentile(v: &[f64], q: f64) -> Option<f64> {
+    Some(super::stats::percentile(v, q)).filter(|x| x.is_finite())
 }
 
 #[derive(Debug, Clone, Serialize)]

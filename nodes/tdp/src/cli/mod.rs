@@ -18,6 +18,7 @@ mod export;
 mod plan;
 mod sample;
 mod sim;
+mod stats;
 mod topdown;
 mod topic;
 mod train;
@@ -28,7 +29,12 @@ use clap::{Parser, Subcommand};
 
 /// VLM-TDP: VLM-guided trajectory-conditioned diffusion policy for the Franka FR3.
 ///
-/// Work with rosbag2 MCAP recordings (`tdp bag`) and measure things (`tdp bench`).
+/// The whole workflow in one tool: record demonstrations in the twin (`tdp sim record`)
+/// or on the robot (`tdp bag record`), look at them (`tdp bag`, `tdp dataset`), train
+/// (`tdp train`), evaluate in the twin or offline (`tdp eval`), ship (`tdp export`);
+/// plan one instruction without DDS (`tdp plan`, `tdp topdown`), talk to a live graph
+/// (`tdp topic`) and measure against yardsticks (`tdp bench`). The nodes themselves are
+/// the binaries camera_ingest, vlm_planner, tdp_policy and franka_sim.
 /// Run `tdp <command> --help` for details.
 #[derive(Debug, Parser)]
 #[command(name = "tdp", version, propagate_version = true)]
