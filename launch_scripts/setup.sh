@@ -21,6 +21,11 @@ log() { printf '[setup] %s\n' "$*" >&2; }
 # --- Debian packages -------------------------------------------------------------------
 # libegl1/libegl-mesa0/libgl1-mesa-dri: headless OpenGL (Mesa llvmpipe) for the twin's cameras.
 apt_packages=(iproute2 util-linux time pkg-config unzip libegl1 libegl-mesa0 libgl1-mesa-dri)
+# python3-venv: stock Ubuntu 22.04/24.04's python3 cannot make a venv without it (no
+# ensurepip); asked for only when the venv is still to be made and that is the case.
+if [[ ! -x "$venv/bin/python" ]] && ! "$python" -c "import ensurepip, venv" >/dev/null 2>&1; then
+  apt_packages+=(python3-venv)
+fi
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
