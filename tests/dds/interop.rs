@@ -547,6 +547,57 @@ fn bag_record_finishes_a_valid_bag_on_ctrl_c() {
 }
 
 #[test]
+fn bag_record_killed_keeps_all_but_the_last_second_and_says_so() {
+    require_netns();
+    let dir = tempfile::tempdir().unwrap();
+    let out_bag = dir.path().join("killed.mcap");
+    let _publisher = Running::spawn({
+        let mut c = tdp(20);
+        c.args([
+            "topic",
+            "pub",
+            "/tick",
+            "std_msgs/msg/String",
+            "{data: tick}",
+            "--rate",
+            "20",
+            "--wait",
+            "0",
+        ]);
+        c
+    });
+    let record = Running::spawn({
+        let mut c = tdp(20);
+        c.args(["bag", "record"])
+            .arg(&out_bag)
+            .args(["--topics", "/tick"]);
+        c
+    });
+    record.wait_for("recording /tick", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(3500));
+    let _ = Command::new("kill")
+        .args(["-KILL", &record.child.id().to_string()])
+        .status();
+    let _ = record.finish(Duration::from_secs(10));
+    // No footer, no summary: the reader says so and gives what was flushed (once a
+    // second: about 3 s of 20 Hz, at most the last second lost).
+    let echo = Command::new(tdp_bin())
+        .args(["bag", "echo"])
+        .arg(&out_bag)
+        .args(["--topic", "/tick", "--json"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&echo.stdout);
+    let stderr = String::from_utf8_lossy(&echo.stderr);
+    let ticks = stdout.lines().filter(|l| l.contains("tick")).count();
+    assert!(ticks >= 30, "{ticks} messages readable; stderr: {stderr}");
+    assert!(
+        !echo.status.success() && !stderr.trim().is_empty(),
+        "a killed recording is reported as cut short: {stderr}"
+    );
+}
+
+#[test]
 fn bag_record_onto_a_full_disk_stops_and_says_so() {
     require_netns();
     let dir = tempfile::tempdir().unwrap();

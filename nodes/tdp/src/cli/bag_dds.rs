@@ -405,6 +405,12 @@ pub fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
             }
             written += 1;
         }
+        // The bag is finished (index, summary, metadata.yaml) before leaving the graph: a
+        // DDS teardown that hangs, and a second Ctrl-C, cannot cost the recording.
+        let finished = bag.finish();
+        if let Ok(path) = &finished {
+            eprintln!("recorded {written} messages to {}", path.display());
+        }
         for r in &receivers {
             r.abort();
         }
@@ -412,8 +418,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
             let _ = r.await;
         }
         node.close().await;
-        let path = bag.finish()?;
-        eprintln!("recorded {written} messages to {}", path.display());
+        finished?;
         Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
     })
 }
