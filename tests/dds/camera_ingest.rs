@@ -16,10 +16,9 @@ fn sample_frames_become_policy_images_and_a_top_down_view() {
     let domain = "31";
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ingest.mcap");
-    let ingest = Running::spawn(
-        "camera_ingest",
-        Command::new(bin("camera_ingest")).env("ROS_DOMAIN_ID", domain),
-    );
+    let mut ingest = Command::new(bin("camera_ingest"));
+    ingest.env("ROS_DOMAIN_ID", domain);
+    let ingest = Running::spawn(ingest);
     let recorder = common::record(
         domain,
         &out,

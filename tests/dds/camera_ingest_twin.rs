@@ -84,13 +84,12 @@ fn a_twin_episode_becomes_policy_images_and_a_top_down_view_matching_ground_trut
     std::fs::write(&config, &config_text).unwrap();
 
     let out = dir.path().join("ingest.mcap");
-    let ingest = Running::spawn(
-        "camera_ingest",
-        Command::new(bin("camera_ingest"))
-            .arg("--config")
-            .arg(&config)
-            .env("ROS_DOMAIN_ID", DOMAIN),
-    );
+    let mut ingest = Command::new(bin("camera_ingest"));
+    ingest
+        .arg("--config")
+        .arg(&config)
+        .env("ROS_DOMAIN_ID", DOMAIN);
+    let ingest = Running::spawn(ingest);
     let recorder = common::record(
         DOMAIN,
         &out,

@@ -5,10 +5,8 @@
 //! never leaves the private loopback-only namespace.
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::Command;
 use std::time::Duration;
 
 use ros2msg::{dynamic, TypeName, Value};
@@ -16,7 +14,7 @@ use serde_json::{json, Value as Json};
 use tdp_rosbag::{BagWriter, QosProfile, WriterOptions};
 
 mod common;
-use common::repo_root;
+use common::{repo_root, Running};
 
 fn require_netns() {
     assert_eq!(
@@ -56,92 +54,6 @@ fn tdp(domain: u16) -> Command {
     let mut c = Command::new(tdp_bin());
     c.env("ROS_DOMAIN_ID", domain.to_string());
     c
-}
-
-/// A child process that is killed if the test ends early.
-struct Running {
-    child: Child,
-    stderr: mpsc::Receiver<String>,
-    /// Read on a thread: a child writing megabytes must never block on a full pipe.
-    stdout: Option<std::thread::JoinHandle<String>>,
-}
-
-impl Running {
-    fn spawn(mut command: Command) -> Self {
-        let mut child = command
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("process starts");
-        let stderr = child.stderr.take().unwrap();
-        let mut out = child.stdout.take().unwrap();
-        let stdout = std::thread::spawn(move || {
-            let mut text = String::new();
-            let _ = std::io::Read::read_to_string(&mut out, &mut text);
-            text
-        });
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                let _ = tx.send(line);
-            }
-        });
-        Self {
-            child,
-            stderr: rx,
-            stdout: Some(stdout),
-        }
-    }
-
-    /// Waits for a stderr line containing `marker`; returns the lines seen so far.
-    fn wait_for(&self, marker: &str, timeout: Duration) -> Vec<String> {
-        let mut seen = Vec::new();
-        let deadline = std::time::Instant::now() + timeout;
-        while let Some(left) = deadline.checked_duration_since(std::time::Instant::now()) {
-            match self.stderr.recv_timeout(left) {
-                Ok(line) => {
-                    let hit = line.contains(marker);
-                    seen.push(line);
-                    if hit {
-                        return seen;
-                    }
-                }
-                Err(_) => break,
-            }
-        }
-        panic!(
-            "no '{marker}' within {timeout:?}; stderr so far:\n{}",
-            seen.join("\n")
-        );
-    }
-
-    /// Waits for exit; returns (success, stdout, stderr).
-    fn finish(mut self, timeout: Duration) -> (bool, String, String) {
-        let deadline = std::time::Instant::now() + timeout;
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                let out = self.stdout.take().unwrap().join().unwrap();
-                let err: Vec<String> = self.stderr.try_iter().collect();
-                return (status.success(), out, err.join("\n"));
-            }
-            if std::time::Instant::now() > deadline {
-                let _ = self.child.kill();
-                let err: Vec<String> = self.stderr.try_iter().collect();
-                panic!(
-                    "process did not finish within {timeout:?}; stderr:\n{}",
-                    err.join("\n")
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 /// The canonical JSON of a value of `type_name`: through our encoder and decoder, so
@@ -500,12 +412,26 @@ fn reliable_echo_of_a_best_effort_publisher_says_why_nothing_arrives() {
     drop(publisher);
 }
 
-fn interrupt(running: &Running) {
-    let status = Command::new("kill")
-        .args(["-INT", &running.child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
+/// `tdp topic pub /tick` at 20 Hz and `tdp bag record` of it into `bag`, on `domain`.
+fn record_ticks(domain: u16, bag: &Path) -> (Running, Running) {
+    let mut publisher = tdp(domain);
+    publisher.args([
+        "topic",
+        "pub",
+        "/tick",
+        "std_msgs/msg/String",
+        "{data: tick}",
+        "--rate",
+        "20",
+        "--wait",
+        "0",
+    ]);
+    let mut record = tdp(domain);
+    record
+        .args(["bag", "record"])
+        .arg(bag)
+        .args(["--topics", "/tick"]);
+    (Running::spawn(publisher), Running::spawn(record))
 }
 
 #[test]
@@ -513,31 +439,10 @@ fn bag_record_finishes_a_valid_bag_on_ctrl_c() {
     require_netns();
     let dir = tempfile::tempdir().unwrap();
     let out_bag = dir.path().join("interrupted.mcap");
-    let _publisher = Running::spawn({
-        let mut c = tdp(15);
-        c.args([
-            "topic",
-            "pub",
-            "/tick",
-            "std_msgs/msg/String",
-            "{data: tick}",
-            "--rate",
-            "20",
-            "--wait",
-            "0",
-        ]);
-        c
-    });
-    let record = Running::spawn({
-        let mut c = tdp(15);
-        c.args(["bag", "record"])
-            .arg(&out_bag)
-            .args(["--topics", "/tick"]);
-        c
-    });
+    let (_publisher, record) = record_ticks(15, &out_bag);
     record.wait_for("recording /tick", Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(1500));
-    interrupt(&record);
+    record.interrupt();
     let (ok, _, err) = record.finish(Duration::from_secs(20));
     assert!(ok, "Ctrl-C ends recording cleanly: {err}");
     let got = rosbags_read(&out_bag);
@@ -551,28 +456,7 @@ fn bag_record_killed_keeps_all_but_the_last_second_and_says_so() {
     require_netns();
     let dir = tempfile::tempdir().unwrap();
     let out_bag = dir.path().join("killed.mcap");
-    let _publisher = Running::spawn({
-        let mut c = tdp(20);
-        c.args([
-            "topic",
-            "pub",
-            "/tick",
-            "std_msgs/msg/String",
-            "{data: tick}",
-            "--rate",
-            "20",
-            "--wait",
-            "0",
-        ]);
-        c
-    });
-    let record = Running::spawn({
-        let mut c = tdp(20);
-        c.args(["bag", "record"])
-            .arg(&out_bag)
-            .args(["--topics", "/tick"]);
-        c
-    });
+    let (_publisher, record) = record_ticks(20, &out_bag);
     record.wait_for("recording /tick", Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(3500));
     let _ = Command::new("kill")
@@ -739,7 +623,7 @@ fn topic_list_and_hz_see_a_publisher() {
         c
     });
     std::thread::sleep(Duration::from_secs(5));
-    interrupt(&hz);
+    hz.interrupt();
     let (ok, out, err) = hz.finish(Duration::from_secs(10));
     assert!(ok, "{err}");
     let rate: f64 = out

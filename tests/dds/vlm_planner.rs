@@ -170,14 +170,13 @@ fn the_node_plans_and_advances_through_sub_tasks_on_gripper_events() {
     std::fs::write(&config, text).unwrap();
     let out = dir.path().join("planner.mcap");
 
-    let planner = Running::spawn(
-        "vlm_planner",
-        Command::new(bin("vlm_planner"))
-            .env("ROS_DOMAIN_ID", domain)
-            .env_remove("OPENAI_API_KEY")
-            .arg("--config")
-            .arg(&config),
-    );
+    let mut planner = Command::new(bin("vlm_planner"));
+    planner
+        .env("ROS_DOMAIN_ID", domain)
+        .env_remove("OPENAI_API_KEY")
+        .arg("--config")
+        .arg(&config);
+    let planner = Running::spawn(planner);
     let recorder = common::record(
         domain,
         &out,

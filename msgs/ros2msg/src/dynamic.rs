@@ -122,9 +122,9 @@ fn lookup<'a, E: de::Error>(
 // ---------------------------------------------------------------------------------------
 // Decoding
 
-/// What every decoding step checks against. Every element takes at least one byte
-/// (zero-size types are refused when parsed), so a corrupt count runs out of payload
-/// after at most `body_len` elements; and at most [`MAX_VALUES`] values in all.
+/// What every decoding step checks against: at most [`MAX_VALUES`] values in all. (Every
+/// element takes at least one byte, zero-size types being refused when parsed, so a
+/// corrupt count runs out of payload after as many elements as the payload has bytes.)
 struct DecodeContext<'a> {
     registry: &'a Registry,
     values: std::cell::Cell<usize>,

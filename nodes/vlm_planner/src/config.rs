@@ -206,7 +206,7 @@ pub struct Validated {
 /// its address (`localhost`, 127.0.0.0/8, ::1, 10/8, 172.16/12, 192.168/16, fc00::/7):
 /// the API key goes in every request's header, and must not cross the internet in clear.
 pub fn check_base_url(url: &str) -> Result<(), String> {
-    let parsed = reqwest::Url::parse(url).map_err(|e| format!("'{url}' is not a URL ({e})"))?;
+    let parsed = url::Url::parse(url).map_err(|e| format!("'{url}' is not a URL ({e})"))?;
     match parsed.scheme() {
         "https" => Ok(()),
         "http" => {

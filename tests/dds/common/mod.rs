@@ -46,91 +46,126 @@ pub fn read_topic_at<T: serde::de::DeserializeOwned>(
         .collect()
 }
 
-/// A node (or tool) process: stopped with SIGINT as an operator would, and killed and
-/// reaped when the test ends any other way (a failed assert leaks no process). Its
-/// stderr is drained on a thread, so a chatty node never blocks on a full pipe.
+/// A node (or tool) process, killed and reaped when the test ends any other way (a failed
+/// assert leaks no process). stdout and stderr are drained on threads, so a chatty child
+/// never blocks on a full pipe; stderr arrives line by line for [`Self::wait_for`].
 pub struct Running {
-    name: String,
-    child: Option<std::process::Child>,
-    stderr: Option<std::thread::JoinHandle<String>>,
+    pub child: std::process::Child,
+    stderr: std::sync::mpsc::Receiver<String>,
+    stdout: Option<std::thread::JoinHandle<String>>,
 }
 
 impl Running {
-    /// Starts `command` (stdout discarded, stderr kept) as `name`.
-    pub fn spawn(name: &str, command: &mut std::process::Command) -> Self {
+    pub fn spawn(mut command: std::process::Command) -> Self {
+        use std::io::BufRead;
         let mut child = command
-            .stdout(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
             .spawn()
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
-        let mut pipe = child.stderr.take().expect("piped");
-        let stderr = std::thread::spawn(move || {
+            .expect("process starts");
+        let stderr = child.stderr.take().unwrap();
+        let mut out = child.stdout.take().unwrap();
+        let stdout = std::thread::spawn(move || {
             let mut text = String::new();
-            let _ = std::io::Read::read_to_string(&mut pipe, &mut text);
+            let _ = std::io::Read::read_to_string(&mut out, &mut text);
             text
         });
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stderr)
+                .lines()
+                .map_while(Result::ok)
+            {
+                let _ = tx.send(line);
+            }
+        });
         Self {
-            name: name.into(),
-            child: Some(child),
-            stderr: Some(stderr),
+            child,
+            stderr: rx,
+            stdout: Some(stdout),
         }
     }
 
-    pub fn id(&self) -> u32 {
-        self.child.as_ref().expect("running").id()
+    /// Waits for a stderr line containing `marker`; returns the lines seen so far.
+    pub fn wait_for(&self, marker: &str, timeout: std::time::Duration) -> Vec<String> {
+        let mut seen = Vec::new();
+        let deadline = std::time::Instant::now() + timeout;
+        while let Some(left) = deadline.checked_duration_since(std::time::Instant::now()) {
+            match self.stderr.recv_timeout(left) {
+                Ok(line) => {
+                    let hit = line.contains(marker);
+                    seen.push(line);
+                    if hit {
+                        return seen;
+                    }
+                }
+                Err(_) => break,
+            }
+        }
+        panic!(
+            "no '{marker}' within {timeout:?}; stderr so far:\n{}",
+            seen.join("\n")
+        );
     }
 
-    /// SIGINT, then the exit (killed after 20 s): its status and everything it logged.
-    pub fn stop(mut self) -> (std::process::ExitStatus, String) {
-        let mut child = self.child.take().expect("running");
-        let _ = std::process::Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
-            .status();
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
-        let status = loop {
-            if let Some(s) = child.try_wait().unwrap() {
-                break s;
+    /// Sends SIGINT, as Ctrl-C does.
+    pub fn interrupt(&self) {
+        let status = std::process::Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success());
+    }
+
+    /// Waits for exit; returns (success, stdout, stderr). Killed, and a panic, after
+    /// `timeout`.
+    pub fn finish(mut self, timeout: std::time::Duration) -> (bool, String, String) {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                let out = self.stdout.take().unwrap().join().unwrap();
+                // The exit closes the pipe: the reader thread delivers every line.
+                let err: Vec<String> = self.stderr.iter().collect();
+                return (status.success(), out, err.join("\n"));
             }
             if std::time::Instant::now() > deadline {
-                let _ = child.kill();
-                break child.wait().unwrap();
+                let _ = self.child.kill();
+                let err: Vec<String> = self.stderr.try_iter().collect();
+                panic!(
+                    "process did not finish within {timeout:?}; stderr:\n{}",
+                    err.join("\n")
+                );
             }
-            std::thread::sleep(std::time::Duration::from_millis(50));
-        };
-        let log = self.stderr.take().expect("once").join().unwrap_or_default();
-        (status, log)
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
     }
 
-    /// [`Self::stop`], asserting a clean exit; returns the log.
+    /// SIGINT, a clean exit within 20 s asserted; returns what it logged.
     pub fn stop_ok(self) -> String {
-        let name = self.name.clone();
-        let (status, log) = self.stop();
-        assert!(status.success(), "{name} exited with {status}: {log}");
+        self.interrupt();
+        let (ok, _, log) = self.finish(std::time::Duration::from_secs(20));
+        assert!(ok, "did not exit cleanly on SIGINT: {log}");
         log
     }
 }
 
 impl Drop for Running {
     fn drop(&mut self) {
-        if let Some(mut child) = self.child.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 }
 
 /// `tdp bag record` of `topics` into `out` on `domain` for at most `duration_s`.
 pub fn record(domain: &str, out: &Path, topics: &[&str], duration_s: u32) -> Running {
-    Running::spawn(
-        "tdp bag record",
-        std::process::Command::new(bin("tdp"))
-            .env("ROS_DOMAIN_ID", domain)
-            .args(["bag", "record"])
-            .arg(out)
-            .arg("--topics")
-            .args(topics)
-            .args(["--duration", &duration_s.to_string()]),
-    )
+    let mut c = std::process::Command::new(bin("tdp"));
+    c.env("ROS_DOMAIN_ID", domain)
+        .args(["bag", "record"])
+        .arg(out)
+        .arg("--topics")
+        .args(topics)
+        .args(["--duration", &duration_s.to_string()]);
+    Running::spawn(c)
 }
 
 /// `tdp bag play bag` on `domain` with `args` (e.g. `--topics ...`), waiting for
