@@ -22,6 +22,7 @@ topics:
   subtask: /tdp/subtask                      # latched; names what a chunk is conditioned on
   enable: /tdp/policy/enable                 # std_msgs/Bool, latched: the operator's gate
   joint_trajectory: /fr3_arm_controller/joint_trajectory
+  preview_trajectory: /tdp/policy/preview/joint_trajectory  # with preview: true, instead
   action_chunk: /tdp/action_chunk
   markers: /tdp/policy/markers
   status: /tdp/policy/status                 # std_msgs/String, one JSON object per second
@@ -86,6 +87,13 @@ enable:
   #   ros2 topic pub --once --qos-durability transient_local --qos-reliability reliable \
   #     /tdp/policy/enable std_msgs/msg/Bool "{data: true}"
   at_start: false
+
+# Preview (launch_scripts/replay.sh, a new checkpoint beside a running session): the
+# node never commands the robot. Every chunk goes through the same gate, limits and
+# retiming, and the JointTrajectory it would send is published on
+# topics.preview_trajectory instead of topics.joint_trajectory; no gripper goals are
+# sent; topics.enable is ignored, and no controller needs to be listening.
+preview: false
 
 command:
   # The next chunk is computed from the first front frame this many control steps after

@@ -14,7 +14,7 @@ use serde_json::{json, Value as Json};
 use tdp_rosbag::{BagWriter, QosProfile, WriterOptions};
 
 mod common;
-use common::{repo_root, Running};
+use common::{python, repo_root, Running};
 
 fn require_netns() {
     assert_eq!(
@@ -34,12 +34,6 @@ fn tdp_bin() -> PathBuf {
         bin.display()
     );
     bin
-}
-
-fn python() -> PathBuf {
-    std::env::var_os("TDP_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo_root().join(".venv/bin/python"))
 }
 
 /// Each test runs on its own DDS domain, so tests running at once don't hear each other.

@@ -8,10 +8,13 @@ typestore, plus our own .msg files for tdp_msgs), named as a ROS 2 RMW names the
     cyclone_peer.py sub --topic T --type pkg/msg/T [--qos reliable|best_effort] --count N [--timeout S]
     cyclone_peer.py sub-bag BAG [--timeout S]       every topic of BAG, until its counts arrived
     cyclone_peer.py pub --topic T --type pkg/msg/T --values JSON_LIST [--qos ...] [--rate HZ]
+    cyclone_peer.py writers --seconds S                every DDS writer on the domain
 
 `sub`/`sub-bag` print "READY" on stderr once their readers exist, then one JSON line per
 message: {"topic": ..., "value": {...}} (value conventions as tests/peers/bag_dump.py).
 `pub` waits until a subscriber has matched, then publishes each value of the list.
+`writers` prints one JSON line {"topic": DDS topic name, "type": DDS type name} per writer
+it discovers (DCPSPublication, as Cyclone sees the graph) until S seconds or SIGINT/SIGTERM.
 """
 import argparse
 import dataclasses
@@ -265,6 +268,26 @@ def bench(a, dp):
     return 0
 
 
+def writers(dp, seconds):
+    from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
+    import signal
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    reader = BuiltinDataReader(dp, BuiltinTopicDcpsPublication)
+    seen = set()
+    print("READY", file=sys.stderr, flush=True)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not stop:
+        for w in reader.take(N=256):
+            key = (w.topic_name, w.type_name)
+            if w.topic_name is not None and key not in seen:  # None: a writer gone
+                seen.add(key)
+                print(json.dumps({"topic": w.topic_name, "type": w.type_name}), flush=True)
+        time.sleep(0.05)
+    return 0
+
+
 def main():
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -286,6 +309,8 @@ def main():
     w.add_argument("--rate", type=float, default=50)
     w.add_argument("--timeout", type=float, default=30)
     w.add_argument("--as-type", help="announce this DDS type name instead (to send a peer bytes it cannot decode)")
+    wr = sub.add_parser("writers")
+    wr.add_argument("--seconds", type=float, default=600)
     for name in ("bench-pub", "bench-sub"):
         x = sub.add_parser(name)
         x.add_argument("--qos", default="reliable")
@@ -294,6 +319,8 @@ def main():
     a = p.parse_args()
 
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID") or 0))
+    if a.cmd == "writers":
+        sys.exit(writers(dp, a.seconds))
     if a.cmd.startswith("bench-"):
         sys.exit(bench(a, dp))
     if a.cmd == "sub":

@@ -31,6 +31,52 @@ pub struct NodeSettings {
     /// QoS per topic (graph name): a preset (`sensor_data`, `reliable`, `latched`,
     /// `default`) or explicit fields. Topics not listed use the node's own default.
     pub qos: BTreeMap<String, QosSpec>,
+    /// How far discovery reaches: from the environment, as ROS 2 reads it
+    /// (`ROS_AUTOMATIC_DISCOVERY_RANGE`, `ROS_LOCALHOST_ONLY`), filled in by `validate`.
+    #[serde(skip)]
+    pub discovery: Option<DiscoveryRange>,
+}
+
+/// How far DDS discovery reaches (ROS 2's automatic discovery range).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DiscoveryRange {
+    /// Every network of this host (ROS 2's default, `SUBNET`).
+    Subnet,
+    /// This host only: multicast and the addresses we announce are loopback's, so a peer
+    /// on another host never learns of us (`LOCALHOST`, or Humble's
+    /// `ROS_LOCALHOST_ONLY=1`).
+    Localhost,
+}
+
+/// The discovery range from `ROS_LOCALHOST_ONLY` and `ROS_AUTOMATIC_DISCOVERY_RANGE`
+/// (unset or empty: ROS 2's default). `ROS_LOCALHOST_ONLY=1` wins over any range: the
+/// narrower one is the safe reading of two settings that disagree. `OFF` is refused
+/// (without static peers, which RustDDS lacks, a node would hear nobody).
+pub fn discovery_range(
+    localhost_only: Option<&str>,
+    range: Option<&str>,
+) -> Result<DiscoveryRange, (&'static str, String)> {
+    match localhost_only.map(str::trim) {
+        None | Some("") | Some("0") => {}
+        Some("1") => return Ok(DiscoveryRange::Localhost),
+        Some(v) => return Err(("ROS_LOCALHOST_ONLY", format!("'{v}' is not 0 or 1"))),
+    }
+    match range.map(|r| r.trim().to_ascii_uppercase()).as_deref() {
+        None | Some("") | Some("SUBNET") | Some("SYSTEM_DEFAULT") => Ok(DiscoveryRange::Subnet),
+        Some("LOCALHOST") => Ok(DiscoveryRange::Localhost),
+        Some("OFF") => Err((
+            "ROS_AUTOMATIC_DISCOVERY_RANGE",
+            "OFF (static peers only) is not supported by these nodes: use LOCALHOST, or SUBNET"
+                .into(),
+        )),
+        Some(_) => Err((
+            "ROS_AUTOMATIC_DISCOVERY_RANGE",
+            format!(
+                "'{}' is not SUBNET, LOCALHOST or SYSTEM_DEFAULT",
+                range.unwrap_or_default()
+            ),
+        )),
+    }
 }
 
 impl Default for NodeSettings {
@@ -43,6 +89,7 @@ impl Default for NodeSettings {
             rosout: true,
             remap: BTreeMap::new(),
             qos: BTreeMap::new(),
+            discovery: None,
         }
     }
 }
@@ -86,6 +133,15 @@ impl NodeSettings {
         }
         if self.domain_id.is_none() {
             self.domain_id = Some(domain_from_env().map_err(|m| invalid("ROS_DOMAIN_ID", m))?);
+        }
+        if self.discovery.is_none() {
+            let env = |k: &str| std::env::var(k).ok();
+            let range = discovery_range(
+                env("ROS_LOCALHOST_ONLY").as_deref(),
+                env("ROS_AUTOMATIC_DISCOVERY_RANGE").as_deref(),
+            )
+            .map_err(|(var, m)| invalid(var, m))?;
+            self.discovery = Some(range);
         }
         match self.domain_id {
             Some(d) if d > 232 => {
@@ -201,6 +257,32 @@ mod tests {
             NodeSettings::named("tdp_node"),
             "config/node.yaml drifted from NodeSettings::default()"
         );
+    }
+
+    #[test]
+    fn discovery_range_reads_the_environment_as_ros_2_does() {
+        use DiscoveryRange::*;
+        for (only, range, want) in [
+            (None, None, Subnet),
+            (Some(""), Some(""), Subnet),
+            (Some("0"), Some("SUBNET"), Subnet),
+            (None, Some("SYSTEM_DEFAULT"), Subnet),
+            (None, Some("LOCALHOST"), Localhost),
+            (None, Some("localhost"), Localhost),
+            (Some("1"), None, Localhost),
+            (Some("1"), Some("SUBNET"), Localhost),
+        ] {
+            assert_eq!(discovery_range(only, range), Ok(want), "{only:?} {range:?}");
+        }
+        for (only, range, var) in [
+            (Some("yes"), None, "ROS_LOCALHOST_ONLY"),
+            (None, Some("OFF"), "ROS_AUTOMATIC_DISCOVERY_RANGE"),
+            (None, Some("LAN"), "ROS_AUTOMATIC_DISCOVERY_RANGE"),
+        ] {
+            let (name, message) = discovery_range(only, range).unwrap_err();
+            assert_eq!(name, var);
+            assert!(!message.is_empty());
+        }
     }
 
     #[test]

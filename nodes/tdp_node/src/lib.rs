@@ -18,8 +18,8 @@ pub mod runtime;
 
 pub use args::NodeArgs;
 pub use config::{
-    load_layered, load_yaml, overrides_layer, parse_yaml, parse_yaml_layers, ConfigError, Layer,
-    NodeSettings,
+    discovery_range, load_layered, load_yaml, overrides_layer, parse_yaml, parse_yaml_layers,
+    ConfigError, DiscoveryRange, Layer, NodeSettings,
 };
 pub use qos::QosSpec;
 pub use raw::{RawPayload, RawPublisher, RawSubscription};

@@ -3,16 +3,14 @@
 
 use std::time::Duration;
 
-use ros2_client::{
-    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue,
-};
+use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue};
 use ros2msg::TypeName;
 use rustdds::RTPSEntity;
 use tdp_msgs::RosMessage;
 use tdp_rosbag::QosProfile;
 use tokio_util::sync::CancellationToken;
 
-use crate::config::NodeSettings;
+use crate::config::{DiscoveryRange, NodeSettings};
 use crate::qos::{from_dds, to_ros2_client};
 use crate::raw::{RawPublisher, RawSubscription};
 
@@ -126,8 +124,12 @@ impl NodeRuntime {
     ) -> Result<Self, RuntimeError> {
         let settings = settings.validate()?;
         let domain_id = settings.domain_id.unwrap_or(0);
+        let mut participant = rustdds::DomainParticipantBuilder::new(domain_id);
+        if settings.discovery == Some(DiscoveryRange::Localhost) {
+            participant = participant.with_only_networks([std::net::Ipv4Addr::LOCALHOST]);
+        }
         let context =
-            Context::with_options(ContextOptions::new().domain_id(domain_id)).map_err(dds)?;
+            Context::from_domain_participant(participant.build().map_err(dds)?).map_err(dds)?;
         let name = NodeName::new(&settings.namespace, &settings.name).map_err(dds)?;
         let options = NodeOptions::new()
             .enable_rosout(settings.rosout)
@@ -153,9 +155,14 @@ impl NodeRuntime {
             .create_subscriber(&rustdds::QosPolicyBuilder::new().build())
             .map_err(dds)?;
         tracing::info!(
-            "node {}{} on domain {domain_id}",
+            "node {}{} on domain {domain_id}{}",
             settings.namespace.trim_end_matches('/'),
-            format_args!("/{}", settings.name)
+            format_args!("/{}", settings.name),
+            if settings.discovery == Some(DiscoveryRange::Localhost) {
+                " (discovery: this host only)"
+            } else {
+                ""
+            }
         );
         Ok(Self {
             settings,

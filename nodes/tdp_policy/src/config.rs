@@ -19,6 +19,7 @@ pub struct Topics {
     pub subtask: String,
     pub enable: String,
     pub joint_trajectory: String,
+    pub preview_trajectory: String,
     pub action_chunk: String,
     pub markers: String,
     pub status: String,
@@ -148,6 +149,8 @@ pub struct PolicyNodeConfig {
     pub observation: ObservationConfig,
     pub safety: SafetyConfig,
     pub enable: EnableConfig,
+    /// Never command: trajectories go to `topics.preview_trajectory`, no gripper goals.
+    pub preview: bool,
     pub command: CommandConfig,
     pub gripper: GripperConfig,
     pub sampling: SamplingConfig,

@@ -274,6 +274,8 @@ impl Engine {
                 }
                 vec![Output::Status(self.status_json(self.now()))]
             }
+            // A preview sends the controller nothing: whether it listens does not matter.
+            Input::Controller(_) if self.v.config.preview => Vec::new(),
             Input::Controller(present) => {
                 if present != self.controller {
                     if present {
@@ -777,6 +779,10 @@ impl Engine {
     /// Safety checks that need no inference: enabled, fresh and good inputs.
     fn gate(&self, now: i64) -> Result<(), Refusal> {
         self.gate_inputs(now)?;
+        // A preview commands nothing: the operator's gate and the controller do not apply.
+        if self.v.config.preview {
+            return Ok(());
+        }
         if !self.enabled {
             return Err(Refusal::Disabled);
         }
@@ -989,7 +995,9 @@ impl Engine {
                     ..(last_row + 2).min(rows.len()))
                     .map(|r| (cmd.due_ns(&timing, r), rows[r][JOINTS]))
                     .collect();
-                self.hand.on_chunk(&widths, self.dt_ns);
+                if !self.v.config.preview {
+                    self.hand.on_chunk(&widths, self.dt_ns);
+                }
                 self.previous = Some(cmd.sent);
                 self.controller_hold = None;
                 out.push(Output::Trajectory(cmd.trajectory));
@@ -1029,6 +1037,9 @@ impl Engine {
     }
 
     fn tick_gripper_now(&mut self, now: i64) -> Option<Output> {
+        if self.v.config.preview {
+            return None;
+        }
         let goal = self.hand.due_goal(now)?;
         self.stats.gripper_goals += 1;
         Some(Output::Gripper(goal))
@@ -1182,7 +1193,9 @@ impl Engine {
     }
 
     fn status_json(&self, now: i64) -> String {
-        let state = if !self.enabled {
+        let state = if self.v.config.preview {
+            "preview"
+        } else if !self.enabled {
             "disabled"
         } else if !self.controller {
             "no_controller"

@@ -264,10 +264,15 @@ pub async fn run(
     )?;
     let subtask = node.subscription::<SubTask>(&topics.subtask, latched(&node, &topics.subtask))?;
     let enable = node.subscription::<Bool>(&topics.enable, latched(&node, &topics.enable))?;
-    let trajectory_pub = node.publisher::<JointTrajectory>(
-        &topics.joint_trajectory,
-        reliable(&node, &topics.joint_trajectory),
-    )?;
+    // A preview has no publisher on the controller's topic at all.
+    let preview = v.config.preview;
+    let trajectory_topic = if preview {
+        &topics.preview_trajectory
+    } else {
+        &topics.joint_trajectory
+    };
+    let trajectory_pub =
+        node.publisher::<JointTrajectory>(trajectory_topic, reliable(&node, trajectory_topic))?;
     let chunk_pub =
         node.publisher::<ActionChunk>(&topics.action_chunk, reliable(&node, &topics.action_chunk))?;
     let markers_pub =
@@ -280,24 +285,30 @@ pub async fn run(
         Name::parse(&resolved)
             .map_err(|e| anyhow::anyhow!("'{resolved}' is not an action name: {e:?}"))
     };
-    let grasp: Grasp = node
-        .node
-        .create_action_client(
-            ServiceMapping::Enhanced,
-            &action_name(&v.config.gripper_actions.grasp)?,
-            &ActionTypeName::new("franka_msgs", "Grasp"),
-            qos::action_client_policies(),
-        )
-        .map_err(|e| anyhow::anyhow!("grasp action client: {e:?}"))?;
-    let moves: Move = node
-        .node
-        .create_action_client(
-            ServiceMapping::Enhanced,
-            &action_name(&v.config.gripper_actions.move_)?,
-            &ActionTypeName::new("franka_msgs", "Move"),
-            qos::action_client_policies(),
-        )
-        .map_err(|e| anyhow::anyhow!("move action client: {e:?}"))?;
+    // A preview has no gripper action clients either: it cannot move the robot.
+    let clients = if preview {
+        None
+    } else {
+        let grasp: Grasp = node
+            .node
+            .create_action_client(
+                ServiceMapping::Enhanced,
+                &action_name(&v.config.gripper_actions.grasp)?,
+                &ActionTypeName::new("franka_msgs", "Grasp"),
+                qos::action_client_policies(),
+            )
+            .map_err(|e| anyhow::anyhow!("grasp action client: {e:?}"))?;
+        let moves: Move = node
+            .node
+            .create_action_client(
+                ServiceMapping::Enhanced,
+                &action_name(&v.config.gripper_actions.move_)?,
+                &ActionTypeName::new("franka_msgs", "Move"),
+                qos::action_client_policies(),
+            )
+            .map_err(|e| anyhow::anyhow!("move action client: {e:?}"))?;
+        Some((grasp, moves))
+    };
 
     // The ROS clock for the engine: /clock when use_sim_time, else the system clock.
     let sim_ns = Arc::new(AtomicI64::new(0));
@@ -317,15 +328,17 @@ pub async fn run(
             .spawn(move || engine_thread(v, checkpoint, clock, in_rx, out_tx))?
     };
     tracing::info!(
-        "tdp_policy: {} + {} + {} -> {} (output {} at start)",
+        "tdp_policy: {} + {} + {} -> {} (output {})",
         topics.front_image,
         topics.wrist_image,
         topics.arm_joint_states,
-        topics.joint_trajectory,
-        if v.config.enable.at_start {
-            "enabled"
+        trajectory_topic,
+        if preview {
+            "a preview: it never commands the robot"
+        } else if v.config.enable.at_start {
+            "enabled at start"
         } else {
-            "disabled"
+            "disabled at start"
         }
     );
 
@@ -345,7 +358,10 @@ pub async fn run(
             let mut enabled_rx = enabled_rx.clone();
             async move {
                 while let Some(goal) = goal_rx.recv().await {
-                    let result = run_goal(&grasp, &moves, goal, &mut enabled_rx).await;
+                    let Some((grasp, moves)) = &clients else {
+                        continue; // a preview: the engine makes none, and none goes out
+                    };
+                    let result = run_goal(grasp, moves, goal, &mut enabled_rx).await;
                     if in_tx.send(Input::GripperDone { goal, result }).is_err() {
                         break;
                     }
@@ -389,7 +405,7 @@ pub async fn run(
                     matched_once = true;
                     continue;
                 }
-                _ = controller_check.tick() => {
+                _ = controller_check.tick(), if !preview => {
                     let present =
                         matched_once && trajectory_pub.get_subscription_count(&node.node) > 0;
                     if present {
@@ -414,7 +430,11 @@ pub async fn run(
                     }
                 }
                 Some(o) = out_rx.recv() => {
-                    let commands_robot = matches!(o, Output::Trajectory(_) | Output::Gripper(_));
+                    if preview && matches!(o, Output::Gripper(_)) {
+                        tracing::error!("a gripper goal in preview mode was not sent (a bug: please report)");
+                        continue;
+                    }
+                    let commands_robot = !preview && matches!(o, Output::Trajectory(_) | Output::Gripper(_));
                     if commands_robot && !*enabled_tx.borrow() {
                         dropped_after_disable += 1;
                         tracing::info!("dropped a command made before the disable arrived ({dropped_after_disable} so far)");

@@ -482,3 +482,24 @@ fn each_stream_has_its_own_watchdog_and_only_a_few_ms_of_future_stamps_pass() {
     rig.run_streams(3_000, 4_000, true, Some(0), ready);
     assert!(!rig.trajectories().is_empty(), "recovers by itself");
 }
+
+#[test]
+fn a_preview_makes_every_command_without_enable_or_controller() {
+    // Disabled (the robot config's default) and nothing listening on the controller's
+    // topic: a preview still makes, and reports, every trajectory it would send.
+    let mut rig = Rig::new(Variant::Dp, &["preview:=true"]);
+    rig.feed(Input::Controller(false));
+    rig.run(0, 2_000, true, ready);
+    assert!(
+        rig.trajectories().len() >= 2,
+        "the would-be commands, for the preview topic"
+    );
+    let limits = PolicyNodeConfig::embedded().validate().unwrap().limits;
+    for t in rig.trajectories() {
+        assert_safe(t, &limits);
+    }
+    assert!(!rig.out.iter().any(|o| matches!(o, Output::Gripper(_))));
+    assert_eq!(rig.engine.stats.refusals.get("disabled"), None);
+    assert_eq!(rig.engine.stats.refusals.get("no_controller"), None);
+    assert!(last_status(&rig.out).contains("\"state\":\"preview\""));
+}

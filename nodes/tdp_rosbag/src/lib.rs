@@ -19,7 +19,7 @@ mod writer;
 pub use info::{BagInfo, TopicInfo};
 pub use metadata::{BagLayout, BagMetadata};
 pub use qos::{Durability, History, Liveliness, QosDuration, QosProfile, Reliability};
-pub use reader::{BagMessage, BagReader, Topic};
+pub use reader::{merged, BagMessage, BagReader, Merged, Topic};
 pub use writer::{BagWriter, WriterOptions};
 
 use std::path::PathBuf;

@@ -287,6 +287,48 @@ impl BagReader {
     }
 }
 
+/// The messages of several bags as one stream in log-time order (ties: the earlier
+/// bag first), as `ros2 bag play` plays several inputs. Each bag must be in time order
+/// itself (what recorders write). An error from any bag is yielded and ends the stream.
+pub fn merged(bags: &[BagReader]) -> Merged {
+    Merged {
+        streams: bags.iter().map(|b| b.messages().peekable()).collect(),
+        failed: false,
+    }
+}
+
+/// See [`merged`].
+pub struct Merged {
+    streams: Vec<std::iter::Peekable<MessageStream>>,
+    failed: bool,
+}
+
+impl Iterator for Merged {
+    type Item = Result<BagMessage, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        // An error first, then the earliest head.
+        let mut best: Option<(usize, u64)> = None;
+        for (i, stream) in self.streams.iter_mut().enumerate() {
+            match stream.peek() {
+                None => {}
+                Some(Err(_)) => {
+                    self.failed = true;
+                    return stream.next();
+                }
+                Some(Ok(m)) if best.is_none_or(|(_, t)| m.log_time_ns < t) => {
+                    best = Some((i, m.log_time_ns));
+                }
+                Some(Ok(_)) => {}
+            }
+        }
+        self.streams[best?.0].next()
+    }
+}
+
 /// Iterator over a bag's messages; see [`BagReader::messages`].
 pub struct MessageStream {
     files: std::collections::VecDeque<PathBuf>,

@@ -392,3 +392,61 @@ fn replacing_a_bag_leaves_an_open_reader_intact() {
     let (new, _) = read_all(&path);
     assert_eq!(new.len(), 1);
 }
+
+#[test]
+fn several_bags_merge_in_time_order_and_a_damaged_one_ends_the_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    let lab = write_sample(&dir.path().join("lab.mcap"), true);
+    // A sidecar whose messages fall between and on the lab bag's stamps.
+    let side_path = dir.path().join("side.mcap");
+    let mut w = BagWriter::create(&side_path, &WriterOptions::default()).unwrap();
+    let ch = w.add_typed_topic::<RosString>("/sim/subtask", &[]).unwrap();
+    let side_times: Vec<u64> = (0..10u64)
+        .map(|i| 1_000_000_000 + i * 20_000_000 + if i % 2 == 0 { 5_000_000 } else { 0 })
+        .collect();
+    for (i, t) in side_times.iter().enumerate() {
+        let m = RosString {
+            data: format!("sub-task {i}"),
+        };
+        w.write_message(ch, *t, &m).unwrap();
+    }
+    let side = w.finish().unwrap();
+    let bags = [
+        BagReader::open(&lab).unwrap(),
+        BagReader::open(&side).unwrap(),
+    ];
+    let all: Vec<_> = tdp_rosbag::merged(&bags).map(Result::unwrap).collect();
+    assert_eq!(all.len(), 70);
+    for pair in all.windows(2) {
+        assert!(pair[0].log_time_ns <= pair[1].log_time_ns);
+        if pair[0].log_time_ns == pair[1].log_time_ns {
+            assert!(
+                pair[0].topic.name != "/sim/subtask",
+                "a tie plays the first bag's message first"
+            );
+        }
+    }
+    let sidecar: Vec<u64> = all
+        .iter()
+        .filter(|m| m.topic.name == "/sim/subtask")
+        .map(|m| m.log_time_ns)
+        .collect();
+    assert_eq!(
+        sidecar, side_times,
+        "every message of each bag, in its order"
+    );
+
+    // The sidecar cut short: an error naming it, after which nothing more comes.
+    let bytes = std::fs::read(&side).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    let bags = [
+        BagReader::open(&lab).unwrap(),
+        BagReader::open(&cut).unwrap(),
+    ];
+    let stream: Vec<_> = tdp_rosbag::merged(&bags).collect();
+    let (last, before) = stream.split_last().unwrap();
+    let err = last.as_ref().expect_err("the stream ends with the error");
+    assert!(err.to_string().contains("cut.mcap"), "{err}");
+    assert!(before.iter().all(Result::is_ok));
+}

@@ -18,6 +18,14 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// The Python with the independent peers' packages (tests/peers): TDP_PYTHON, else the
+/// setup's .venv.
+pub fn python() -> PathBuf {
+    std::env::var_os("TDP_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join(".venv/bin/python"))
+}
+
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("..")

@@ -19,8 +19,11 @@ use tdp_node::logging::RateLimitedLog;
 
 #[derive(Debug, Args)]
 pub struct PlayArgs {
-    /// A .mcap file or a rosbag2 directory.
-    bag: PathBuf,
+    /// .mcap files or rosbag2 directories; several play as one recording, merged by
+    /// time (a twin episode and its BAG.sim.mcap sidecar, say). A topic in two bags
+    /// plays from the first.
+    #[arg(required = true, value_name = "BAG")]
+    bags: Vec<PathBuf>,
     /// Playback speed factor (2 = twice as fast).
     #[arg(long, default_value_t = 1.0)]
     rate: f64,
@@ -95,20 +98,26 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 
 struct PlayedTopic {
     topic: Arc<Topic>,
+    /// The files of the bag it plays from.
+    files: Vec<PathBuf>,
     type_name: TypeName,
     writer: RawPublisher,
 }
 
 /// Topics that move or arm a robot when a bag is played next to one: played only when
 /// named (a recording of an enabled session must not enable the policy again).
-fn commands_the_robot(topic: &str) -> bool {
+pub(crate) fn commands_the_robot(topic: &str) -> bool {
     topic == "/tdp/policy/enable"
         || topic.ends_with("/joint_trajectory")
         || topic.contains("/_action/")
 }
 
 pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
-    let bag = BagReader::open(&a.bag).with_context(|| format!("opening {}", a.bag.display()))?;
+    let bags = a
+        .bags
+        .iter()
+        .map(|b| BagReader::open(b).with_context(|| format!("opening {}", b.display())))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     if !(a.rate > 0.0 && a.rate.is_finite()) {
         bail!("--rate must be a positive number, got {}", a.rate);
     }
@@ -125,7 +134,20 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
         let shutdown = Shutdown::install();
         let mut node = start_node("play")?;
         let mut played: BTreeMap<String, PlayedTopic> = BTreeMap::new();
-        for topic in bag.topics()? {
+        let mut topics = Vec::new();
+        for bag in &bags {
+            topics.extend(bag.topics()?.into_iter().map(|t| (t, &bag.files)));
+        }
+        for (topic, files) in topics {
+            if let Some(first) = played.get(&topic.name) {
+                tracing::warn!(
+                    "{} is in {} and {}: playing it from the first only",
+                    topic.name,
+                    first.topic.file.display(),
+                    topic.file.display()
+                );
+                continue;
+            }
             if !a.topics.is_empty() && !a.topics.contains(&topic.name) {
                 continue;
             }
@@ -159,6 +181,7 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
                 topic.name.clone(),
                 PlayedTopic {
                     topic,
+                    files: files.clone(),
                     type_name,
                     writer,
                 },
@@ -197,7 +220,7 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
         'outer: loop {
             let mut start: Option<(u64, Instant)> = None;
             let mut next_clock = Instant::now();
-            for message in bag.messages() {
+            for message in tdp_rosbag::merged(&bags) {
                 let message = match message {
                     Ok(m) => m,
                     Err(e) => {
@@ -205,7 +228,10 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
                         break;
                     }
                 };
-                let Some(p) = played.get(&message.topic.name) else {
+                let Some(p) = played
+                    .get(&message.topic.name)
+                    .filter(|p| p.files.contains(&message.topic.file))
+                else {
                     continue;
                 };
                 let (bag_t0, wall_t0) = *start.get_or_insert((message.log_time_ns, Instant::now()));

@@ -15,7 +15,7 @@
 use std::collections::BTreeMap;
 use std::hash::Hasher;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitCode, Stdio};
+use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -35,6 +35,7 @@ use tdp_rosbag::QosProfile;
 
 use super::eval_report::{self, EpisodeResult, SubTaskOutcome};
 use super::eval_video::VideoRecorder;
+use super::nodes::Nodes;
 
 /// What --video shows: the twin's cameras (the RealSense driver's names), the top-down
 /// view, the voxel path and the arm's joints.
@@ -142,112 +143,6 @@ pub struct TwinArgs {
     /// DDS domain of the evaluation's processes.
     #[arg(long, default_value_t = 71)]
     domain: u16,
-}
-
-/// A node process with its log file.
-struct NodeProcess {
-    name: &'static str,
-    child: Child,
-    log: PathBuf,
-}
-
-/// The nodes of one episode; stopped (SIGINT, then SIGKILL) when dropped.
-struct Nodes(Vec<NodeProcess>);
-
-impl Nodes {
-    fn spawn(
-        &mut self,
-        name: &'static str,
-        args: &[String],
-        dir: &Path,
-        domain: u16,
-    ) -> anyhow::Result<()> {
-        let exe = std::env::current_exe()?.with_file_name(name);
-        if !exe.exists() {
-            bail!(
-                "{} not found: build the nodes (cargo build --release)",
-                exe.display()
-            );
-        }
-        let log = dir.join(format!("{name}.log"));
-        let file = std::fs::File::create(&log)?;
-        let child = Command::new(&exe)
-            .args(args)
-            .env("ROS_DOMAIN_ID", domain.to_string())
-            .stdin(Stdio::null())
-            .stdout(file.try_clone()?)
-            .stderr(file)
-            .spawn()
-            .with_context(|| format!("starting {name}"))?;
-        self.0.push(NodeProcess { name, child, log });
-        Ok(())
-    }
-
-    /// The first node that has exited, with its status and log.
-    fn died(&mut self) -> Option<String> {
-        for n in &mut self.0 {
-            if let Ok(Some(status)) = n.child.try_wait() {
-                return Some(format!(
-                    "{} exited ({status}) during the episode; its log: {}\n{}",
-                    n.name,
-                    n.log.display(),
-                    log_tail(&n.log, 15)
-                ));
-            }
-        }
-        None
-    }
-
-    /// SIGINT to every node, newest first, then to the recorder (`tdp bag record`, so
-    /// that it has what the nodes sent until they stopped); SIGKILL after `grace`.
-    /// Returns the nodes that had to be killed or did not exit cleanly.
-    fn stop(&mut self, grace: Duration) -> Vec<String> {
-        let mut bad = Vec::new();
-        let (recorder, nodes): (Vec<NodeProcess>, Vec<NodeProcess>) = std::mem::take(&mut self.0)
-            .into_iter()
-            .partition(|n| n.name == "tdp");
-        for mut group in [nodes, recorder] {
-            for n in group.iter().rev() {
-                // SAFETY: kill(2) on our own child's pid.
-                unsafe { libc::kill(n.child.id() as i32, libc::SIGINT) };
-            }
-            let deadline = Instant::now() + grace;
-            for n in group.iter_mut().rev() {
-                loop {
-                    match n.child.try_wait() {
-                        Ok(Some(s)) => {
-                            if !s.success() {
-                                bad.push(format!("{} exited with {s} after SIGINT", n.name));
-                            }
-                            break;
-                        }
-                        Ok(None) if Instant::now() < deadline => {
-                            std::thread::sleep(Duration::from_millis(50))
-                        }
-                        _ => {
-                            let _ = n.child.kill();
-                            let _ = n.child.wait();
-                            bad.push(format!("{} did not stop on SIGINT: killed", n.name));
-                            break;
-                        }
-                    }
-                }
-            }
-        }
-        bad
-    }
-}
-
-impl Drop for Nodes {
-    fn drop(&mut self) {
-        self.stop(Duration::from_secs(5));
-    }
-}
-
-fn log_tail(path: &Path, lines: usize) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let all: Vec<&str> = text.lines().collect();
-    all[all.len().saturating_sub(lines)..].join("\n")
 }
 
 /// What this evaluation is: everything that decides the outcomes.
@@ -603,14 +498,9 @@ fn run_episode(
     if a.record {
         let bag = dir.join("episode");
         let _ = std::fs::remove_dir_all(&bag);
-        nodes.spawn(
-            "tdp",
-            &[
-                "bag".into(),
-                "record".into(),
-                bag.display().to_string(),
-                "--all".into(),
-            ],
+        nodes.spawn_recorder(
+            "recorder",
+            &[bag.display().to_string(), "--all".into()],
             dir,
             a.domain,
         )?;

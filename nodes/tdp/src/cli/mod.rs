@@ -15,7 +15,9 @@ mod eval_report;
 mod eval_twin;
 mod eval_video;
 mod export;
+mod nodes;
 mod plan;
+mod replay;
 mod sample;
 mod sim;
 mod stats;
@@ -31,7 +33,8 @@ use clap::{Parser, Subcommand};
 ///
 /// The whole workflow in one tool: record demonstrations in the twin (`tdp sim record`)
 /// or on the robot (`tdp bag record`), look at them (`tdp bag`, `tdp dataset`), train
-/// (`tdp train`), evaluate in the twin or offline (`tdp eval`), ship (`tdp export`);
+/// (`tdp train`), evaluate in the twin or offline (`tdp eval`), check it on a robot
+/// recording before it drives the robot (`tdp replay`), ship (`tdp export`);
 /// plan one instruction without DDS (`tdp plan`, `tdp topdown`), talk to a live graph
 /// (`tdp topic`) and measure against yardsticks (`tdp bench`). The nodes themselves are
 /// the binaries camera_ingest, vlm_planner, tdp_policy and franka_sim.
@@ -68,6 +71,10 @@ enum Command {
     /// like the paper's tables (`tdp eval --task T --run RUN`), or open-loop action error
     /// on recorded demonstrations (`tdp eval offline`).
     Eval(eval::EvalArgs),
+    /// Check a checkpoint on a recording before it drives the robot: the bag played
+    /// through camera_ingest, the planner and tdp_policy in preview (it commands
+    /// nothing); what it would have sent is recorded and summarised.
+    Replay(replay::ReplayArgs),
     /// Copy a run's deployable files (EMA weights as float16, normaliser, config) into a
     /// small folder to ship or put on the robot PC.
     Export(export::ExportArgs),
@@ -86,6 +93,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Train(a) => train::run(a),
         Command::Dataset(c) => dataset::run(c),
         Command::Eval(a) => eval::run(a),
+        Command::Replay(a) => replay::run(a),
         Command::Export(a) => export::run(a),
         Command::Bench(c) => bench::run(c),
     }
