@@ -9,20 +9,19 @@
 #
 #   ./launch_scripts/run.sh [SEED]
 #
-# SEED: the scene (default 100006; demonstrations are recorded from seeds 0-39, so seeds
+# SEED: the scene (default 100024; demonstrations are recorded from seeds 0-99, so seeds
 # from 100000 are scenes the policy never saw). Planner: the twin's oracle path; with
 # OPENAI_API_KEY set (and VLM_BASE_URL for another server than config/vlm_planner.yaml's)
 # the VLM plans instead. TDP_MODEL=DIR runs another `tdp train` run.
 #
-# The policy is not in git (models are made by commands): the first run makes
-# models/stack1_tdp_cpu once -- 40 twin demos (~1.5 min), the CPU recipe
-# config/tdp_cpu.yaml (~45 min on 2 cores, resumable), `tdp export` -- and every later
-# run starts the episode at once.
+# The policy, models/stack1_tdp_cpu (3.7 MB), is in git; its config.yaml says how it was
+# made. Without it (deleted to retrain), the first run makes it again from that recipe:
+# 100 twin demos (~4 min) and ~20 min of training on 2 cores (resumable).
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
-seed="${1:-100006}"
+seed="${1:-100024}"
 model="${TDP_MODEL:-models/stack1_tdp_cpu}"
 out="runs/main_job"
 
@@ -32,12 +31,13 @@ source launch_scripts/env.sh
 cargo build --release --locked --workspace --bins
 
 if [[ -z "${TDP_MODEL:-}" && ! -f "$model/ema.safetensors" ]]; then
-  echo "== first run: making the policy $model (once; ~45 min on 2 cores, resumes if stopped)" >&2
-  data="data/stack1_40"
+  echo "== making the policy $model again from its recipe (~25 min on 2 cores, resumes if stopped)" >&2
+  [[ -f "$model/config.yaml" ]] || git checkout -- "$model/config.yaml"
+  data="data/stack1_100"
   [[ -f "$data/summary.yaml" ]] ||
-    target/release/tdp sim record --task stack1 --episodes 40 --seed 0 --out "$data"
-  target/release/tdp train --config config/tdp_cpu.yaml --data "$data" --out runs/stack1_tdp --steps 4000
-  target/release/tdp export runs/stack1_tdp --out "$model"
+    target/release/tdp sim record --task stack1 --episodes 100 --seed 0 --out "$data"
+  target/release/tdp train --config "$model/config.yaml" --data "$data" --out runs/stack1_tdp_small --steps 4000
+  target/release/tdp export runs/stack1_tdp_small --out "$model"
 fi
 
 if [[ -n "${OPENAI_API_KEY:-}" ]]; then
