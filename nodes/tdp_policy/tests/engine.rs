@@ -503,3 +503,175 @@ fn a_preview_makes_every_command_without_enable_or_controller() {
     assert_eq!(rig.engine.stats.refusals.get("no_controller"), None);
     assert!(last_status(&rig.out).contains("\"state\":\"preview\""));
 }
+
+/// One way the robot's inputs or the operator can go wrong (issue 16's fault table).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fault {
+    /// Both cameras stop.
+    CamerasStop,
+    /// The 1 kHz arm state stops (the cameras go on).
+    ArmStateStops,
+    /// The gripper's joint state stops.
+    GripperStateStops,
+    /// A NaN in every arm state.
+    NanJointState,
+    /// Arm states stamped 30 ms ahead of our clock (another clock).
+    ArmStampsFromTheFuture,
+    /// Front images of another size than the checkpoint's.
+    WrongImageSize,
+    /// The arm reads 0.4 rad away from the running chunk (a wrong joint map, a driver
+    /// glitch): the controller drops the chunk and holds there, so every later chunk
+    /// would start with a jump. Only a controller restart (it then holds where the arm
+    /// is) ends it: the node does not guess the controller's state.
+    ArmElsewhere,
+    /// The operator disables the output.
+    Disabled,
+    /// fr3_arm_controller deactivated: nothing subscribes to the trajectories.
+    ControllerGone,
+    /// A crafted voxel trajectory (dims near 2^31), TDP.
+    CraftedTrajectory,
+}
+
+impl Rig {
+    /// The robot's streams from `from_ms` to `to_ms` with `fault` (if any) in them.
+    fn run_with(&mut self, from_ms: i64, to_ms: i64, fault: Option<Fault>) {
+        let mut other_size = SyntheticRobot::new(48);
+        for t_ms in from_ms..to_ms {
+            let t = t_ms * MS;
+            self.clock.store(t, Ordering::Relaxed);
+            if t_ms % 10 == 0 && fault != Some(Fault::ArmStateStops) {
+                let mut q = READY_POSE_RAD;
+                match fault {
+                    Some(Fault::NanJointState) => q[3] = f64::NAN,
+                    Some(Fault::ArmElsewhere) => q[0] += 0.4,
+                    _ => {}
+                }
+                let ahead = if fault == Some(Fault::ArmStampsFromTheFuture) {
+                    30 * MS
+                } else {
+                    0
+                };
+                let m = arm(&self.robot, t + ahead, q);
+                self.feed(Input::ArmState(m));
+            }
+            if t_ms % 66 == 0 && fault != Some(Fault::GripperStateStops) {
+                let m = self.robot.gripper_state(t);
+                self.feed(Input::GripperState(m));
+            }
+            if t_ms % 33 == 0 && fault != Some(Fault::CamerasStop) {
+                let w = self.robot.image(t);
+                let f = if fault == Some(Fault::WrongImageSize) {
+                    other_size.image(t)
+                } else {
+                    self.robot.image(t)
+                };
+                self.feed(Input::Image(Camera::Wrist, w, Instant::now()));
+                self.feed(Input::Image(Camera::Front, f, Instant::now()));
+            }
+            while self.engine.has_idle_work() {
+                self.engine.idle_work();
+            }
+            let o = self.engine.tick();
+            self.out.extend(o);
+        }
+    }
+
+    fn sent_anything(&self) -> bool {
+        self.out
+            .iter()
+            .any(|o| matches!(o, Output::Trajectory(_) | Output::Gripper(_)))
+    }
+}
+
+#[test]
+fn fault_injection_table_nothing_is_sent_and_the_node_recovers_by_itself() {
+    use Fault::*;
+    // Fault -> the refusal it must be counted as. Each case: 1.5 s healthy, 1.5 s of the
+    // fault (after the stream's watchdog nothing may be sent, the refusal is counted,
+    // the status says why), then
+    // the fault ends (the operator re-enables, the controller is back or restarted, a
+    // good path is published) and commands flow again within 1.5 s, the node untouched.
+    let table = [
+        (CamerasStop, "stale_image"),
+        (ArmStateStops, "stale_joint_state"),
+        (GripperStateStops, "stale_gripper_state"),
+        (NanJointState, "bad_input"),
+        (ArmStampsFromTheFuture, "bad_input"),
+        (WrongImageSize, "bad_input"),
+        (ArmElsewhere, "too_far"),
+        (Disabled, "disabled"),
+        (ControllerGone, "no_controller"),
+        (CraftedTrajectory, "bad_input"),
+    ];
+    let grid = tiny(Variant::Tdp).dataset.validate().unwrap();
+    let cells = [
+        tdp_geometry::Cell { i: 1, j: 2, k: 3 },
+        tdp_geometry::Cell { i: 2, j: 2, k: 2 },
+    ];
+    let good_path = grid.to_message(&cells).unwrap();
+    let limits = PolicyNodeConfig::embedded().validate().unwrap().limits;
+    for (fault, kind) in table {
+        let variant = if fault == CraftedTrajectory {
+            Variant::Tdp
+        } else {
+            Variant::Dp
+        };
+        let mut rig = Rig::new(variant, &["enable.at_start:=true"]);
+        if variant == Variant::Tdp {
+            rig.feed(Input::Trajectory(good_path.clone()));
+        }
+        rig.run_with(0, 1_500, None);
+        assert!(rig.sent_anything(), "{fault:?}: healthy first");
+        rig.take();
+        let before = rig.engine.stats.refusals.get(kind).copied().unwrap_or(0);
+        match fault {
+            Disabled => rig.feed(Input::Enable(false)),
+            ControllerGone => rig.feed(Input::Controller(false)),
+            CraftedTrajectory => {
+                let mut crafted = good_path.clone();
+                crafted.dims = [i32::MAX as u32, i32::MAX as u32, 2];
+                rig.feed(Input::Trajectory(crafted));
+            }
+            _ => {}
+        }
+        // A stream that stops is trusted until its watchdog (300 ms for the gripper).
+        let grace_ms = if fault == GripperStateStops { 350 } else { 0 };
+        rig.run_with(1_500, 1_500 + grace_ms, Some(fault));
+        let in_grace = rig.take();
+        rig.run_with(1_500 + grace_ms, 3_000, Some(fault));
+        assert!(!rig.sent_anything(), "{fault:?}: something was sent");
+        rig.out.splice(0..0, in_grace);
+        let after = rig.engine.stats.refusals.get(kind).copied().unwrap_or(0);
+        assert!(
+            after > before,
+            "{fault:?}: not counted as {kind}: {:?}",
+            rig.engine.stats.refusals
+        );
+        let status = last_status(&rig.out);
+        assert!(
+            !status.contains("\"state\":\"running\""),
+            "{fault:?}: {status}"
+        );
+        rig.take();
+        match fault {
+            Disabled => rig.feed(Input::Enable(true)),
+            ControllerGone => rig.feed(Input::Controller(true)),
+            ArmElsewhere => {
+                rig.feed(Input::Controller(false));
+                rig.feed(Input::Controller(true));
+            }
+            CraftedTrajectory => rig.feed(Input::Trajectory(good_path.clone())),
+            _ => {}
+        }
+        rig.run_with(3_000, 4_500, None);
+        let sent = rig.trajectories();
+        assert!(
+            !sent.is_empty(),
+            "{fault:?}: did not recover by itself: {:?}",
+            rig.engine.stats.last_refusal
+        );
+        for t in sent {
+            assert_safe(t, &limits);
+        }
+    }
+}
