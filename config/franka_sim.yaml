@@ -2,13 +2,16 @@
 # default. On the wire it behaves like franka_ros2 + franka_gripper + two
 # realsense2_camera nodes; ground truth is published under /sim/ only.
 node:
+  # Node name on the ROS graph.
   name: franka_sim
   # (the rest of the node section: see config/node.yaml)
 
 # Task and episode: stack1, stack2, stack4, bowl1, bowl2, bowl3; same seed, same scene.
 task: stack1
+# Episode seed (`franka_sim --seed` overrides it).
 seed: 0
 
+# The MuJoCo simulation.
 physics:
   # MuJoCo timestep [s]; joint states are published at most once per step.
   timestep_s: 0.001
@@ -25,9 +28,12 @@ physics:
   # first frame. An answer missing for lockstep_timeout_s of wall time is logged and the
   # world goes on (that episode is then not deterministic).
   lockstep: false
+  # Inference latency charged in lockstep [s].
   lockstep_latency_s: 0.07
+  # Wall time a lockstep answer is waited for [s].
   lockstep_timeout_s: 20.0
 
+# Publish rates [Hz].
 rates:
   # franka_ros2's joint state broadcaster runs at the 1 kHz control rate.
   joint_states_hz: 1000.0
@@ -38,9 +44,13 @@ rates:
   # Ground truth (/sim/objects).
   ground_truth_hz: 10.0
 
+# The simulated RealSense cameras.
 cameras:
+  # The front camera: colour, aligned depth and camera info.
   front:
+    # Image width [px].
     width_px: 128
+    # Image height [px].
     height_px: 128
     # Vertical field of view [deg] (D435 colour: ~42).
     fovy_deg: 42.0
@@ -48,25 +58,36 @@ cameras:
     # same default as camera_ingest's T_base_camera: 1.3 m in front, 0.9 m up, looking
     # at (0.5, 0, 0).
     T_base_camera:
+      # Position [m].
       translation_m: [1.3, 0.0, 0.9]
+      # Orientation quaternion x, y, z, w (norm 1).
       rotation_xyzw: [-0.660948, -0.660948, 0.251292, 0.251292]
+  # The wrist camera: colour and camera info.
   wrist:
+    # Image width [px].
     width_px: 128
+    # Image height [px].
     height_px: 128
+    # Vertical field of view [deg].
     fovy_deg: 70.0
   # Gaussian noise on the published colour images (sigma on [0, 1]); 0 = off.
   noise_sigma: 0.0
+  # Seed of the image noise.
   noise_seed: 0
 
 # Robustness variations (Colosseum-style); the defaults are none.
 variations:
+  # Cube edge length range [min, max], within 0.02..0.06; equal bounds = fixed size [m].
   block_size_m: [0.04, 0.04]
+  # Draw block colours from the palette at random instead of in palette order.
   random_block_colors: false
+  # Each table RGB channel (on [0, 1]) moves by up to this much; 0 = off.
   table_color_jitter: 0.0
 
 # Prefix of the FR3 joint names (e.g. "left_" for left_fr3_joint1).
 joint_prefix: ""
 
+# The simulated fr3_arm_controller (joint trajectory controller).
 controller:
   # Where fr3_arm_controller starts the spline to a new trajectory: desired (what it
   # commanded at that instant: franka_ros2's FR3 config, interpolate_from_desired_state
@@ -84,22 +105,36 @@ controller:
 # /sim/controller_audit: Franka's conservative FR3 set [rad, rad/s], half the FR3's
 # 10 rad/s^2. Independent of tdp_policy's own gate.
 audit:
+  # Lowest joint positions [rad].
   q_min_rad: [-2.3476, -1.5454, -2.4937, -2.7714, -2.5100, 0.7773, -2.7045]
+  # Highest joint positions [rad].
   q_max_rad: [2.3476, 1.5454, 2.4937, -0.4226, 2.5100, 4.2841, 2.7045]
+  # Joint speed limits [rad/s].
   dq_max_rad_s: [2.0, 1.0, 1.5, 1.25, 3.0, 1.5, 3.0]
+  # Joint acceleration limits [rad/s^2].
   ddq_max_rad_s2: [5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0]
   # Relative slack: finite differences of a sampled spline.
   tolerance: 0.02
 
+# Topic and action names, the same as the real drivers'.
 topics:
+  # Arm joint states (sensor_msgs/JointState).
   joint_states: /franka/joint_states
+  # Finger joint states.
   gripper_joint_states: /franka_gripper/joint_states
+  # JointTrajectory commands the simulated controller follows (subscribed).
   trajectory: /fr3_arm_controller/joint_trajectory
+  # Prefix of the gripper's action servers (grasp, move, homing).
   gripper_actions: /franka_gripper
+  # Front camera colour.
   front_color: /camera/camera/color/image_raw
+  # Front camera depth, aligned to the colour image.
   front_depth: /camera/camera/aligned_depth_to_color/image_raw
+  # Front camera intrinsics.
   front_camera_info: /camera/camera/color/camera_info
+  # Wrist camera colour.
   wrist_color: /wrist_camera/camera/color/image_raw
+  # Wrist camera intrinsics.
   wrist_camera_info: /wrist_camera/camera/color/camera_info
   # tdp_policy's answer per front image (lockstep only).
   policy_step: /tdp/policy/step

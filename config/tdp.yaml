@@ -3,15 +3,21 @@
 # Every key is shown with its default. Used by `tdp train`, `tdp dataset inspect`,
 # `tdp bench policy` and the policy node.
 
+# How a recorded demonstration becomes training samples.
 dataset:
+  # The driver topics a demonstration bag must hold.
   topics:
+    # Arm joint states (sensor_msgs/JointState).
     arm_joint_states: /franka/joint_states
+    # Finger joint states.
     gripper_joint_states: /franka_gripper/joint_states
     # Samples are aligned to this camera's frames.
     front_color: /camera/camera/color/image_raw
     # Only for the top-down view of `tdp dataset inspect`.
     front_depth: /camera/camera/aligned_depth_to_color/image_raw
+    # Front camera intrinsics.
     front_camera_info: /camera/camera/color/camera_info
+    # Wrist camera colour.
     wrist_color: /wrist_camera/camera/color/image_raw
   # Arm joints in the policy's order; the robot state is these + the gripper width.
   arm_joints: [fr3_joint1, fr3_joint2, fr3_joint3, fr3_joint4, fr3_joint5, fr3_joint6, fr3_joint7]
@@ -33,23 +39,31 @@ dataset:
     settle_m: 0.001
   # The policy images (camera_ingest's policy_image: resize + centre crop) [px].
   policy_image:
+    # Width [px].
     width_px: 96
+    # Height [px].
     height_px: 96
     # Region of the front frame, [left, top, right, bottom] fractions, cropped before
     # resizing (camera_ingest's policy_image.front_roi).
     front_roi: [0.0, 0.0, 1.0, 1.0]
   # The voxel grid's box in the robot base frame [m] (same as camera_ingest's).
   workspace:
+    # Corner nearest the robot, on its right, at the table surface [m].
     min_m: [0.2, -0.3, 0.0]
+    # The opposite corner [m].
     max_m: [0.8, 0.3, 0.5]
+    # Voxels per axis: rows (along x), columns (along -y), levels (along z).
     dims: [6, 6, 6]
 
+# The network.
 model:
   # tdp (conditioned on the sub-task's voxel trajectory) | dp (no trajectory input).
   variant: tdp
   # Observation steps (t-1, t), predicted actions T, executed actions.
   n_obs_steps: 2
+  # Predicted actions per chunk (T).
   horizon: 12
+  # Executed actions per chunk.
   n_action_steps: 8
   # absolute: each action row is the joint targets + gripper width | relative: their
   # offsets from the current measured state, so a chunk starts where the arm is (the
@@ -61,20 +75,28 @@ model:
   resnet_width: 64
   # Spatial-softmax keypoints, then Linear(2*keypoints, image_feature_dim) + ReLU.
   keypoints: 32
+  # Image feature length per camera.
   image_feature_dim: 64
   # Voxel trajectory (order values scaled to [0, 1]) -> 3 x Conv3d -> Linear.
   trajectory:
+    # Output channels of the three Conv3d layers.
     channels: [16, 32, 32]
+    # Length of the trajectory feature.
     feature_dim: 64
   # Conditional 1-D U-Net with FiLM. 64/128/256 meets the 2-core CPU budget (one chunk
   # p50 <= 100 ms, `tdp bench policy`); 128/256/512 takes ~4x longer per DDIM step there,
   # 256/512/1024 is the paper's size for GPU training.
   unet:
+    # Channels per U-Net level.
     down_dims: [64, 128, 256]
+    # Conv1d kernel size.
     kernel_size: 5
+    # GroupNorm groups.
     n_groups: 8
+    # Size of the sinusoidal diffusion-step embedding.
     step_embed_dim: 128
 
+# The noise schedule and the sampler.
 diffusion:
   # DDPM training steps (squaredcos_cap_v2 betas, epsilon prediction, x0 clipped).
   train_steps: 100
@@ -83,19 +105,27 @@ diffusion:
   # DDIM steps per chunk (must divide train_steps).
   inference_steps: 10
 
+# Training (`tdp train`).
 train:
+  # Windows per batch.
   batch_size: 64
   # AdamW, cosine schedule with linear warm-up, stepped per batch.
   lr: 1.0e-4
+  # AdamW betas.
   betas: [0.95, 0.999]
+  # AdamW weight decay.
   weight_decay: 1.0e-6
+  # Linear warm-up before the cosine decay [steps].
   warmup_steps: 500
   # EMA of the weights (what is evaluated and deployed).
   ema_power: 0.75
+  # EMA decay = 1 - (1 + step)^-ema_power, clamped to [0, ema_max_decay].
   ema_max_decay: 0.9999
   # Share of episodes held out for the validation loss.
   val_fraction: 0.1
+  # Validation loss every this many steps.
   val_every_steps: 200
+  # Checkpoint every this many steps (and always at the end).
   checkpoint_every_steps: 500
   # Gaussian noise augmentation on the images (sigma on [0, 1]; 0 = off).
   image_noise_sigma: 0.0
@@ -105,10 +135,12 @@ train:
   trajectory_shift_cells: 0
   # Share of samples shifted.
   trajectory_shift_probability: 0.5
+  # Seeds the weights, window order, crops and noise.
   seed: 0
   # libtorch threads.
   threads: 2
 
+# Running the trained policy.
 inference:
   # libtorch threads for the policy. 1 by default: on a 2-core PC shared with the other
   # nodes, two OpenMP threads wait on each other and p99 latency explodes.

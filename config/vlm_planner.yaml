@@ -1,9 +1,11 @@
 # vlm_planner: instruction -> gripper-delimited sub-tasks -> a voxel trajectory per sub-task.
 # Every key is shown with its default.
 node:
+  # Node name on the ROS graph.
   name: vlm_planner
   # (the rest of the node section: see config/node.yaml)
 
+# Topic names: what the planner reads and what it publishes.
 topics:
   # Inputs.
   instruction: /tdp/instruction            # std_msgs/String: a new instruction starts a new plan
@@ -33,9 +35,12 @@ mode: vlm
 # is) moves `cells` cells along one axis, axis and direction drawn from seed + plan id +
 # sub-task index (towards the inside where the other way leaves the grid).
 perturb:
+  # How far each waypoint moves [cells].
   cells: 1
+  # With the plan id and sub-task index, picks the axis and direction.
   seed: 0
 
+# The VLM client (an OpenAI-compatible Chat Completions server).
 vlm:
   # Chat Completions base URL (the part before /chat/completions). vLLM's default is
   # shown; OpenAI's is https://api.openai.com/v1, Ollama http://localhost:11434/v1.
@@ -43,10 +48,12 @@ vlm:
   # Name of an environment variable that, when set and not empty, replaces base_url (so
   # one command can point at another server without a config file).
   base_url_env: VLM_BASE_URL
+  # Model name sent with each request.
   model: gpt-4o
   # Name of the environment variable holding the API key (the key itself is never in a
   # file, a log or a bag). Unset or empty: no Authorization header (local servers).
   api_key_env: OPENAI_API_KEY
+  # Sampling temperature (0 to 2).
   temperature: 0.0
   # Answers per request (> 1: self-consistency vote). Ollama ignores n; use 1 there.
   n: 1
@@ -65,16 +72,19 @@ vlm:
   # Exponential backoff with jitter between attempts [s]: initial * 2^attempt, at most max,
   # times a random factor in [0.5, 1]. A retry-after header from the server wins.
   backoff_initial_s: 0.5
+  # Upper bound on the backoff [s].
   backoff_max_s: 8.0
   # A retry-after longer than this is not waited for: the request fails [s].
   retry_after_max_s: 60.0
 
+# Recorded answers (modes vlm and replay).
 cache:
   # mode vlm: store every request/response pair under the request's content hash in dir.
   record: false
   # mode replay reads the answers from here and fails loudly on a request not recorded.
   dir: vlm_cache
 
+# The prompt templates.
 prompts:
   # Prompt templates (plain text, sent as written); null = the shipped
   # config/vlm_planner_decompose.txt and config/vlm_planner_trajectory.txt (embedded).
@@ -85,8 +95,10 @@ prompts:
   #               {levels}, {top_level}, {level_legend}, {heights}, {cell_ids},
   #               {max_waypoints}
   decompose: null
+  # The per-sub-task trajectory template (null = the shipped one).
   trajectory: null
 
+# The images sent to the VLM.
 annotation:
   # The top-down view is scaled to this square size before the grid is drawn, so cell
   # ids stay readable after the VLM's own resizing (768 px = GPT-4o's high-detail side) [px].
@@ -96,6 +108,7 @@ annotation:
   # Width of the front camera image sent with the decomposition request [px].
   front_width_px: 640
 
+# Checks on the VLM's answers.
 validation:
   # Most sub-tasks a decomposition may have.
   max_subtasks: 12
@@ -111,6 +124,7 @@ validation:
   # starting with close from an open gripper.
   require_alternating: true
 
+# The robot's joint names.
 joints:
   # The robot's names of the FR3's 7 arm joints in kinematic order (the end effector's
   # position is their forward kinematics); mapped by name, so another order or a prefix
@@ -137,6 +151,9 @@ base_frame: fr3_link0
 
 # The box the voxel grid covers (robot base frame) [m]; the same as camera_ingest's.
 workspace:
+  # Corner nearest the robot, on its right, at the table surface [m].
   min_m: [0.2, -0.3, 0.0]
+  # The opposite corner [m].
   max_m: [0.8, 0.3, 0.5]
+  # Voxels per axis: rows (along x), columns (along -y), levels (along z).
   dims: [6, 6, 6]
