@@ -124,6 +124,15 @@ impl NodeRuntime {
     ) -> Result<Self, RuntimeError> {
         let settings = settings.validate()?;
         let domain_id = settings.domain_id.unwrap_or(0);
+        if let Some(peers) = std::env::var("ROS_STATIC_PEERS")
+            .ok()
+            .filter(|p| !p.trim().is_empty())
+        {
+            tracing::warn!(
+                "ROS_STATIC_PEERS={peers} is not supported (RustDDS has no static peers): \
+                 this node discovers peers automatically only"
+            );
+        }
         let mut participant = rustdds::DomainParticipantBuilder::new(domain_id);
         if settings.discovery == Some(DiscoveryRange::Localhost) {
             participant = participant.with_only_networks([std::net::Ipv4Addr::LOCALHOST]);
