@@ -126,13 +126,17 @@ impl Rig {
                 self.feed(Input::Image(Camera::Wrist, w, Instant::now()));
                 self.feed(Input::Image(Camera::Front, f, Instant::now()));
             }
-            // As the node does when no input waits.
-            while self.engine.has_idle_work() {
-                self.engine.idle_work();
-            }
-            let o = self.engine.tick();
-            self.out.extend(o);
+            self.settle();
         }
+    }
+
+    /// What the node does when no input waits: the idle work, then the tick.
+    fn settle(&mut self) {
+        while self.engine.has_idle_work() {
+            self.engine.idle_work();
+        }
+        let o = self.engine.tick();
+        self.out.extend(o);
     }
 
     fn trajectories(&self) -> Vec<&JointTrajectory> {
@@ -568,11 +572,7 @@ impl Rig {
                 self.feed(Input::Image(Camera::Wrist, w, Instant::now()));
                 self.feed(Input::Image(Camera::Front, f, Instant::now()));
             }
-            while self.engine.has_idle_work() {
-                self.engine.idle_work();
-            }
-            let o = self.engine.tick();
-            self.out.extend(o);
+            self.settle();
         }
     }
 
