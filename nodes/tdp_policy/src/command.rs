@@ -580,6 +580,10 @@ pub fn build(
                 }
             }
         }
+        // The blend mixes in the running chunk's velocity; a zero end must stay zero.
+        if cfg.end_velocity == EndVelocity::Zero && kept.last() == Some(&last_executed) {
+            *velocities.last_mut().expect("kept is non-empty") = [0.0; JOINTS];
+        }
         let (p, v) = prev.gap_at(planned_ns[0], &positions[0], &velocities[0]);
         seam = Some(Seam {
             raw_position_rad: raw_p,
@@ -1096,5 +1100,28 @@ mod tests {
             raw.seam.unwrap().position_rad,
             raw.seam.unwrap().raw_position_rad
         );
+    }
+
+    #[test]
+    fn a_zero_end_stays_zero_when_the_last_point_is_cross_faded() {
+        // The second chunk (same observation, 30 ms later) lies wholly inside the first,
+        // which is still braking at its last point: the blend must not revive that speed.
+        let (cfg, _, _) = setup();
+        assert_eq!(cfg.end_velocity, EndVelocity::Zero);
+        let rows = moving(0.5, 0.0);
+        let now = 40_000_000;
+        let first = chunk(&cfg, &rows, 0, &moving_start(now, 0.02, 0.5), None).unwrap();
+        let now = now + 30_000_000;
+        let (q, dq) = first.sent.sample(now);
+        let start = StartState {
+            at_ns: now,
+            q_rad: q,
+            dq_rad_s: dq,
+        };
+        let second = chunk(&cfg, &rows, 0, &start, Some(&first.sent)).unwrap();
+        let last = second.trajectory.points.last().unwrap();
+        assert_eq!(last.velocities, vec![0.0; 7]);
+        let (_, v_end) = second.sent.sample(*second.sent.due_ns.last().unwrap());
+        assert!(v_end.iter().all(|v| v.abs() < 1e-12), "{v_end:?}");
     }
 }
