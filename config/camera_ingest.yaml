@@ -14,7 +14,7 @@ topics:
   # Front camera intrinsics.
   front_camera_info: /camera/camera/color/camera_info
   # Wrist camera colour.
-  wrist_color: /wrist_camera/camera/color/image_raw
+  wrist_color: /wrist_camera/wrist_camera/color/image_raw
   # Static transforms (latched); the front camera's pose comes from here when they chain
   # fr3_link0 to the colour image's frame_id, else from T_base_camera below.
   tf_static: /tf_static

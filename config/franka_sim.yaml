@@ -133,8 +133,8 @@ topics:
   # Front camera intrinsics.
   front_camera_info: /camera/camera/color/camera_info
   # Wrist camera colour.
-  wrist_color: /wrist_camera/camera/color/image_raw
+  wrist_color: /wrist_camera/wrist_camera/color/image_raw
   # Wrist camera intrinsics.
-  wrist_camera_info: /wrist_camera/camera/color/camera_info
+  wrist_camera_info: /wrist_camera/wrist_camera/color/camera_info
   # tdp_policy's answer per front image (lockstep only).
   policy_step: /tdp/policy/step

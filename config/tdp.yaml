@@ -18,7 +18,7 @@ dataset:
     # Front camera intrinsics.
     front_camera_info: /camera/camera/color/camera_info
     # Wrist camera colour.
-    wrist_color: /wrist_camera/camera/color/image_raw
+    wrist_color: /wrist_camera/wrist_camera/color/image_raw
   # Arm joints in the policy's order; the robot state is these + the gripper width.
   arm_joints: [fr3_joint1, fr3_joint2, fr3_joint3, fr3_joint4, fr3_joint5, fr3_joint6, fr3_joint7]
   # Gripper width = the sum of these (each finger is width/2) [m].

@@ -28,9 +28,13 @@ Must already be running (not with --sim), on the same ROS_DOMAIN_ID:
   - franka_ros2: franka_bringup franka.launch.py with load_gripper:=true and
     controllers_yaml:=config/franka_ros2/fr3_arm_controller_{humble,jazzy}.yaml, and
     fr3_arm_controller active (ros2 run controller_manager spawner fr3_arm_controller)
-  - realsense2_camera, front camera: rs_launch.py align_depth.enable:=true
-    (topics /camera/camera/...); wrist camera: camera_namespace:=wrist_camera
-    (topics /wrist_camera/camera/...)
+  - realsense2_camera (realsense-ros >= 4.55 for camera_namespace), one launch per
+    camera, each with serial_no:=_<serial>:
+      front: align_depth.enable:=true              (topics /camera/camera/...)
+      wrist: camera_namespace:=wrist_camera camera_name:=wrist_camera
+             enable_depth:=false                   (topics /wrist_camera/wrist_camera/...)
+    camera_name also names the TF frames (wrist_camera_link, ...): without it both
+    cameras publish camera_link with different extrinsics on /tf_static
   - an OpenAI-compatible VLM server for vlm_planner's mode vlm (vlm.base_url)
   The commands are in README.md, "Running on the robot".
 

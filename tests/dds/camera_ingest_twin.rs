@@ -20,7 +20,7 @@ use common::{bin, repo_root, Running};
 const DOMAIN: &str = "33";
 const SEED: u64 = 0;
 const COLOR: &str = "/camera/camera/color/image_raw";
-const WRIST: &str = "/wrist_camera/camera/color/image_raw";
+const WRIST: &str = "/wrist_camera/wrist_camera/color/image_raw";
 /// The policy size this test configures (not the shipped 96x96, to see the config used).
 const POLICY: (u32, u32) = (128, 96);
 

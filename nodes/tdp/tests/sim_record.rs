@@ -88,12 +88,12 @@ fn recorded_demos_look_like_the_real_drivers() {
             30.0,
         ),
         (
-            "/wrist_camera/camera/color/image_raw",
+            "/wrist_camera/wrist_camera/color/image_raw",
             "sensor_msgs/msg/Image",
             30.0,
         ),
         (
-            "/wrist_camera/camera/color/camera_info",
+            "/wrist_camera/wrist_camera/color/camera_info",
             "sensor_msgs/msg/CameraInfo",
             30.0,
         ),

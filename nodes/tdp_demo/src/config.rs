@@ -22,7 +22,7 @@ pub struct DemoTopics {
     pub front_depth: String,
     /// Front camera intrinsics (default `/camera/camera/color/camera_info`).
     pub front_camera_info: String,
-    /// Wrist camera colour (default `/wrist_camera/camera/color/image_raw`).
+    /// Wrist camera colour (default `/wrist_camera/wrist_camera/color/image_raw`).
     pub wrist_color: String,
 }
 
@@ -97,7 +97,7 @@ impl Default for DemoConfig {
                 front_color: "/camera/camera/color/image_raw".into(),
                 front_depth: "/camera/camera/aligned_depth_to_color/image_raw".into(),
                 front_camera_info: "/camera/camera/color/camera_info".into(),
-                wrist_color: "/wrist_camera/camera/color/image_raw".into(),
+                wrist_color: "/wrist_camera/wrist_camera/color/image_raw".into(),
             },
             arm_joints: (1..=7).map(|j| format!("fr3_joint{j}")).collect(),
             finger_joints: vec!["fr3_finger_joint1".into(), "fr3_finger_joint2".into()],

@@ -140,13 +140,13 @@ fn the_first_rgbd_frame_has_the_camera_pose_from_tf_static() {
 #[test]
 fn bad_demonstrations_are_refused_with_the_reason() {
     let e = load_err(SyntheticDemo {
-        omit_topic: Some("/wrist_camera/camera/color/image_raw".into()),
+        omit_topic: Some("/wrist_camera/wrist_camera/color/image_raw".into()),
         ..Default::default()
     });
     assert_eq!(e.reason(), "missing_topic", "{e}");
     assert!(e
         .to_string()
-        .contains("/wrist_camera/camera/color/image_raw"));
+        .contains("/wrist_camera/wrist_camera/color/image_raw"));
 
     let e = load_err(SyntheticDemo {
         duration_s: 0.8,

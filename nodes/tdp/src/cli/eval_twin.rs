@@ -40,7 +40,7 @@ use super::nodes::Nodes;
 /// What --video shows: the twin's cameras (the RealSense driver's names), the top-down
 /// view, the voxel path and the arm's joints.
 const FRONT_COLOR: &str = "/camera/camera/color/image_raw";
-const WRIST_COLOR: &str = "/wrist_camera/camera/color/image_raw";
+const WRIST_COLOR: &str = "/wrist_camera/wrist_camera/color/image_raw";
 const TOPDOWN: &str = "/tdp/topdown/image";
 const VOXEL_TRAJECTORY: &str = "/tdp/voxel_trajectory";
 const ARM_JOINT_STATES: &str = "/franka/joint_states";
