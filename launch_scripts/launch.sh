@@ -65,6 +65,13 @@ Options:
                           target/release, then target/debug, then PATH)
   --grace SECONDS         how long nodes get to exit after a signal before SIGKILL
                           (default 10)
+  --cpus NODE=CPUS        run NODE only on CPUS (taskset -c syntax: 2,3 or 2-5);
+                          repeat per node. Keep tdp_policy (the heaviest: a whole
+                          CPU per chunk) off the cores of franka_ros2's
+                          ros2_control_node, whose 1 kHz loop must never wait
+  --nice NODE=N           run NODE at niceness N (-20..19, absolute; below the
+                          current one needs root or CAP_SYS_NICE); repeat per node.
+                          e.g. --nice camera_ingest=5 lets the policy go first
   --dry-run               check binaries, checkpoint and configs, print the
                           commands, start nothing
   -h, --help              this text
@@ -109,6 +116,8 @@ bin_dir=""
 grace_s=10
 dry_run=0
 policy_extra=()
+declare -A cpus=()
+declare -A niceness=()
 
 while [[ $# -gt 0 ]]; do
   # --opt=value is --opt value.
@@ -118,7 +127,8 @@ while [[ $# -gt 0 ]]; do
   opt="$1"
   case "$opt" in
     --checkpoint | --policy-config | --ingest-config | --planner-config | --planner-mode | \
-      --sim-config | --task | --seed | --domain-id | --log-dir | --bin-dir | --grace)
+      --sim-config | --task | --seed | --domain-id | --log-dir | --bin-dir | --grace | \
+      --cpus | --nice)
       if [[ $# -lt 2 || -z "$2" ]]; then
         die "$opt needs a value (see --help)"
       fi
@@ -147,6 +157,10 @@ while [[ $# -gt 0 ]]; do
     --log-dir) log_dir="$(abspath "$value")" ;;
     --bin-dir) bin_dir="$(abspath "$value")" ;;
     --grace) grace_s="$value" ;;
+    --cpus | --nice)
+      [[ "$value" == ?*=?* ]] || die "$opt takes NODE=VALUE, not '$value' (see --help)"
+      if [[ $opt == --cpus ]]; then cpus[${value%%=*}]="${value#*=}"; else niceness[${value%%=*}]="${value#*=}"; fi
+      ;;
     --no-planner) use_planner=0 ;;
     --sim) sim=1 ;;
     --dry-run) dry_run=1 ;;
@@ -230,6 +244,35 @@ find_bin() {
   done
   command -v "$1" 2>/dev/null
 }
+
+# --cpus and --nice: nodes this launch starts, CPUs that exist, niceness we may set.
+for n in "${!cpus[@]}" "${!niceness[@]}"; do
+  [[ " ${nodes[*]} " == *" $n "* ]] || die "--cpus/--nice name '$n', which this launch does not start (it starts: ${nodes[*]})"
+done
+for n in "${!cpus[@]}"; do
+  list="${cpus[$n]}"
+  [[ "$list" =~ ^[0-9]+(-[0-9]+)?(,[0-9]+(-[0-9]+)?)*$ ]] ||
+    die "--cpus $n=$list: not a CPU list like 2,3 or 2-5"
+  taskset -c "$list" true 2>/dev/null ||
+    die "--cpus $n=$list: not CPUs this process may use (online: $(cat /sys/devices/system/cpu/online 2>/dev/null || nproc))"
+done
+for n in "${!niceness[@]}"; do
+  level="${niceness[$n]}"
+  [[ "$level" =~ ^-?[0-9]+$ ]] && ((level >= -20 && level <= 19)) ||
+    die "--nice $n=$level: niceness is an integer -20..19"
+  # nice -n is relative and only warns when it may not lower it: check it here.
+  increment=$((level - $(nice)))
+  [[ -z "$(nice -n "$increment" true 2>&1)" ]] ||
+    die "--nice $n=$level: below the current niceness $(nice) needs root or CAP_SYS_NICE"
+done
+
+# Camera images are MB-sized samples in UDP fragments: with a small receive buffer the
+# kernel drops fragments in bursts and reliable topics stall on repairs. RustDDS asks
+# for 8 MiB; net.core.rmem_max caps what it gets.
+rmem_wanted=$((8 * 1024 * 1024))
+if rmem_max="$(cat /proc/sys/net/core/rmem_max 2>/dev/null)" && ((rmem_max < rmem_wanted)); then
+  say "warning: net.core.rmem_max is $rmem_max bytes, less than the $rmem_wanted DDS asks for: 1280x720 camera frames (2.8 MB each) will lose fragments. Fix: sudo sysctl -w net.core.rmem_max=$rmem_wanted (to keep it: echo net.core.rmem_max=$rmem_wanted | sudo tee /etc/sysctl.d/60-tdp-dds.conf)"
+fi
 
 declare -A bin=()
 missing=()
@@ -358,6 +401,9 @@ node_cmd() {
       cmd+=("${policy_extra[@]}")
       ;;
   esac
+  # taskset and nice exec the node: its pid (and process group) stay the node's.
+  [[ -z "${cpus[$1]:-}" ]] || cmd=(taskset -c "${cpus[$1]}" "${cmd[@]}")
+  [[ -z "${niceness[$1]:-}" ]] || cmd=(nice -n "$((niceness[$1] - $(nice)))" "${cmd[@]}")
   return 0
 }
 

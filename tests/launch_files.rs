@@ -517,6 +517,11 @@ fn launch_refuses_bad_arguments() {
             vec!["--policy-config", "/nonexistent/p.yaml"],
             "/nonexistent/p.yaml",
         ),
+        (vec!["--cpus", "tdp_policy"], "NODE=VALUE"),
+        (vec!["--cpus", "tdp_policy=0-"], "CPU list"),
+        (vec!["--cpus", "tdp_policy=4095"], "online"),
+        (vec!["--cpus", "franka_sim=0"], "does not start"),
+        (vec!["--nice", "tdp_policy=20"], "-20..19"),
     ] {
         let (code, out, err) = run(launch_sh().args(&args));
         assert_eq!(code, 2, "{args:?}: {out}{err}");
@@ -547,7 +552,8 @@ fn launch_names_missing_binaries_with_the_build_command() {
 }
 
 /// Stand-ins for the four node binaries: `--check` succeeds; otherwise each records its
-/// arguments and ROS_DOMAIN_ID, marks itself started, and runs until SIGINT/SIGTERM
+/// arguments, ROS_DOMAIN_ID, the CPUs it may run on and its niceness (as the kernel
+/// reports them), marks itself started, and runs until SIGINT/SIGTERM
 /// (recording which) or, for the one named in `dies`, exits 3 after a moment.
 struct FakeNodes {
     dir: tempfile::TempDir,
@@ -588,6 +594,8 @@ impl FakeNodes {
                  for a in \"$@\"; do [ \"$a\" = --check ] && exit 0; done\n\
                  printf '%s\\n' \"$@\" > \"$out/$name.args\"\n\
                  echo \"${{ROS_DOMAIN_ID:-unset}}\" > \"$out/$name.domain\"\n\
+                 grep Cpus_allowed_list /proc/$$/status | cut -f2 > \"$out/$name.cpus\"\n\
+                 cut -d' ' -f19 /proc/$$/stat > \"$out/$name.nice\"\n\
                  trap 'echo INT > \"$out/$name.signal\"; exit 0' INT\n\
                  trap 'echo TERM > \"$out/$name.signal\"; exit 0' TERM\n\
                  echo \"$name up\"\n\
@@ -819,5 +827,94 @@ fn launch_sim_forwards_sigterm_and_uses_sim_time() {
             let text = std::fs::read_to_string(&copy).unwrap();
             assert!(text.lines().any(|l| l == "mode: oracle"), "{text}");
         }
+    }
+}
+
+/// The kernel's view of this process: (allowed CPUs, niceness).
+fn own_cpus_and_nice() -> (String, String) {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    let cpus = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap()
+        .trim()
+        .to_string();
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap();
+    // Fields after the command name, which is in parentheses: state is field 3.
+    let after = &stat[stat.rfind(')').unwrap() + 2..];
+    let nice = after.split(' ').nth(19 - 3).unwrap().to_string();
+    (cpus, nice)
+}
+
+#[test]
+fn launch_pins_nodes_to_cpus_and_sets_their_niceness() {
+    let (own_cpus, own_nice) = own_cpus_and_nice();
+    let niceness: i32 = own_nice.parse().unwrap();
+    // Above our own niceness, so no privilege is needed.
+    let (policy_nice, ingest_nice) = ((niceness + 7).min(19), (niceness + 3).min(19));
+    let fakes = FakeNodes::new(None);
+    let mut child = fakes
+        .launch(&[
+            "--cpus",
+            "tdp_policy=0",
+            &format!("--nice=tdp_policy={policy_nice}"),
+            "--nice",
+            &format!("camera_ingest={ingest_nice}"),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let nodes = ["camera_ingest", "vlm_planner", "tdp_policy"];
+    let start = Instant::now();
+    while !nodes.iter().all(|n| fakes.out(n, "started").is_some()) {
+        if let Some(status) = child.try_wait().unwrap() {
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "launch.sh exited early ({status}): {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        assert!(start.elapsed() < Duration::from_secs(30), "nodes did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let code = wait_exit(&mut child, Duration::from_secs(30));
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(fakes.out("tdp_policy", "cpus").as_deref(), Some("0"));
+    assert_eq!(
+        fakes.out("tdp_policy", "nice"),
+        Some(policy_nice.to_string())
+    );
+    assert_eq!(
+        fakes.out("camera_ingest", "nice"),
+        Some(ingest_nice.to_string())
+    );
+    assert_eq!(fakes.out("camera_ingest", "cpus"), Some(own_cpus.clone()));
+    assert_eq!(fakes.out("vlm_planner", "cpus"), Some(own_cpus));
+    assert_eq!(fakes.out("vlm_planner", "nice"), Some(own_nice));
+    // The node was exec'd: launch.sh's signal reached it, not a taskset/nice wrapper.
+    assert_eq!(fakes.out("tdp_policy", "signal").as_deref(), Some("INT"));
+}
+
+#[test]
+fn launch_warns_when_the_socket_receive_buffer_is_too_small_for_images() {
+    let rmem_max: u64 = std::fs::read_to_string("/proc/sys/net/core/rmem_max")
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    let fakes = FakeNodes::new(None);
+    let (code, _, err) = run(&mut fakes.launch(&["--dry-run"]));
+    assert_eq!(code, 0, "{err}");
+    let warned = err.contains("net.core.rmem_max is");
+    assert_eq!(warned, rmem_max < 8 << 20, "rmem_max {rmem_max}:\n{err}");
+    if warned {
+        assert!(err.contains("sudo sysctl -w net.core.rmem_max=8388608"), "{err}");
     }
 }
