@@ -22,3 +22,8 @@ node:
   #   fields: reliability (reliable|best_effort), durability (volatile|transient_local),
   #           history (keep_last|keep_all), depth (>= 1)
   qos: {}
+  # How services and actions (franka_gripper's grasp/move) lay out requests and replies
+  # on DDS; RMWs differ. auto = as RMW_IMPLEMENTATION says (unset: Fast DDS, the ROS 2
+  # default); or enhanced (rmw_fastrtps_cpp), cyclone (rmw_cyclonedds_cpp), basic
+  # (rmw_connextdds). Set it to what franka_ros2 runs with.
+  request_reply: auto

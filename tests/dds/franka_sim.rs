@@ -156,7 +156,7 @@ fn a_trajectory_from_another_process_moves_the_arm() {
 fn a_grasp_action_over_dds_holds_a_cube() {
     use franka_sim::expert::{solve_ik, top_down_pose};
     use franka_sim::tasks::{Episode, TaskKind, Variations};
-    use ros2_client::{ActionTypeName, Name, ServiceMapping};
+    use ros2_client::ActionTypeName;
     use tdp_msgs::franka_msgs::action::{
         GraspFeedback, GraspGoal, GraspResult, MoveGoal, MoveResult,
     };
@@ -218,21 +218,15 @@ fn a_grasp_action_over_dds_holds_a_cube() {
             .subscription::<TFMessage>("/sim/objects", reliable)
             .unwrap();
         let grasp = rt
-            .node
-            .create_action_client::<GraspGoal, GraspResult, GraspFeedback>(
-                ServiceMapping::Enhanced,
-                &Name::parse("/franka_gripper/grasp").unwrap(),
+            .action_client::<GraspGoal, GraspResult, GraspFeedback>(
+                "/franka_gripper/grasp",
                 &ActionTypeName::new("franka_msgs", "Grasp"),
-                tdp_node::qos::action_client_policies(),
             )
             .unwrap();
         let moves = rt
-            .node
-            .create_action_client::<MoveGoal, MoveResult, GraspFeedback>(
-                ServiceMapping::Enhanced,
-                &Name::parse("/franka_gripper/move").unwrap(),
+            .action_client::<MoveGoal, MoveResult, GraspFeedback>(
+                "/franka_gripper/move",
                 &ActionTypeName::new("franka_msgs", "Move"),
-                tdp_node::qos::action_client_policies(),
             )
             .unwrap();
         let names: Vec<String> = (1..=7).map(|j| format!("fr3_joint{j}")).collect();

@@ -709,3 +709,113 @@ fn bag_play_leaves_out_what_commands_the_robot_unless_it_is_named() {
     assert!(ok, "{err}");
     assert!(out.contains("true"), "{out}");
 }
+
+/// A Grasp goal through [`tdp_node::NodeRuntime::action_client`] (what tdp_policy uses)
+/// to a Cyclone DDS action server that lays requests and replies out as
+/// rmw_cyclonedds_cpp does (a header before each payload): with the mapping
+/// `RMW_IMPLEMENTATION=rmw_cyclonedds_cpp` selects, the goal arrives with its values and
+/// the result comes back; with Fast DDS's mapping (the old hard-coded one) the server
+/// cannot read the goal and nothing is answered.
+#[test]
+fn a_grasp_goal_reaches_an_action_server_speaking_rmw_cyclonedds_request_reply() {
+    use ros2_client::ActionTypeName;
+    use tdp_msgs::franka_msgs::action::{GraspFeedback, GraspGoal, GraspResult};
+    use tdp_msgs::franka_msgs::msg::GraspEpsilon;
+    require_netns();
+
+    let mapping =
+        tdp_node::config::service_mapping_for_rmw(Some("rmw_cyclonedds_cpp"), None).unwrap();
+    for (domain, mapping, answered) in [
+        (91, mapping, true),
+        (92, ros2_client::ServiceMapping::Enhanced, false),
+    ] {
+        let server = Running::spawn({
+            let mut c = peer("cyclone_peer.py", domain);
+            c.args([
+                "action-server",
+                "--action",
+                "/franka_gripper/grasp",
+                "--type",
+                "franka_msgs/action/Grasp",
+                "--result",
+                r#"{"success": true, "error": "held"}"#,
+                "--seconds",
+                "60",
+            ]);
+            c
+        });
+        server.wait_for("READY", Duration::from_secs(30));
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        let result = runtime.block_on(async {
+            let mut settings = tdp_node::NodeSettings::named("grasp_client");
+            settings.domain_id = Some(domain);
+            settings.rosout = false;
+            settings.service_mapping = Some(mapping);
+            let mut rt = tdp_node::NodeRuntime::start(settings).unwrap();
+            let grasp = rt
+                .action_client::<GraspGoal, GraspResult, GraspFeedback>(
+                    "/franka_gripper/grasp",
+                    &ActionTypeName::new("franka_msgs", "Grasp"),
+                )
+                .unwrap();
+            let matched = Duration::from_secs(30);
+            tokio::time::timeout(matched, grasp.goal_client().wait_for_service(&rt.node))
+                .await
+                .expect("the send_goal service is discovered");
+            tokio::time::timeout(matched, grasp.result_client().wait_for_service(&rt.node))
+                .await
+                .expect("the get_result service is discovered");
+            let goal = GraspGoal {
+                width: 0.04,
+                epsilon: GraspEpsilon {
+                    inner: 0.005,
+                    outer: 0.01,
+                },
+                speed: 0.1,
+                force: 20.0,
+            };
+            let answer = Duration::from_secs(if answered { 20 } else { 5 });
+            let result = match tokio::time::timeout(answer, grasp.async_send_goal(goal)).await {
+                Err(_) => None,
+                Ok(sent) => {
+                    let (id, response) = sent.unwrap();
+                    assert!(response.accepted);
+                    let (_, result) =
+                        tokio::time::timeout(answer, grasp.async_request_result(id))
+                            .await
+                            .expect("a result")
+                            .unwrap();
+                    Some(result)
+                }
+            };
+            drop(grasp);
+            rt.close().await;
+            result
+        });
+        server.interrupt();
+        let (_, out, err) = server.finish(Duration::from_secs(20));
+        let requests = json_lines(&out);
+        if answered {
+            let result = result.unwrap_or_else(|| panic!("no answer; server:\n{err}\n{out}"));
+            assert!(result.success && result.error == "held", "{result:?}");
+            let goal = &requests
+                .iter()
+                .find(|r| r["service"] == "send_goal")
+                .unwrap_or_else(|| panic!("no goal decoded: {out}{err}"))["request"]["goal"];
+            assert_eq!(goal["width"], json!(0.04), "{goal}");
+            assert_eq!(goal["force"], json!(20.0), "{goal}");
+            assert_eq!(goal["epsilon"]["outer"], json!(0.01), "{goal}");
+        } else {
+            assert!(result.is_none(), "{result:?}");
+            assert!(
+                !requests.iter().any(|r| r["service"] == "send_goal"
+                    && r["request"]["goal"]["width"] == json!(0.04)),
+                "the Cyclone server read a Fast DDS-layout goal correctly?\n{out}"
+            );
+        }
+    }
+}

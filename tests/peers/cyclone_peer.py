@@ -9,12 +9,17 @@ typestore, plus our own .msg files for tdp_msgs), named as a ROS 2 RMW names the
     cyclone_peer.py sub-bag BAG [--timeout S]       every topic of BAG, until its counts arrived
     cyclone_peer.py pub --topic T --type pkg/msg/T --values JSON_LIST [--qos ...] [--rate HZ]
     cyclone_peer.py writers --seconds S                every DDS writer on the domain
+    cyclone_peer.py action-server --action NAME --type pkg/action/T --result JSON [--seconds S]
 
 `sub`/`sub-bag` print "READY" on stderr once their readers exist, then one JSON line per
 message: {"topic": ..., "value": {...}} (value conventions as tests/peers/bag_dump.py).
 `pub` waits until a subscriber has matched, then publishes each value of the list.
 `writers` prints one JSON line {"topic": DDS topic name, "type": DDS type name} per writer
 it discovers (DCPSPublication, as Cyclone sees the graph) until S seconds or SIGINT/SIGTERM.
+`action-server` serves an action as rmw_cyclonedds_cpp does: on its send_goal and get_result
+services every request carries rmw_cyclonedds' request header (client GUID, sequence number:
+16 bytes before the request), echoed in the reply. Each goal is accepted and succeeds with
+--result; one JSON line {"service": ..., "request": {...}} per request it decodes.
 """
 import argparse
 import dataclasses
@@ -268,6 +273,88 @@ def bench(a, dp):
     return 0
 
 
+def action_types(ts, action):
+    """Registers pkg/action/T's goal, result and the service types ROS 2 makes of them
+    (from msgs/interfaces, as rosidl does) in ts."""
+    pkg, _, name = action.split("/")
+    text = (ROOT / "msgs" / "interfaces" / pkg / "action" / f"{name}.action").read_text()
+    goal, result, feedback = (part.strip() + "\n" for part in text.split("\n---"))
+    for path in sorted((ROOT / "msgs" / "interfaces" / pkg / "msg").glob("*.msg")):
+        ts.register(get_types_from_msg(path.read_text(), f"{pkg}/msg/{path.stem}"))
+    defs = {
+        f"{pkg}/action/{name}_Goal": goal,
+        f"{pkg}/action/{name}_Result": result,
+        f"{pkg}/action/{name}_Feedback": feedback,
+    }
+    for type_name, body in defs.items():
+        ts.register(get_types_from_msg(body, type_name))
+    services = {
+        "SendGoal_Request": f"unique_identifier_msgs/msg/UUID goal_id\n{pkg}/action/{name}_Goal goal\n",
+        "SendGoal_Response": "bool accepted\nbuiltin_interfaces/msg/Time stamp\n",
+        "GetResult_Request": "unique_identifier_msgs/msg/UUID goal_id\n",
+        "GetResult_Response": f"int8 status\n{pkg}/action/{name}_Result result\n",
+    }
+    for suffix, body in services.items():
+        ts.register(get_types_from_msg(body, f"{pkg}/action/{name}_{suffix}"))
+
+
+def with_cyclone_header(types, ros_name):
+    """The class of ros_name as rmw_cyclonedds_cpp puts it on a service topic: its request
+    header (cdds_request_header_t: uint64 guid, int64 seq) first, same DDS type name."""
+    base = types.get(ros_name)
+    annotations = {"header_guid": t.uint64, "header_seq": t.int64}
+    annotations.update({f.name: f.type for f in dataclasses.fields(base)})
+    cls = pytypes.new_class(
+        base.__name__ + "_cyclone", (IdlStruct,), {"typename": base.__idl_typename__},
+        lambda ns: ns.update({"__annotations__": annotations}),
+    )
+    return dataclasses.dataclass(cls)
+
+
+def action_server(dp, action_name, action_type, result_json, seconds):
+    import signal
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    ts = typestore()
+    action_types(ts, action_type)
+    types = Types(ts)
+    base = action_name.rstrip("/") + "/_action/"
+    services = {}
+    for service, request, response in (
+        ("send_goal", "SendGoal_Request", "SendGoal_Response"),
+        ("get_result", "GetResult_Request", "GetResult_Response"),
+    ):
+        req = with_cyclone_header(types, f"{action_type}_{request}")
+        rep = with_cyclone_header(types, f"{action_type}_{response}")
+        reader = DataReader(dp, Topic(dp, f"rq{base}{service}Request", req), qos=qos("reliable"))
+        writer = DataWriter(dp, Topic(dp, f"rr{base}{service}Reply", rep), qos=qos("reliable"))
+        services[service] = (reader, writer, rep)
+    result = json.loads(result_json)
+    print("READY", file=sys.stderr, flush=True)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not stop:
+        for service, (reader, writer, rep) in services.items():
+            try:
+                requests = reader.take(N=16)
+            except Exception as e:  # bytes that are not this mapping's layout
+                print(f"UNDECODABLE {service}: {e}", file=sys.stderr, flush=True)
+                continue
+            for r in requests:
+                body = {f.name: plain(getattr(r, f.name)) for f in dataclasses.fields(r)
+                        if not f.name.startswith("header_")}
+                print(json.dumps({"service": service, "request": body}), flush=True)
+                header = {"header_guid": r.header_guid, "header_seq": r.header_seq}
+                if service == "send_goal":
+                    stamp = types.build("builtin_interfaces/msg/Time", {})
+                    writer.write(rep(**header, accepted=True, stamp=stamp))
+                else:
+                    res = types.build(f"{action_type}_Result", result)
+                    writer.write(rep(**header, status=4, result=res))  # STATUS_SUCCEEDED
+        time.sleep(0.01)
+    return 0
+
+
 def writers(dp, seconds):
     from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
     import signal
@@ -309,6 +396,11 @@ def main():
     w.add_argument("--rate", type=float, default=50)
     w.add_argument("--timeout", type=float, default=30)
     w.add_argument("--as-type", help="announce this DDS type name instead (to send a peer bytes it cannot decode)")
+    srv = sub.add_parser("action-server")
+    srv.add_argument("--action", required=True, help="e.g. /franka_gripper/grasp")
+    srv.add_argument("--type", required=True, help="e.g. franka_msgs/action/Grasp")
+    srv.add_argument("--result", default="{}", help="JSON of the result every goal gets")
+    srv.add_argument("--seconds", type=float, default=600)
     wr = sub.add_parser("writers")
     wr.add_argument("--seconds", type=float, default=600)
     for name in ("bench-pub", "bench-sub"):
@@ -321,6 +413,8 @@ def main():
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID") or 0))
     if a.cmd == "writers":
         sys.exit(writers(dp, a.seconds))
+    if a.cmd == "action-server":
+        sys.exit(action_server(dp, a.action, a.type, a.result, a.seconds))
     if a.cmd.startswith("bench-"):
         sys.exit(bench(a, dp))
     if a.cmd == "sub":

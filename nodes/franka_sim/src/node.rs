@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 use ros2_client::action::{AsyncActionServer, GoalEndStatus};
-use ros2_client::{ActionTypeName, Message, Name, ServiceMapping};
+use ros2_client::{ActionTypeName, Message};
 use tdp_msgs::franka_msgs::action::{
     GraspFeedback, GraspGoal, GraspResult, HomingGoal, HomingResult, MoveGoal, MoveResult,
 };
@@ -343,16 +343,9 @@ where
     R: Message + Clone + Send + Sync + 'static,
 {
     let full = format!("{}/{name}", base.trim_end_matches('/'));
-    let action = Name::parse(&full).map_err(|e| anyhow::anyhow!("action name {full}: {e:?}"))?;
     let server = rt
-        .node
-        .create_action_server::<G, R, GraspFeedback>(
-            ServiceMapping::Enhanced,
-            &action,
-            &ActionTypeName::new("franka_msgs", type_name),
-            tdp_node::qos::action_server_policies(),
-        )
-        .map_err(|e| anyhow::anyhow!("creating the {full} action server: {e:?}"))?;
+        .action_server::<G, R, GraspFeedback>(&full, &ActionTypeName::new("franka_msgs", type_name))
+        .map_err(|e| anyhow::anyhow!("creating the {full} action server: {e}"))?;
     let server = AsyncActionServer::new(server);
     Ok(tokio::spawn(async move {
         loop {

@@ -3,6 +3,7 @@
 
 use std::collections::BTreeMap;
 
+use ros2_client::ServiceMapping;
 use serde::Deserialize;
 
 pub use tdp_config::{
@@ -35,6 +36,62 @@ pub struct NodeSettings {
     /// (`ROS_AUTOMATIC_DISCOVERY_RANGE`, `ROS_LOCALHOST_ONLY`), filled in by `validate`.
     #[serde(skip)]
     pub discovery: Option<DiscoveryRange>,
+    /// How services and actions (the gripper's) lay out requests and replies on DDS,
+    /// which differs between RMWs: `auto` follows `RMW_IMPLEMENTATION` (the peers' RMW:
+    /// Fast DDS, the ROS 2 default, when unset), or `enhanced` (rmw_fastrtps),
+    /// `cyclone` (rmw_cyclonedds_cpp), `basic` (rmw_connextdds' default).
+    pub request_reply: RequestReply,
+    /// The mapping `request_reply` resolves to, filled in by `validate`.
+    #[serde(skip)]
+    pub service_mapping: Option<ServiceMapping>,
+}
+
+/// The `node.request_reply` setting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RequestReply {
+    /// As `RMW_IMPLEMENTATION` says.
+    #[default]
+    Auto,
+    /// The DDS-RPC enhanced mapping: no header, the request's identity in-line (Fast DDS).
+    Enhanced,
+    /// rmw_cyclonedds_cpp's: a client GUID and sequence number before the payload.
+    Cyclone,
+    /// The DDS-RPC basic mapping: a request/reply header before the payload (Connext).
+    Basic,
+}
+
+/// The request/reply mapping the RMW `rmw` speaks (`RMW_IMPLEMENTATION`; unset or empty:
+/// ROS 2's default, Fast DDS). For rmw_connextdds, `connext_mapping` is its
+/// `RMW_CONNEXT_REQUEST_REPLY_MAPPING` (`basic`, its default, or `extended`).
+pub fn service_mapping_for_rmw(
+    rmw: Option<&str>,
+    connext_mapping: Option<&str>,
+) -> Result<ServiceMapping, (&'static str, String)> {
+    match rmw.map(str::trim).unwrap_or_default() {
+        "" | "rmw_fastrtps_cpp" | "rmw_fastrtps_dynamic_cpp" | "rmw_fastdds_cpp" => {
+            Ok(ServiceMapping::Enhanced)
+        }
+        "rmw_cyclonedds_cpp" => Ok(ServiceMapping::Cyclone),
+        "rmw_connextdds" | "rmw_connextddsmicro" => {
+            match connext_mapping.map(str::trim).unwrap_or_default() {
+                "" | "basic" => Ok(ServiceMapping::Basic),
+                "extended" => Ok(ServiceMapping::Enhanced),
+                other => Err((
+                    "RMW_CONNEXT_REQUEST_REPLY_MAPPING",
+                    format!("'{other}' is not basic or extended"),
+                )),
+            }
+        }
+        other => Err((
+            "RMW_IMPLEMENTATION",
+            format!(
+                "'{other}': no known request/reply mapping (rmw_fastrtps_cpp, \
+                 rmw_cyclonedds_cpp, rmw_connextdds); set node.request_reply to \
+                 enhanced, cyclone or basic"
+            ),
+        )),
+    }
 }
 
 /// How far DDS discovery reaches (ROS 2's automatic discovery range).
@@ -90,6 +147,8 @@ impl Default for NodeSettings {
             remap: BTreeMap::new(),
             qos: BTreeMap::new(),
             discovery: None,
+            request_reply: RequestReply::Auto,
+            service_mapping: None,
         }
     }
 }
@@ -142,6 +201,21 @@ impl NodeSettings {
             )
             .map_err(|(var, m)| invalid(var, m))?;
             self.discovery = Some(range);
+        }
+        if self.service_mapping.is_none() {
+            self.service_mapping = Some(match self.request_reply {
+                RequestReply::Enhanced => ServiceMapping::Enhanced,
+                RequestReply::Cyclone => ServiceMapping::Cyclone,
+                RequestReply::Basic => ServiceMapping::Basic,
+                RequestReply::Auto => {
+                    let env = |k: &str| std::env::var(k).ok();
+                    service_mapping_for_rmw(
+                        env("RMW_IMPLEMENTATION").as_deref(),
+                        env("RMW_CONNEXT_REQUEST_REPLY_MAPPING").as_deref(),
+                    )
+                    .map_err(|(var, m)| invalid(var, m))?
+                }
+            });
         }
         match self.domain_id {
             Some(d) if d > 232 => {
@@ -283,6 +357,43 @@ mod tests {
             assert_eq!(name, var);
             assert!(!message.is_empty());
         }
+    }
+
+    #[test]
+    fn request_reply_follows_the_peers_rmw() {
+        use ServiceMapping::*;
+        for (rmw, connext, want) in [
+            (None, None, Enhanced),
+            (Some(""), None, Enhanced),
+            (Some("rmw_fastrtps_cpp"), None, Enhanced),
+            (Some("rmw_fastrtps_dynamic_cpp"), None, Enhanced),
+            (Some("rmw_cyclonedds_cpp"), None, Cyclone),
+            (Some(" rmw_cyclonedds_cpp\n"), None, Cyclone),
+            (Some("rmw_connextdds"), None, Basic),
+            (Some("rmw_connextdds"), Some("extended"), Enhanced),
+        ] {
+            assert_eq!(service_mapping_for_rmw(rmw, connext), Ok(want), "{rmw:?}");
+        }
+        for (rmw, connext, var) in [
+            (Some("rmw_zenoh_cpp"), None, "RMW_IMPLEMENTATION"),
+            (Some("rmw_connextdds"), Some("fancy"), "RMW_CONNEXT_REQUEST_REPLY_MAPPING"),
+        ] {
+            let (name, message) = service_mapping_for_rmw(rmw, connext).unwrap_err();
+            assert_eq!(name, var);
+            assert!(message.contains("node.request_reply") || var != "RMW_IMPLEMENTATION");
+        }
+        // The config wins over the environment.
+        let s = NodeSettings {
+            request_reply: RequestReply::Cyclone,
+            domain_id: Some(0),
+            discovery: Some(DiscoveryRange::Subnet),
+            ..NodeSettings::named("n")
+        };
+        assert_eq!(s.validate().unwrap().service_mapping, Some(Cyclone));
+        let file: File = parse_yaml("node: {name: n, request_reply: cyclone}", "t").unwrap();
+        assert_eq!(file.node.request_reply, RequestReply::Cyclone);
+        let err = parse_yaml::<File>("node: {request_reply: zenoh}", "t").unwrap_err();
+        assert!(err.to_string().contains("node.request_reply"), "{err}");
     }
 
     #[test]

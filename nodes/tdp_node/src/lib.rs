@@ -19,7 +19,7 @@ pub mod runtime;
 pub use args::NodeArgs;
 pub use config::{
     discovery_range, load_layered, load_yaml, overrides_layer, parse_yaml, parse_yaml_layers,
-    ConfigError, DiscoveryRange, Layer, NodeSettings,
+    service_mapping_for_rmw, ConfigError, DiscoveryRange, Layer, NodeSettings, RequestReply,
 };
 pub use qos::QosSpec;
 pub use raw::{RawPayload, RawPublisher, RawSubscription};

@@ -3,7 +3,11 @@
 
 use std::time::Duration;
 
-use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue};
+use ros2_client::action::{ActionClient, ActionServer};
+use ros2_client::{
+    ActionTypeName, Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue,
+    ServiceMapping,
+};
 use ros2msg::TypeName;
 use rustdds::RTPSEntity;
 use tdp_msgs::RosMessage;
@@ -26,6 +30,13 @@ pub enum RuntimeError {
 
 fn dds<E: std::fmt::Debug>(e: E) -> RuntimeError {
     RuntimeError::Dds(format!("{e:?}"))
+}
+
+fn action_name(name: &str) -> Result<Name, RuntimeError> {
+    Name::parse(name).map_err(|e| RuntimeError::TopicName {
+        name: name.into(),
+        message: format!("not an action name: {e:?}"),
+    })
 }
 
 /// A publisher (or subscription) seen on the graph.
@@ -164,14 +175,15 @@ impl NodeRuntime {
             .create_subscriber(&rustdds::QosPolicyBuilder::new().build())
             .map_err(dds)?;
         tracing::info!(
-            "node {}{} on domain {domain_id}{}",
+            "node {}{} on domain {domain_id}{}, request/reply mapping {:?}",
             settings.namespace.trim_end_matches('/'),
             format_args!("/{}", settings.name),
             if settings.discovery == Some(DiscoveryRange::Localhost) {
                 " (discovery: this host only)"
             } else {
                 ""
-            }
+            },
+            settings.service_mapping.unwrap_or(ServiceMapping::Enhanced)
         );
         Ok(Self {
             settings,
@@ -206,6 +218,60 @@ impl NodeRuntime {
             }
         }
         drop(context);
+    }
+
+    /// An action client for the action `name` (a graph name, `/franka_gripper/grasp`),
+    /// in the request/reply mapping of the peers' RMW (`node.request_reply`).
+    pub fn action_client<G, R, F>(
+        &mut self,
+        name: &str,
+        type_name: &ActionTypeName,
+    ) -> Result<ActionClient<G, R, F>, RuntimeError>
+    where
+        G: ros2_client::Message + Clone + 'static,
+        R: ros2_client::Message + Clone + 'static,
+        F: ros2_client::Message + 'static,
+    {
+        let name = action_name(name)?;
+        let mapping = self.service_mapping();
+        self.node
+            .create_action_client(
+                mapping,
+                &name,
+                type_name,
+                crate::qos::action_client_policies(),
+            )
+            .map_err(dds)
+    }
+
+    /// An action server for `name`, as [`Self::action_client`].
+    pub fn action_server<G, R, F>(
+        &mut self,
+        name: &str,
+        type_name: &ActionTypeName,
+    ) -> Result<ActionServer<G, R, F>, RuntimeError>
+    where
+        G: ros2_client::Message + Clone + 'static,
+        R: ros2_client::Message + Clone + 'static,
+        F: ros2_client::Message + 'static,
+    {
+        let name = action_name(name)?;
+        let mapping = self.service_mapping();
+        self.node
+            .create_action_server(
+                mapping,
+                &name,
+                type_name,
+                crate::qos::action_server_policies(),
+            )
+            .map_err(dds)
+    }
+
+    /// The request/reply mapping this node speaks (resolved by `NodeSettings::validate`).
+    pub fn service_mapping(&self) -> ServiceMapping {
+        self.settings
+            .service_mapping
+            .unwrap_or(ServiceMapping::Enhanced)
     }
 
     /// The QoS for `topic`: the config's entry if there is one, else `default`.

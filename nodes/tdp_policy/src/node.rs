@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use futures::StreamExt;
 use ros2_client::action::ActionClient;
-use ros2_client::{ActionTypeName, Name, ServiceMapping};
+use ros2_client::ActionTypeName;
 use tdp_model::policy::{Camera, Policy};
 use tdp_msgs::franka_msgs::action::{GraspFeedback, GraspGoal, GraspResult, MoveGoal, MoveResult};
 use tdp_msgs::franka_msgs::msg::GraspEpsilon;
@@ -280,33 +280,18 @@ pub async fn run(
     let status_pub = node.publisher::<RosString>(&topics.status, latched(&node, &topics.status))?;
     let step_pub = node.publisher::<PolicyStep>(&topics.step, reliable(&node, &topics.step))?;
 
-    let action_name = |topic: &str| {
-        let resolved = v.config.node.resolve_topic(topic);
-        Name::parse(&resolved)
-            .map_err(|e| anyhow::anyhow!("'{resolved}' is not an action name: {e:?}"))
-    };
     // A preview has no gripper action clients either: it cannot move the robot.
     let clients = if preview {
         None
     } else {
+        let grasp_name = v.config.node.resolve_topic(&v.config.gripper_actions.grasp);
         let grasp: Grasp = node
-            .node
-            .create_action_client(
-                ServiceMapping::Enhanced,
-                &action_name(&v.config.gripper_actions.grasp)?,
-                &ActionTypeName::new("franka_msgs", "Grasp"),
-                qos::action_client_policies(),
-            )
-            .map_err(|e| anyhow::anyhow!("grasp action client: {e:?}"))?;
+            .action_client(&grasp_name, &ActionTypeName::new("franka_msgs", "Grasp"))
+            .map_err(|e| anyhow::anyhow!("grasp action client {grasp_name}: {e}"))?;
+        let move_name = v.config.node.resolve_topic(&v.config.gripper_actions.move_);
         let moves: Move = node
-            .node
-            .create_action_client(
-                ServiceMapping::Enhanced,
-                &action_name(&v.config.gripper_actions.move_)?,
-                &ActionTypeName::new("franka_msgs", "Move"),
-                qos::action_client_policies(),
-            )
-            .map_err(|e| anyhow::anyhow!("move action client: {e:?}"))?;
+            .action_client(&move_name, &ActionTypeName::new("franka_msgs", "Move"))
+            .map_err(|e| anyhow::anyhow!("move action client {move_name}: {e}"))?;
         Some((grasp, moves))
     };
 
