@@ -1,12 +1,11 @@
 //! The DDS shell around [`Ingest`]: subscriptions in, publications out.
 
-use std::collections::HashMap;
 use std::time::Duration;
 
 use futures::StreamExt;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
 use tdp_msgs::tf2_msgs::msg::TFMessage;
-use tdp_node::logging::RateLimitedLog;
+use tdp_node::logging::RateLimitedLogs;
 use tdp_node::{qos, NodeRuntime, Shutdown};
 use tdp_rosbag::QosProfile;
 
@@ -69,11 +68,10 @@ pub async fn run(
             let _ = view_tx.send(view);
         },
     );
-    let mut logs: HashMap<String, RateLimitedLog> = HashMap::new();
-    let mut report = |e: IngestError| {
-        logs.entry(e.cause())
-            .or_insert_with(|| RateLimitedLog::new(Duration::from_secs(10)))
-            .log(&format!("frame dropped: {e}"))
+    // Per-frame problems (bad frames, undecodable samples): once per 10 s per cause.
+    let mut logs = RateLimitedLogs::new(Duration::from_secs(10));
+    let report = |logs: &mut RateLimitedLogs, e: IngestError| {
+        logs.log(&e.cause(), &format!("frame dropped: {e}"))
     };
     tracing::info!(
         "camera_ingest: {} + {} -> {}, {}",
@@ -96,23 +94,23 @@ pub async fn run(
                 _ = shutdown.token.cancelled() => break,
                 Some(m) = color_stream.next() => match m {
                     Ok((msg, _)) => tokio::task::block_in_place(|| ingest.on_front_color(&msg)),
-                    Err(e) => { tracing::warn!("{}: {e:?}", topics.front_color); continue }
+                    Err(e) => { logs.log(&topics.front_color, &format!("{}: {e:?}", topics.front_color)); continue }
                 },
                 Some(m) = depth_stream.next() => match m {
                     Ok((msg, _)) => tokio::task::block_in_place(|| ingest.on_front_depth(&msg)),
-                    Err(e) => { tracing::warn!("{}: {e:?}", topics.front_depth); continue }
+                    Err(e) => { logs.log(&topics.front_depth, &format!("{}: {e:?}", topics.front_depth)); continue }
                 },
                 Some(m) = info_stream.next() => match m {
                     Ok((msg, _)) => ingest.on_camera_info(&msg).map(|_| Vec::new()),
-                    Err(e) => { tracing::warn!("{}: {e:?}", topics.front_camera_info); continue }
+                    Err(e) => { logs.log(&topics.front_camera_info, &format!("{}: {e:?}", topics.front_camera_info)); continue }
                 },
                 Some(m) = wrist_stream.next() => match m {
                     Ok((msg, _)) => tokio::task::block_in_place(|| ingest.on_wrist_color(&msg)).map(|o| vec![o]),
-                    Err(e) => { tracing::warn!("{}: {e:?}", topics.wrist_color); continue }
+                    Err(e) => { logs.log(&topics.wrist_color, &format!("{}: {e:?}", topics.wrist_color)); continue }
                 },
                 Some(m) = tf_stream.next() => match m {
                     Ok((msg, _)) => ingest.on_tf_static(&msg).map(|_| Vec::new()),
-                    Err(e) => { tracing::warn!("{}: {e:?}", topics.tf_static); continue }
+                    Err(e) => { logs.log(&topics.tf_static, &format!("{}: {e:?}", topics.tf_static)); continue }
                 },
                 Some(view) = views.recv() => {
                     match view {
@@ -125,7 +123,7 @@ pub async fn run(
                                 tracing::warn!("publish failed: {e}");
                             }
                         }
-                        Err(e) => report(e),
+                        Err(e) => report(&mut logs, e),
                     }
                     continue;
                 }
@@ -134,7 +132,7 @@ pub async fn run(
                 tracing::info!("{notice}");
             }
             for output in outputs.unwrap_or_else(|e| {
-                report(e);
+                report(&mut logs, e);
                 Vec::new()
             }) {
                 let result = match output {

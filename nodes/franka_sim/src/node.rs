@@ -74,12 +74,51 @@ fn start_goal(
     }
 }
 
+/// The sim thread's messages for the DDS side, through a bounded queue. Camera frames are
+/// dropped when the DDS side is behind (the next frame is newer; lockstep sends its
+/// frame again); everything else waits for room, so the sim slows down rather than
+/// losing a state, a result or the clock.
+struct ToDds {
+    tx: mpsc::Sender<Outgoing>,
+    dropped_frames: u64,
+    log: tdp_node::logging::RateLimitedLog,
+}
+
+/// Half a second of 1 kHz joint states, with the frames beside.
+const TO_DDS_QUEUE: usize = 512;
+
+impl ToDds {
+    fn new(tx: mpsc::Sender<Outgoing>) -> Self {
+        Self {
+            tx,
+            dropped_frames: 0,
+            log: tdp_node::logging::RateLimitedLog::new(Duration::from_secs(10)),
+        }
+    }
+
+    fn send(&mut self, m: Outgoing) {
+        if matches!(m, Outgoing::Front(..) | Outgoing::Wrist(..)) {
+            if let Err(mpsc::error::TrySendError::Full(_)) = self.tx.try_send(m) {
+                self.dropped_frames += 1;
+                self.log.log(&format!(
+                    "DDS publishing is behind: dropped a camera frame ({} so far)",
+                    self.dropped_frames
+                ));
+            }
+        } else {
+            // Closed: the node is shutting down; the sim thread hears it on `incoming`.
+            let _ = self.tx.blocking_send(m);
+        }
+    }
+}
+
 /// The sim thread: builds the cell, then steps it forever, paced to real time.
 fn sim_thread(
     config: SimConfig,
     incoming: std_mpsc::Receiver<Incoming>,
-    out: mpsc::UnboundedSender<Outgoing>,
+    out: mpsc::Sender<Outgoing>,
 ) -> anyhow::Result<()> {
+    let mut out = ToDds::new(out);
     let task = config.task_kind()?;
     let episode = Episode::generate(task, config.seed, &config.variations);
     let spec = config.scene(&episode);
@@ -168,7 +207,7 @@ fn sim_thread(
         if let Some(l) = lockstep.as_mut().filter(|l| l.waiting()) {
             if l.resend_due() {
                 for m in &last_frame {
-                    let _ = out.send(m.clone());
+                    out.send(m.clone());
                 }
             }
             let Some(release) = l.poll() else {
@@ -215,9 +254,9 @@ fn sim_thread(
                     );
                     // The audit first: whoever ends the episode on this result has it.
                     if let Some(a) = &cell.audit {
-                        let _ = out.send(Outgoing::Audit(driver::audit_message(&a.report)));
+                        out.send(Outgoing::Audit(driver::audit_message(&a.report)));
                     }
-                    let _ = out.send(Outgoing::Result(driver::subtask_result(
+                    out.send(Outgoing::Result(driver::subtask_result(
                         index,
                         success,
                         cell.time_s(),
@@ -228,22 +267,22 @@ fn sim_thread(
         let now = cell.time_s();
         let t_ns = (now * 1e9).round() as u64;
         if joints.due(now) {
-            let _ = out.send(Outgoing::JointStates(driver::arm_joint_state(
+            out.send(Outgoing::JointStates(driver::arm_joint_state(
                 &cell.sim, &names, t_ns,
             )));
         }
         if gripper.due(now) {
-            let _ = out.send(Outgoing::Gripper(driver::gripper_joint_state(
+            out.send(Outgoing::Gripper(driver::gripper_joint_state(
                 &cell.sim,
                 &config.joint_prefix,
                 t_ns,
             )));
         }
         if let (true, Some(a)) = (audit_period.due(now), &cell.audit) {
-            let _ = out.send(Outgoing::Audit(driver::audit_message(&a.report)));
+            out.send(Outgoing::Audit(driver::audit_message(&a.report)));
         }
         if clock.due(now) {
-            let _ = out.send(Outgoing::Clock(Clock {
+            out.send(Outgoing::Clock(Clock {
                 clock: tdp_msgs::builtin_interfaces::msg::Time::from_ns(t_ns as i64),
             }));
         }
@@ -290,11 +329,11 @@ fn sim_thread(
                 };
                 l.frame_sent(t_ns as i64, now);
             }
-            let _ = out.send(front_msg);
-            let _ = out.send(wrist_msg);
+            out.send(front_msg);
+            out.send(wrist_msg);
         }
         if truth.due(now) {
-            let _ = out.send(Outgoing::Objects(driver::object_transforms(&cell, t_ns)));
+            out.send(Outgoing::Objects(driver::object_transforms(&cell, t_ns)));
         }
         let current = cell.progress.current;
         if current != announced && current < cell.episode.subtasks.len() {
@@ -304,7 +343,7 @@ fn sim_thread(
             let tcp = tdp_geometry::fr3::base_from_tcp(&cell.sim.arm_positions_rad());
             let goal = &cell.episode.subtasks[current].goal;
             expert.plan_subtask(&cell.episode, goal, &cell.sim.object_states(), &tcp);
-            let _ = out.send(Outgoing::SubTask(
+            out.send(Outgoing::SubTask(
                 driver::subtask(&cell, &plan_id, t_ns),
                 driver::pose_array(&expert.planned_path(), t_ns),
             ));
@@ -462,7 +501,7 @@ pub async fn run(
         .map_err(|e| anyhow::anyhow!("publishing /tf_static: {e:?}"))?;
 
     let (to_sim, from_dds) = std_mpsc::channel::<Incoming>();
-    let (to_dds, mut from_sim) = mpsc::unbounded_channel::<Outgoing>();
+    let (to_dds, mut from_sim) = mpsc::channel::<Outgoing>(TO_DDS_QUEUE);
     let sim_config = config.clone();
     let sim = std::thread::Builder::new()
         .name("mujoco".into())
@@ -597,6 +636,8 @@ pub async fn run(
         _ = shutdown.token.cancelled() => tracing::info!("shutting down"),
         _ = publish => tracing::error!("the simulation thread stopped"),
     }
+    // Closed first, so a sim thread waiting for room in it wakes up and hears the stop.
+    drop(from_sim);
     let _ = to_sim.send(Incoming::Stop);
     // Every task holding a DDS entity ends (and drops it) before the node closes, so
     // RustDDS removes each from a participant that is still there.

@@ -164,6 +164,34 @@ impl RateLimitedLog {
     }
 }
 
+/// A [`RateLimitedLog`] per key (a topic, a cause), so one noisy source cannot hide
+/// another: what a node loop uses for per-message problems.
+pub struct RateLimitedLogs {
+    interval: Duration,
+    logs: std::collections::HashMap<String, RateLimitedLog>,
+}
+
+impl RateLimitedLogs {
+    pub fn new(interval: Duration) -> Self {
+        Self {
+            interval,
+            logs: std::collections::HashMap::new(),
+        }
+    }
+
+    /// Logs `message` unless `key` logged less than the interval ago.
+    pub fn log(&mut self, key: &str, message: &str) {
+        let interval = self.interval;
+        if let Some(log) = self.logs.get_mut(key) {
+            log.log(message);
+        } else {
+            let mut log = RateLimitedLog::new(interval);
+            log.log(message);
+            self.logs.insert(key.to_string(), log);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -44,7 +44,7 @@ fn engine_thread(
     checkpoint: PathBuf,
     clock: Arc<dyn Fn() -> i64 + Send + Sync>,
     inputs: mpsc::Receiver<Input>,
-    outputs: tmpsc::UnboundedSender<Output>,
+    outputs: tmpsc::Sender<Output>,
 ) {
     let mut engine: Option<Engine> = None;
     // Latched inputs (trajectory, sub-task, enable) arrive once: keep the newest of each
@@ -108,7 +108,10 @@ fn engine_thread(
                         "enabled": false,
                         "last_refusal": message,
                     });
-                    if outputs.send(Output::Status(status.to_string())).is_err() {
+                    if outputs
+                        .blocking_send(Output::Status(status.to_string()))
+                        .is_err()
+                    {
                         return;
                     }
                 }
@@ -141,11 +144,84 @@ fn engine_thread(
             }
             (None, Err(mpsc::RecvTimeoutError::Timeout)) => Vec::new(),
         };
+        // Waits when the DDS side is behind: a command is never dropped here.
         for o in produced {
-            if outputs.send(o).is_err() {
+            if outputs.blocking_send(o).is_err() {
                 return;
             }
         }
+    }
+}
+
+/// The engine's input queue: half a second of 1 kHz joint states and the frames beside.
+const INPUT_QUEUE: usize = 512;
+/// The engine's output queue (a chunk makes a handful of outputs).
+const OUTPUT_QUEUE: usize = 64;
+
+/// What a stream sample or a one-off input meets when the engine's queue is full.
+///
+/// Streams (joint states, images) are worth only their newest values: dropped, and
+/// counted. Everything else (latched topics, enable, controller, gripper results) must
+/// arrive: it waits in `backlog`, in order, handed over as room appears.
+struct HandOver {
+    tx: mpsc::SyncSender<Input>,
+    backlog: std::collections::VecDeque<Input>,
+    dropped: u64,
+    log: tdp_node::logging::RateLimitedLog,
+}
+
+impl HandOver {
+    fn new(tx: mpsc::SyncSender<Input>) -> Self {
+        Self {
+            tx,
+            backlog: std::collections::VecDeque::new(),
+            dropped: 0,
+            log: tdp_node::logging::RateLimitedLog::new(Duration::from_secs(10)),
+        }
+    }
+
+    /// Queues `input`; `Err` once the engine is gone.
+    fn send(&mut self, input: Input) -> Result<(), ()> {
+        self.flush()?;
+        let stream = matches!(
+            input,
+            Input::ArmState(_) | Input::GripperState(_) | Input::Image(..)
+        );
+        if !stream && !self.backlog.is_empty() {
+            self.backlog.push_back(input);
+            return Ok(());
+        }
+        match self.tx.try_send(input) {
+            Ok(()) => Ok(()),
+            Err(mpsc::TrySendError::Disconnected(_)) => Err(()),
+            Err(mpsc::TrySendError::Full(_)) if stream => {
+                self.dropped += 1;
+                self.log.log(&format!(
+                    "the engine is behind: dropped a joint state or frame ({} so far)",
+                    self.dropped
+                ));
+                Ok(())
+            }
+            Err(mpsc::TrySendError::Full(input)) => {
+                self.backlog.push_back(input);
+                Ok(())
+            }
+        }
+    }
+
+    /// Hands over what waits in the backlog, as far as there is room.
+    fn flush(&mut self) -> Result<(), ()> {
+        while let Some(input) = self.backlog.pop_front() {
+            match self.tx.try_send(input) {
+                Ok(()) => {}
+                Err(mpsc::TrySendError::Full(input)) => {
+                    self.backlog.push_front(input);
+                    break;
+                }
+                Err(mpsc::TrySendError::Disconnected(_)) => return Err(()),
+            }
+        }
+        Ok(())
     }
 }
 
@@ -303,8 +379,9 @@ pub async fn run(
     } else {
         Arc::new(crate::inputs::system_time_ns)
     };
-    let (in_tx, in_rx) = mpsc::channel::<Input>();
-    let (out_tx, mut out_rx) = tmpsc::unbounded_channel::<Output>();
+    let (in_tx, in_rx) = mpsc::sync_channel::<Input>(INPUT_QUEUE);
+    let (out_tx, mut out_rx) = tmpsc::channel::<Output>(OUTPUT_QUEUE);
+    let mut hand_over = HandOver::new(in_tx);
     let checkpoint = v.config.checkpoint.clone();
     let engine = {
         let v = v.clone();
@@ -336,10 +413,11 @@ pub async fn run(
 
     // The streams and the gripper task borrow what they use; they end with this block.
     {
-        // Gripper goals, one at a time, answered back into the engine.
-        let (goal_tx, mut goal_rx) = tmpsc::unbounded_channel::<GripperGoal>();
+        // Gripper goals, one at a time (the engine sends the next after the answer),
+        // answered back into the engine through the loop below.
+        let (goal_tx, mut goal_rx) = tmpsc::channel::<GripperGoal>(2);
+        let (done_tx, mut done_rx) = tmpsc::channel::<Input>(2);
         let gripper_task = {
-            let in_tx = in_tx.clone();
             let mut enabled_rx = enabled_rx.clone();
             async move {
                 while let Some(goal) = goal_rx.recv().await {
@@ -347,12 +425,14 @@ pub async fn run(
                         continue; // a preview: the engine makes none, and none goes out
                     };
                     let result = run_goal(grasp, moves, goal, &mut enabled_rx).await;
-                    if in_tx.send(Input::GripperDone { goal, result }).is_err() {
+                    if done_tx.send(Input::GripperDone { goal, result }).await.is_err() {
                         break;
                     }
                 }
             }
         };
+        let mut retry = tokio::time::interval(Duration::from_millis(2));
+        retry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut gripper_task = std::pin::pin!(gripper_task);
         let mut front_s = std::pin::pin!(front.async_stream());
         let mut wrist_s = std::pin::pin!(wrist.async_stream());
@@ -373,7 +453,11 @@ pub async fn run(
         let mut matched_once = false;
         let mut absent_since: Option<std::time::Instant> = None;
         let use_sim_time = v.config.node.use_sim_time;
-        let warn = |topic: &str, e: &dyn std::fmt::Debug| tracing::warn!("{topic}: {e:?}");
+        // Undecodable samples: once per 10 s per topic.
+        let mut bad_samples = tdp_node::logging::RateLimitedLogs::new(Duration::from_secs(10));
+        let mut warn = |topic: &str, e: &dyn std::fmt::Debug| {
+            bad_samples.log(topic, &format!("{topic}: {e:?}"))
+        };
         loop {
             // Biased: outputs first (commands are due), then states before images, so a
             // joint state and the camera frame of the same instant that are both waiting
@@ -382,6 +466,14 @@ pub async fn run(
                 biased;
                 _ = shutdown.token.cancelled() => break,
                 _ = &mut gripper_task => break,
+                _ = retry.tick(), if !hand_over.backlog.is_empty() => {
+                    if hand_over.flush().is_err() {
+                        tracing::error!("the engine thread stopped");
+                        break;
+                    }
+                    continue;
+                }
+                Some(done) = done_rx.recv() => done,
                 _ = clock_tick.tick(), if use_sim_time => {
                     sim_ns.store(node.node.time_now().to_nanos(), Ordering::Relaxed);
                     continue;
@@ -431,7 +523,20 @@ pub async fn run(
                         Output::Markers(m) => markers_pub.publish(m).map_err(|e| format!("{e:?}")),
                         Output::Status(s) => status_pub.publish(RosString { data: s }).map_err(|e| format!("{e:?}")),
                         Output::Step(m) => step_pub.publish(m).map_err(|e| format!("{e:?}")),
-                        Output::Gripper(g) => goal_tx.send(g).map_err(|e| e.to_string()),
+                        Output::Gripper(g) => match goal_tx.try_send(g) {
+                            Ok(()) => Ok(()),
+                            // Never dropped silently: the engine hears the goal failed.
+                            Err(e) => {
+                                let goal = match e {
+                                    tmpsc::error::TrySendError::Full(g) | tmpsc::error::TrySendError::Closed(g) => g,
+                                };
+                                let result = Err("the gripper goal queue is full (a goal is still running)".to_string());
+                                if hand_over.send(Input::GripperDone { goal, result }).is_err() {
+                                    break;
+                                }
+                                Err("gripper goal not sent: one is still running".to_string())
+                            }
+                        },
                     };
                     if let Err(e) = r {
                         tracing::warn!("publish failed: {e}");
@@ -476,13 +581,13 @@ pub async fn run(
                     Err(e) => { warn(&topics.wrist_image, &e); continue }
                 },
             };
-            if in_tx.send(input).is_err() {
+            if hand_over.send(input).is_err() {
                 tracing::error!("the engine thread stopped");
                 break;
             }
         }
     }
-    drop(in_tx);
+    drop(hand_over);
     // The engine ends when its input closes (after at most one inference); bounded, so a
     // wedged libtorch call cannot keep the node from leaving the graph.
     if tokio::time::timeout(
@@ -510,4 +615,46 @@ pub async fn run(
     ));
     node.close().await;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kinds(rx: &mpsc::Receiver<Input>) -> Vec<String> {
+        rx.try_iter()
+            .map(|i| match i {
+                Input::ArmState(_) => "state".to_string(),
+                Input::Enable(on) => format!("enable {on}"),
+                other => format!("{other:?}").chars().take(12).collect(),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_full_engine_queue_drops_stale_streams_but_keeps_every_one_off_input_in_order() {
+        let (tx, rx) = mpsc::sync_channel(2);
+        let mut hand = HandOver::new(tx);
+        let state = || Input::ArmState(JointState::default());
+        hand.send(state()).unwrap();
+        hand.send(state()).unwrap();
+        // Full: a state is dropped, the enables wait, in order.
+        hand.send(state()).unwrap();
+        hand.send(Input::Enable(false)).unwrap();
+        hand.send(Input::Enable(true)).unwrap();
+        assert_eq!(hand.dropped, 1);
+        assert_eq!(hand.backlog.len(), 2);
+        assert_eq!(kinds(&rx), ["state", "state"]);
+        // The next input hands the backlog over first; the queue is full again, so this
+        // stream sample is the one dropped.
+        hand.send(state()).unwrap();
+        assert_eq!(hand.dropped, 2);
+        assert_eq!(kinds(&rx), ["enable false", "enable true"]);
+        assert!(hand.backlog.is_empty());
+        hand.send(state()).unwrap();
+        hand.send(Input::Enable(false)).unwrap();
+        assert_eq!(kinds(&rx), ["state", "enable false"]);
+        drop(rx);
+        assert!(hand.send(Input::Enable(true)).is_err(), "the engine is gone");
+    }
 }
