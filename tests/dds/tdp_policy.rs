@@ -1,6 +1,7 @@
 //! `tdp_policy` as a process on real DDS, fed like on the robot by this test (camera_ingest's
 //! images at 30 Hz, joint states at 1 kHz, gripper at 15 Hz), with faults injected: the
-//! cameras stop, a joint state turns NaN. Every trajectory that arrives is audited
+//! cameras stop, a joint state turns NaN, the operator disables it while a chunk is being
+//! made. Every trajectory that arrives is audited
 //! against the safety rules. The checkpoint is an untrained "hold" run of the small test
 //! network (its chunks all sit on the ready pose), so what is tested is the node's
 //! timing and safety, not a model.
@@ -17,7 +18,7 @@ use futures::StreamExt;
 use tdp_geometry::fr3::READY_POSE_RAD;
 use tdp_model::checkpoint::{write_hold_run, RunDir};
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
-use tdp_msgs::std_msgs::msg::String as RosString;
+use tdp_msgs::std_msgs::msg::{Bool, String as RosString};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_policy::command::audit;
 use tdp_policy::inputs::system_time_ns;
@@ -88,6 +89,9 @@ fn commands_stop_on_stale_or_bad_inputs_and_resume_by_themselves() {
             .unwrap();
         let status = rt
             .subscription::<RosString>("/tdp/policy/status", tdp_node::qos::latched())
+            .unwrap();
+        let enable = rt
+            .publisher::<Bool>("/tdp/policy/enable", tdp_node::qos::latched())
             .unwrap();
 
         let cameras_on = Arc::new(AtomicBool::new(true));
@@ -189,6 +193,47 @@ fn commands_stop_on_stale_or_bad_inputs_and_resume_by_themselves() {
             nan_on.store(false, Ordering::Relaxed);
             if !wait_for(before + 2, 10).await {
                 return Err("no chunks after the joint state was good again".into());
+            }
+            // 6. Disabled just before, as and just after the next chunk is due (timed
+            // from the chunk period, so some land while the chunk is being made):
+            // nothing may arrive once the disable has had time to reach the node, and
+            // enabled again, chunks resume.
+            for offset_ms in [-40i64, -15, -5, 0, 5, 15] {
+                let n = count();
+                if !wait_for(n + 2, 10).await {
+                    return Err("no chunks to time the disable by".into());
+                }
+                let (last, period) = {
+                    let r = received.lock().unwrap();
+                    let k = r.len();
+                    (r[k - 1].0, r[k - 1].0 - r[k - 2].0)
+                };
+                let at = last + period + offset_ms * 1_000_000;
+                let wait_ns = (at - system_time_ns()).max(0) as u64;
+                tokio::time::sleep(Duration::from_nanos(wait_ns)).await;
+                let _ = enable.publish(Bool { data: false });
+                let disabled = system_time_ns();
+                tokio::time::sleep(Duration::from_millis(1500)).await;
+                // Delivery on loopback takes a few ms: what was on the wire then may land.
+                let after: Vec<f64> = received
+                    .lock()
+                    .unwrap()
+                    .iter()
+                    .map(|(t, _)| (t - disabled) as f64 * 1e-6)
+                    .filter(|ms| *ms > 25.0)
+                    .collect();
+                if !after.is_empty() {
+                    return Err(format!("disabled {offset_ms} ms from the chunk's time: trajectories {after:?} ms after the disable"));
+                }
+                let st = last_status.lock().unwrap().clone();
+                if !st.contains("\"enabled\":false") {
+                    return Err(format!("status does not say disabled: {st}"));
+                }
+                let _ = enable.publish(Bool { data: true });
+                let n = count();
+                if !wait_for(n + 1, 10).await {
+                    return Err(format!("no chunks after enabling again (offset {offset_ms} ms)"));
+                }
             }
             Ok(())
         };
