@@ -46,6 +46,38 @@ impl builtin_interfaces::msg::Time {
     pub fn is_zero(&self) -> bool {
         self.sec == 0 && self.nanosec == 0
     }
+
+    /// Seconds since the clock's epoch.
+    pub fn to_secs_f64(&self) -> f64 {
+        f64::from(self.sec) + f64::from(self.nanosec) * 1e-9
+    }
+}
+
+/// The same conversions for ROS durations (`time_from_start`, timeouts).
+impl builtin_interfaces::msg::Duration {
+    /// Nanoseconds.
+    pub fn to_ns(&self) -> i64 {
+        i64::from(self.sec) * builtin_interfaces::msg::Time::NANOS_PER_SEC + i64::from(self.nanosec)
+    }
+
+    /// The duration of `ns` nanoseconds (saturating at the i32 seconds).
+    pub fn from_ns(ns: i64) -> Self {
+        let t = builtin_interfaces::msg::Time::from_ns(ns);
+        Self {
+            sec: t.sec,
+            nanosec: t.nanosec,
+        }
+    }
+
+    /// Seconds.
+    pub fn to_secs_f64(&self) -> f64 {
+        f64::from(self.sec) + f64::from(self.nanosec) * 1e-9
+    }
+
+    /// The duration of `s` seconds, to the nearest nanosecond.
+    pub fn from_secs_f64(s: f64) -> Self {
+        Self::from_ns((s * 1e9).round() as i64)
+    }
 }
 
 use std::sync::OnceLock;

@@ -84,7 +84,7 @@ fn to_array(v: &[f64], map: &[usize; JOINTS]) -> [f64; JOINTS] {
 }
 
 fn seconds(d: &tdp_msgs::builtin_interfaces::msg::Duration) -> f64 {
-    d.sec as f64 + d.nanosec as f64 * 1e-9
+    d.to_secs_f64()
 }
 
 impl TrajectoryController {
@@ -173,7 +173,7 @@ impl TrajectoryController {
         let has_dq = !msg.points[0].velocities.is_empty();
         let has_ddq = !msg.points[0].accelerations.is_empty();
         let start_s = {
-            let s = msg.header.stamp.sec as f64 + msg.header.stamp.nanosec as f64 * 1e-9;
+            let s = msg.header.stamp.to_secs_f64();
             if s == 0.0 {
                 now_s
             } else {
@@ -335,10 +335,7 @@ mod tests {
         JointTrajectoryPoint {
             positions: vec![q; 7],
             velocities: dq.map(|v| vec![v; 7]).unwrap_or_default(),
-            time_from_start: Duration {
-                sec: t.floor() as i32,
-                nanosec: ((t - t.floor()) * 1e9).round() as u32,
-            },
+            time_from_start: Duration::from_secs_f64(t),
             ..Default::default()
         }
     }

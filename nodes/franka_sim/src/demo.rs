@@ -37,10 +37,7 @@ pub fn trajectory_to(
         points: vec![JointTrajectoryPoint {
             positions: q.to_vec(),
             velocities: dq.to_vec(),
-            time_from_start: Duration {
-                sec: 0,
-                nanosec: (dt_s * 1e9).round() as u32,
-            },
+            time_from_start: Duration::from_secs_f64(dt_s),
             ..Default::default()
         }],
         ..Default::default()

@@ -202,15 +202,13 @@ mod tests {
             gripper_goals_sent: goals,
             ..Default::default()
         };
-        a.header.stamp.sec = (stamp_ns / 1_000_000_000) as i32;
-        a.header.stamp.nanosec = (stamp_ns % 1_000_000_000) as u32;
+        a.header.stamp = tdp_msgs::builtin_interfaces::msg::Time::from_ns(stamp_ns);
         a
     }
 
     fn trajectory(stamp_ns: i64) -> JointTrajectory {
         let mut t = JointTrajectory::default();
-        t.header.stamp.sec = (stamp_ns / 1_000_000_000) as i32;
-        t.header.stamp.nanosec = (stamp_ns % 1_000_000_000) as u32;
+        t.header.stamp = tdp_msgs::builtin_interfaces::msg::Time::from_ns(stamp_ns);
         t
     }
 

@@ -118,10 +118,7 @@ impl SyntheticDemo {
 
 fn header(ns: u64, frame_id: &str) -> Header {
     Header {
-        stamp: Time {
-            sec: (ns / 1_000_000_000) as i32,
-            nanosec: (ns % 1_000_000_000) as u32,
-        },
+        stamp: Time::from_ns(ns as i64),
         frame_id: frame_id.into(),
     }
 }

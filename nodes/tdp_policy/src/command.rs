@@ -204,9 +204,7 @@ impl Sent {
             velocities: Vec::new(),
         };
         for p in &t.points {
-            let d = &p.time_from_start;
-            sent.due_ns
-                .push(stamp + i64::from(d.sec) * 1_000_000_000 + i64::from(d.nanosec));
+            sent.due_ns.push(stamp + p.time_from_start.to_ns());
             sent.positions.push(p.positions.as_slice().try_into().ok()?);
             sent.velocities
                 .push(p.velocities.as_slice().try_into().unwrap_or([0.0; JOINTS]));
@@ -674,14 +672,10 @@ pub fn build(
         .zip(&scaled)
         .zip(&due_ns)
         .map(|((p, v), due)| {
-            let t = Time::from_ns(due - timing.obs_stamp_ns);
             JointTrajectoryPoint {
                 positions: p.to_vec(),
                 velocities: v.to_vec(),
-                time_from_start: Duration {
-                    sec: t.sec,
-                    nanosec: t.nanosec,
-                },
+                time_from_start: Duration::from_ns(due - timing.obs_stamp_ns),
                 ..Default::default()
             }
         })
@@ -822,7 +816,7 @@ mod tests {
     }
 
     fn seconds(d: &Duration) -> f64 {
-        f64::from(d.sec) + f64::from(d.nanosec) * 1e-9
+        d.to_secs_f64()
     }
 
     /// The executed spline sampled every millisecond from the start: the largest

@@ -244,10 +244,8 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
                         if now >= next_clock {
                             let bag_now =
                                 bag_t0 + ((now - wall_t0).as_nanos() as f64 * a.rate) as u64;
-                            let stamp = tdp_msgs::builtin_interfaces::msg::Time {
-                                sec: (bag_now / 1_000_000_000) as i32,
-                                nanosec: (bag_now % 1_000_000_000) as u32,
-                            };
+                            let stamp =
+                                tdp_msgs::builtin_interfaces::msg::Time::from_ns(bag_now as i64);
                             let _ = clock_pub.publish(Clock { clock: stamp });
                             next_clock = now + *period;
                         }

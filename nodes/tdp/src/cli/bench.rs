@@ -111,8 +111,7 @@ fn generate_image_bag(path: &Path, size_mb: u64) -> anyhow::Result<()> {
     image.header.frame_id = "camera_color_optical_frame".into();
     for frame in 0..frames {
         let t_ns = 1_765_000_000_000_000_000 + frame * 33_333_333;
-        image.header.stamp.sec = (t_ns / 1_000_000_000) as i32;
-        image.header.stamp.nanosec = (t_ns % 1_000_000_000) as u32;
+        image.header.stamp = tdp_msgs::builtin_interfaces::msg::Time::from_ns(t_ns as i64);
         image.data.clear();
         for p in 0..WIDTH_PX * HEIGHT_PX {
             state ^= state << 13;

@@ -118,8 +118,7 @@ pub fn peer(a: PeerArgs) -> anyhow::Result<ExitCode> {
                 for seq in 0..count {
                     ticker.tick().await;
                     let t = now_ns();
-                    image.header.stamp.sec = (t / 1_000_000_000) as i32;
-                    image.header.stamp.nanosec = (t % 1_000_000_000) as u32;
+                    image.header.stamp = tdp_msgs::builtin_interfaces::msg::Time::from_ns(t as i64);
                     image.header.frame_id = seq.to_string();
                     tdp_msgs::cdr::encode_into(&image, &mut payload)?;
                     if writer.write(RawPayload { payload: payload.clone() }, None).is_ok() {
@@ -152,7 +151,7 @@ pub fn peer(a: PeerArgs) -> anyhow::Result<ExitCode> {
                         Ok(i) => i,
                         Err(_) => continue,
                     };
-                    let stamp = image.header.stamp.sec as u64 * 1_000_000_000 + u64::from(image.header.stamp.nanosec);
+                    let stamp = image.header.stamp.to_ns() as u64;
                     latencies_ms.push((now_ns().saturating_sub(stamp)) as f64 / 1e6);
                     seen.insert(image.header.frame_id);
                 }

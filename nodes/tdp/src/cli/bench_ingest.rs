@@ -140,8 +140,7 @@ fn stream(a: &IngestArgs, color: &Image, depth: &Image, info: &CameraInfo) -> an
         let mut d: Image = tdp_msgs::cdr::decode(&depth_cdr)?;
         // Stamps on the stream's clock, so the top-down view is due once per second.
         let stamp_ns = u64::from(k) * period.as_nanos() as u64;
-        c.header.stamp.sec = (stamp_ns / 1_000_000_000) as i32;
-        c.header.stamp.nanosec = (stamp_ns % 1_000_000_000) as u32;
+        c.header.stamp = tdp_msgs::builtin_interfaces::msg::Time::from_ns(stamp_ns as i64);
         d.header.stamp = c.header.stamp.clone();
         ingest.on_front_color(&c)?;
         // Inline here: the stream's CPU cost is what matters, whichever thread pays it.

@@ -27,10 +27,7 @@ const HEIGHT_PX: u32 = 120;
 const FOCAL_PX: f64 = 140.0;
 
 fn stamp(ns: u64) -> Time {
-    Time {
-        sec: (ns / 1_000_000_000) as i32,
-        nanosec: (ns % 1_000_000_000) as u32,
-    }
+    Time::from_ns(ns as i64)
 }
 
 fn header(ns: u64, frame_id: &str) -> Header {
@@ -275,10 +272,7 @@ pub fn write(path: &Path, overwrite: bool) -> anyhow::Result<u64> {
             .map(|(k, q)| JointTrajectoryPoint {
                 positions: q.to_vec(),
                 velocities: vec![0.0; JOINTS],
-                time_from_start: RosDuration {
-                    sec: 0,
-                    nanosec: ((k as u64 + 1) * 100_000_000) as u32,
-                },
+                time_from_start: RosDuration::from_ns((k as i64 + 1) * 100_000_000),
                 ..Default::default()
             })
             .collect();
