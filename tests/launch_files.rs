@@ -576,13 +576,14 @@ impl FakeNodes {
                 // Dies once the others have their signal traps in place (a loaded
                 // machine may start them slower than 0.5 s), so the test sees how
                 // launch.sh stops them, not a race with their start.
-                // (The nodes every launch starts; at most 5 s, for runs without one.)
+                // (The nodes every launch starts; at most 20 s, for runs without one: a
+                // loaded machine may take seconds to start a shell.)
                 let others: Vec<&str> = ["camera_ingest", "vlm_planner", "tdp_policy"]
                     .into_iter()
                     .filter(|o| *o != n)
                     .collect();
                 format!(
-                    "for o in {}; do i=0; while [ ! -f \"$out/$o.started\" ] && [ $i -lt 100 ]; do sleep 0.05; i=$((i+1)); done; done\n\
+                    "for o in {}; do i=0; while [ ! -f \"$out/$o.started\" ] && [ $i -lt 400 ]; do sleep 0.05; i=$((i+1)); done; done\n\
                      sleep 0.2\necho \"$name: giving up\" >&2\nexit 3\n",
                     others.join(" ")
                 )
