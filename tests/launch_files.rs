@@ -876,7 +876,10 @@ fn launch_pins_nodes_to_cpus_and_sets_their_niceness() {
                 String::from_utf8_lossy(&out.stderr)
             );
         }
-        assert!(start.elapsed() < Duration::from_secs(30), "nodes did not start");
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "nodes did not start"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     Command::new("kill")
@@ -916,6 +919,9 @@ fn launch_warns_when_the_socket_receive_buffer_is_too_small_for_images() {
     let warned = err.contains("net.core.rmem_max is");
     assert_eq!(warned, rmem_max < 8 << 20, "rmem_max {rmem_max}:\n{err}");
     if warned {
-        assert!(err.contains("sudo sysctl -w net.core.rmem_max=8388608"), "{err}");
+        assert!(
+            err.contains("sudo sysctl -w net.core.rmem_max=8388608"),
+            "{err}"
+        );
     }
 }

@@ -784,11 +784,10 @@ fn a_grasp_goal_reaches_an_action_server_speaking_rmw_cyclonedds_request_reply()
                 Ok(sent) => {
                     let (id, response) = sent.unwrap();
                     assert!(response.accepted);
-                    let (_, result) =
-                        tokio::time::timeout(answer, grasp.async_request_result(id))
-                            .await
-                            .expect("a result")
-                            .unwrap();
+                    let (_, result) = tokio::time::timeout(answer, grasp.async_request_result(id))
+                        .await
+                        .expect("a result")
+                        .unwrap();
                     Some(result)
                 }
             };
@@ -812,8 +811,10 @@ fn a_grasp_goal_reaches_an_action_server_speaking_rmw_cyclonedds_request_reply()
         } else {
             assert!(result.is_none(), "{result:?}");
             assert!(
-                !requests.iter().any(|r| r["service"] == "send_goal"
-                    && r["request"]["goal"]["width"] == json!(0.04)),
+                !requests
+                    .iter()
+                    .any(|r| r["service"] == "send_goal"
+                        && r["request"]["goal"]["width"] == json!(0.04)),
                 "the Cyclone server read a Fast DDS-layout goal correctly?\n{out}"
             );
         }

@@ -376,7 +376,11 @@ mod tests {
         }
         for (rmw, connext, var) in [
             (Some("rmw_zenoh_cpp"), None, "RMW_IMPLEMENTATION"),
-            (Some("rmw_connextdds"), Some("fancy"), "RMW_CONNEXT_REQUEST_REPLY_MAPPING"),
+            (
+                Some("rmw_connextdds"),
+                Some("fancy"),
+                "RMW_CONNEXT_REQUEST_REPLY_MAPPING",
+            ),
         ] {
             let (name, message) = service_mapping_for_rmw(rmw, connext).unwrap_err();
             assert_eq!(name, var);

@@ -671,13 +671,11 @@ pub fn build(
         .iter()
         .zip(&scaled)
         .zip(&due_ns)
-        .map(|((p, v), due)| {
-            JointTrajectoryPoint {
-                positions: p.to_vec(),
-                velocities: v.to_vec(),
-                time_from_start: Duration::from_ns(due - timing.obs_stamp_ns),
-                ..Default::default()
-            }
+        .map(|((p, v), due)| JointTrajectoryPoint {
+            positions: p.to_vec(),
+            velocities: v.to_vec(),
+            time_from_start: Duration::from_ns(due - timing.obs_stamp_ns),
+            ..Default::default()
         })
         .collect();
     Ok(Command {

@@ -425,7 +425,11 @@ pub async fn run(
                         continue; // a preview: the engine makes none, and none goes out
                     };
                     let result = run_goal(grasp, moves, goal, &mut enabled_rx).await;
-                    if done_tx.send(Input::GripperDone { goal, result }).await.is_err() {
+                    if done_tx
+                        .send(Input::GripperDone { goal, result })
+                        .await
+                        .is_err()
+                    {
                         break;
                     }
                 }
@@ -655,6 +659,9 @@ mod tests {
         hand.send(Input::Enable(false)).unwrap();
         assert_eq!(kinds(&rx), ["state", "enable false"]);
         drop(rx);
-        assert!(hand.send(Input::Enable(true)).is_err(), "the engine is gone");
+        assert!(
+            hand.send(Input::Enable(true)).is_err(),
+            "the engine is gone"
+        );
     }
 }

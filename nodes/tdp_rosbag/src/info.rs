@@ -78,17 +78,7 @@ impl BagInfo {
         info.from_summary = true;
         let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
         for file in &bag.files {
-            let handle = std::fs::File::open(file).map_err(|source| BagError::Io {
-                path: file.clone(),
-                source,
-            })?;
-            // SAFETY: read-only mapping of a file we don't modify; only the summary pages
-            // at its end are touched.
-            let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|source| BagError::Io {
-                path: file.clone(),
-                source,
-            })?;
-            let Ok(Some(summary)) = mcap::Summary::read(&map) else {
+            let Some(summary) = crate::reader::read_summary(file)? else {
                 return Ok(None);
             };
             let Some(stats) = summary.stats else {
@@ -104,7 +94,7 @@ impl BagInfo {
                         .map_or(stats.message_end_time, |e| e.max(stats.message_end_time)),
                 );
             }
-            for channel in summary.channels.values() {
+            for channel in &summary.channels {
                 let count = stats
                     .channel_message_counts
                     .get(&channel.id)

@@ -14,6 +14,7 @@ mod info;
 mod metadata;
 mod qos;
 mod reader;
+mod summary;
 mod writer;
 
 pub use info::{BagInfo, TopicInfo};
@@ -47,6 +48,12 @@ pub enum BagError {
         path: PathBuf,
         messages_read: u64,
         source: mcap::McapError,
+    },
+    #[error("{path}: stopped after {messages_read} messages: a damaged record: {message}")]
+    DamagedRecord {
+        path: PathBuf,
+        messages_read: u64,
+        message: String,
     },
     #[error("{path}: message {index} on {topic} refers to unknown channel {channel}")]
     UnknownChannel {

@@ -165,10 +165,11 @@ struct ChannelParts<'a> {
     metadata: &'a std::collections::BTreeMap<String, String>,
 }
 
-struct SchemaRecord {
-    name: String,
-    encoding: String,
-    data: Vec<u8>,
+#[derive(Debug, Clone)]
+pub(crate) struct SchemaRecord {
+    pub(crate) name: String,
+    pub(crate) encoding: String,
+    pub(crate) data: Vec<u8>,
 }
 
 /// A bag to read: a bare `.mcap` file or a rosbag2 directory (`metadata.yaml` + files).
@@ -372,6 +373,15 @@ impl Iterator for MessageStream {
 /// The largest record we accept (a 4K 16-bit depth image is ~25 MB).
 const MAX_RECORD_BYTES: usize = 512 << 20;
 
+/// The largest record, or decompressed chunk, a file of `file_bytes` may hold: the reader
+/// allocates what a chunk header declares before it decompresses, so a damaged size
+/// must not ask for more than the file could plausibly expand to (zstd on camera data
+/// stays far below 1024x; all-zero frames reach that only in files over 16 KB).
+fn record_limit(file_bytes: u64) -> usize {
+    let plausible = usize::try_from(file_bytes.saturating_mul(1024)).unwrap_or(usize::MAX);
+    plausible.clamp(16 << 20, MAX_RECORD_BYTES)
+}
+
 /// Read size per request; the reader asks for more when a record needs it.
 const READ_SIZE: usize = 256 * 1024;
 
@@ -394,10 +404,11 @@ impl FileStream {
         // so a truncated final chunk still yields its complete messages.
         // A record length above the limit is corruption, not data: refuse it rather than
         // allocate whatever a flipped bit asks for.
+        let file_bytes = file.metadata().map(|m| m.len()).unwrap_or(u64::MAX);
         let options = LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
             .with_skip_end_magic(false)
-            .with_record_length_limit(MAX_RECORD_BYTES);
+            .with_record_length_limit(record_limit(file_bytes));
         Ok(Self {
             path: path.to_path_buf(),
             file,
@@ -440,6 +451,14 @@ impl FileStream {
                     continue;
                 }
                 LinearReadEvent::Record { opcode, data } => {
+                    // mcap reserves what a length field says: check them all first.
+                    if let Err(message) = crate::summary::check_lengths(opcode, data) {
+                        return Some(Err(BagError::DamagedRecord {
+                            path: self.path.clone(),
+                            messages_read: self.messages_read,
+                            message,
+                        }));
+                    }
                     mcap::parse_record(opcode, data).map(Record::into_owned)
                 }
             };
@@ -489,38 +508,35 @@ impl FileStream {
 }
 
 fn summary_topics(file: &Path) -> Result<Option<Vec<Arc<Topic>>>, BagError> {
-    let handle = File::open(file).map_err(|source| BagError::Io {
-        path: file.to_path_buf(),
-        source,
-    })?;
-    // SAFETY: read-only mapping of a file we don't modify; only the summary is touched.
-    let map = unsafe { memmap2::Mmap::map(&handle) }.map_err(|source| BagError::Io {
-        path: file.to_path_buf(),
-        source,
-    })?;
-    let Ok(Some(summary)) = mcap::Summary::read(&map) else {
+    let Some(summary) = read_summary(file)? else {
         return Ok(None);
     };
-    let topics = summary
-        .channels
-        .values()
+    let mut channels = summary.channels;
+    channels.sort_by_key(|c| c.id);
+    let topics = channels
+        .iter()
         .map(|c| {
-            let schema = c.schema.as_ref().map(|s| SchemaRecord {
-                name: s.name.clone(),
-                encoding: s.encoding.clone(),
-                data: s.data.to_vec(),
-            });
             Arc::new(Topic::from_parts(
                 file,
                 c.id,
                 &c.topic,
                 &c.message_encoding,
                 &c.metadata,
-                schema.as_ref(),
+                c.schema.as_ref(),
             ))
         })
         .collect();
     Ok(Some(topics))
+}
+
+/// The summary of one file (`None`: it has none we can trust).
+pub(crate) fn read_summary(file: &Path) -> Result<Option<crate::summary::Summary>, BagError> {
+    let io = |source| BagError::Io {
+        path: file.to_path_buf(),
+        source,
+    };
+    let mut handle = File::open(file).map_err(io)?;
+    crate::summary::read(&mut handle).map_err(io)
 }
 
 /// Reads into `buf` until it is full or the file ends (0 = end of file).

@@ -25,7 +25,7 @@ pub struct WriterOptions {
     /// Target uncompressed chunk size in bytes (rosbag2's default is 768 KiB).
     pub chunk_size: u64,
     /// Replace a bag that exists at the path (default: refuse). The old file is unlinked,
-    /// never truncated, so a reader that has it open (memory-mapped) keeps reading it.
+    /// never truncated, so a reader that has it open keeps reading it.
     pub overwrite: bool,
 }
 

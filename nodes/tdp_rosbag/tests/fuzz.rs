@@ -98,8 +98,10 @@ fn samples() -> Vec<(&'static str, Vec<u8>)> {
             .collect(),
         ..Default::default()
     };
-    let mut plan = TaskPlan::default();
-    plan.instruction = "stack the red block".into();
+    let plan = TaskPlan {
+        instruction: "stack the red block".into(),
+        ..TaskPlan::default()
+    };
     vec![
         (JointState::ROS_NAME, cdr::encode(&js).unwrap()),
         (Image::ROS_NAME, cdr::encode(&image).unwrap()),
@@ -193,16 +195,24 @@ fn sample_bag(path: &Path, compress: bool) -> Vec<u8> {
         .add_typed_topic::<JointTrajectory>("/trajectory", &[QosProfile::ros_default()])
         .unwrap();
     let text = w.add_typed_topic::<RosString>("/text", &[]).unwrap();
-    let mut m = JointState::default();
-    m.name = vec!["j1".into(), "j2".into()];
-    m.position = vec![0.1, 0.2];
+    let m = JointState {
+        name: vec!["j1".into(), "j2".into()],
+        position: vec![0.1, 0.2],
+        ..JointState::default()
+    };
     for i in 0..6u64 {
         let t = 1_000_000_000 + i * 1_000_000;
         w.write_message(js, t, &m).unwrap();
         w.write_message(traj, t + 1, &JointTrajectory::default())
             .unwrap();
-        w.write_message(text, t + 2, &RosString { data: "x".repeat(i as usize) })
-            .unwrap();
+        w.write_message(
+            text,
+            t + 2,
+            &RosString {
+                data: "x".repeat(i as usize),
+            },
+        )
+        .unwrap();
     }
     let path = w.finish().unwrap();
     std::fs::read(path).unwrap()
@@ -294,9 +304,10 @@ proptest! {
         std::fs::write(&damaged, &bytes).unwrap();
         let (read, heap) = peak_heap(|| read_everything(&damaged));
         prop_assert!(read <= 18);
-        // The reader maps the file (not the heap) and may hold a decompressed chunk.
+        // The reader may allocate what a (damaged) chunk header declares before it finds
+        // the damage: 16 MB at most for a file this small, not the 512 MB it once did.
         prop_assert!(
-            heap <= heap_budget(bytes.len()),
+            heap <= heap_budget(bytes.len()) + (16 << 20),
             "{} bag bytes held {heap} heap bytes",
             bytes.len()
         );
