@@ -769,6 +769,10 @@ fn a_grasp_goal_reaches_an_action_server_speaking_rmw_cyclonedds_request_reply()
             tokio::time::timeout(matched, grasp.result_client().wait_for_service(&rt.node))
                 .await
                 .expect("the get_result service is discovered");
+            // ros2-client's wait returns once the graph shows the service; RustDDS matches
+            // its request writer to the server's reader a moment later, and a volatile
+            // request written before that is lost.
+            tokio::time::sleep(Duration::from_secs(2)).await;
             let goal = GraspGoal {
                 width: 0.04,
                 epsilon: GraspEpsilon {
