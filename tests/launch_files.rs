@@ -453,7 +453,11 @@ fn end_velocity_agrees_with_tdp_policy_config() {
 // --- launch.sh -----------------------------------------------------------------------
 
 fn launch_sh() -> Command {
-    let mut c = Command::new("bash");
+    // SIGINT back to its default first: a test run started in the background of a
+    // non-interactive shell inherits it ignored, and a shell cannot trap a signal that
+    // was ignored when it started (so neither launch.sh nor the stand-ins would hear it).
+    let mut c = Command::new("env");
+    c.args(["--default-signal=INT", "bash"]);
     c.arg(repo_root().join("launch_scripts/launch.sh"));
     c.current_dir(repo_root());
     c
