@@ -388,6 +388,8 @@ const READ_SIZE: usize = 256 * 1024;
 struct FileStream {
     path: PathBuf,
     file: File,
+    /// Bytes of the file not read yet: no read request is granted more than this.
+    unread_bytes: u64,
     reader: LinearReader,
     schemas: HashMap<u16, SchemaRecord>,
     channels: HashMap<u16, Arc<Topic>>,
@@ -416,6 +418,7 @@ impl FileStream {
             schemas: HashMap::new(),
             channels: HashMap::new(),
             messages_read: 0,
+            unread_bytes: file_bytes,
         })
     }
 
@@ -438,9 +441,15 @@ impl FileStream {
             };
             let record = match event {
                 LinearReadEvent::ReadRequest(need) => {
-                    let buf = self.reader.insert(need.max(READ_SIZE));
+                    // A damaged length may ask for more than the file holds: grant what
+                    // is there (the reader then meets the end of the file and says so).
+                    let left = usize::try_from(self.unread_bytes).unwrap_or(usize::MAX);
+                    let buf = self.reader.insert(need.max(READ_SIZE).min(left).max(1));
                     match read_some(&mut self.file, buf) {
-                        Ok(n) => self.reader.notify_read(n),
+                        Ok(n) => {
+                            self.unread_bytes = self.unread_bytes.saturating_sub(n as u64);
+                            self.reader.notify_read(n)
+                        }
                         Err(source) => {
                             return Some(Err(BagError::Io {
                                 path: self.path.clone(),
