@@ -302,8 +302,9 @@ proptest! {
         apply(&mut bytes, &damages, 0);
         let damaged = dir.path().join("damaged.mcap");
         std::fs::write(&damaged, &bytes).unwrap();
-        let (read, heap) = peak_heap(|| read_everything(&damaged));
-        prop_assert!(read <= 18);
+        // Any count of messages may come out: a damaged opcode outside a chunk (which has
+        // no CRC) can turn an index record into a message; what matters is how it ends.
+        let (_, heap) = peak_heap(|| read_everything(&damaged));
         // The reader may allocate what a (damaged) chunk header declares before it finds
         // the damage: 16 MB at most for a file this small, not the 512 MB it once did.
         prop_assert!(
