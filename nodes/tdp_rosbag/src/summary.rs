@@ -139,11 +139,11 @@ pub(crate) fn check_lengths(opcode: u8, data: &[u8]) -> Result<(), String> {
         }
         0x07 => {
             c.skip(2, "channel_id")?;
-            c.bytes32("records")?;
+            c.entries(8 + 8, "records")?;
         }
         0x08 => {
             c.skip(8 * 4, "chunk index header")?;
-            c.bytes32("message_index_offsets")?;
+            c.entries(2 + 8, "message_index_offsets")?;
             c.skip(8, "message_index_length")?;
             c.string("compression")?;
         }
@@ -160,7 +160,7 @@ pub(crate) fn check_lengths(opcode: u8, data: &[u8]) -> Result<(), String> {
         }
         0x0B => {
             c.skip(8 + 2 + 4 * 4 + 8 + 8, "statistics")?;
-            c.bytes32("channel_message_counts")?;
+            c.entries(2 + 8, "channel_message_counts")?;
         }
         0x0C => {
             c.string("name")?;
@@ -212,6 +212,19 @@ impl Fields<'_> {
 
     fn bytes32(&mut self, what: &str) -> Result<(), String> {
         self.string(what)
+    }
+
+    /// An array or map of fixed-size entries, prefixed by its length in bytes: mcap reads
+    /// whole entries until it has passed that length, so a length that is not a multiple
+    /// would shift every field after it.
+    fn entries(&mut self, entry_bytes: usize, what: &str) -> Result<(), String> {
+        let n = self.len32(what)?;
+        if n % entry_bytes != 0 {
+            return Err(format!(
+                "{what}: {n} bytes is not a whole number of {entry_bytes}-byte entries"
+            ));
+        }
+        self.skip(n, what)
     }
 
     fn bytes64(&mut self, what: &str) -> Result<(), String> {
@@ -281,5 +294,24 @@ mod tests {
         assert!(check_lengths(0x04, &bad).is_err());
         // Cut short.
         assert!(check_lengths(0x04, &channel[..10]).is_err());
+        // A chunk index whose offsets map is not whole entries (u16 -> u64, 10 bytes).
+        let mut index = vec![0u8; 32];
+        index.extend(20u32.to_le_bytes());
+        for channel in [1u16, 2] {
+            index.extend(channel.to_le_bytes());
+            index.extend(0u64.to_le_bytes());
+        }
+        index.extend(0u64.to_le_bytes());
+        index.extend(string("zstd"));
+        index.extend([0u8; 16]);
+        assert_eq!(check_lengths(0x08, &index), Ok(()));
+        assert!(
+            mcap::parse_record(0x08, &index).is_ok(),
+            "a valid chunk index"
+        );
+        index[32] = 23;
+        assert!(check_lengths(0x08, &index)
+            .unwrap_err()
+            .contains("whole number"));
     }
 }
