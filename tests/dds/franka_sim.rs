@@ -200,15 +200,9 @@ fn a_grasp_action_over_dds_holds_a_cube() {
         &above,
     );
 
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let runtime = common::runtime();
     runtime.block_on(async {
-        let mut settings = tdp_node::NodeSettings::named("grasp_test");
-        settings.domain_id = Some(domain.parse().unwrap());
-        settings.rosout = false;
+        let settings = common::node_settings("grasp_test", domain.parse().unwrap());
         let mut rt = tdp_node::NodeRuntime::start(settings).unwrap();
         let reliable = tdp_rosbag::QosProfile::ros_default();
         let trajectories = rt

@@ -745,15 +745,9 @@ fn a_grasp_goal_reaches_an_action_server_speaking_rmw_cyclonedds_request_reply()
             c
         });
         server.wait_for("READY", Duration::from_secs(30));
-        let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .unwrap();
+        let runtime = common::runtime();
         let result = runtime.block_on(async {
-            let mut settings = tdp_node::NodeSettings::named("grasp_client");
-            settings.domain_id = Some(domain);
-            settings.rosout = false;
+            let mut settings = common::node_settings("grasp_client", domain);
             settings.service_mapping = Some(mapping);
             let mut rt = tdp_node::NodeRuntime::start(settings).unwrap();
             let grasp = rt

@@ -64,15 +64,9 @@ fn commands_stop_on_stale_or_bad_inputs_and_resume_by_themselves() {
         .unwrap()
         .limits;
 
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let runtime = common::runtime();
     let result = runtime.block_on(async {
-        let mut settings = tdp_node::NodeSettings::named("policy_fault_test");
-        settings.domain_id = Some(domain);
-        settings.rosout = false;
+        let settings = common::node_settings("policy_fault_test", domain);
         let mut rt = tdp_node::NodeRuntime::start(settings).unwrap();
         let sensor = QosProfile::sensor_data();
         let front = rt.publisher::<Image>("/tdp/front/image", sensor).unwrap();

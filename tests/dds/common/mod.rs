@@ -26,6 +26,23 @@ pub fn python() -> PathBuf {
         .unwrap_or_else(|| repo_root().join(".venv/bin/python"))
 }
 
+/// A tokio runtime like the nodes' own (two workers), for a test's own DDS node.
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+/// The settings of a test's own node: `name` on `domain`, nothing on /rosout.
+pub fn node_settings(name: &str, domain: u16) -> tdp_node::NodeSettings {
+    let mut settings = tdp_node::NodeSettings::named(name);
+    settings.domain_id = Some(domain);
+    settings.rosout = false;
+    settings
+}
+
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("..")
