@@ -531,9 +531,7 @@ pub async fn run(
                             Ok(()) => Ok(()),
                             // Never dropped silently: the engine hears the goal failed.
                             Err(e) => {
-                                let goal = match e {
-                                    tmpsc::error::TrySendError::Full(g) | tmpsc::error::TrySendError::Closed(g) => g,
-                                };
+                                let goal = e.into_inner();
                                 let result = Err("the gripper goal queue is full (a goal is still running)".to_string());
                                 if hand_over.send(Input::GripperDone { goal, result }).is_err() {
                                     break;

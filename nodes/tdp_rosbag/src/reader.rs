@@ -520,9 +520,8 @@ fn summary_topics(file: &Path) -> Result<Option<Vec<Arc<Topic>>>, BagError> {
     let Some(summary) = read_summary(file)? else {
         return Ok(None);
     };
-    let mut channels = summary.channels;
-    channels.sort_by_key(|c| c.id);
-    let topics = channels
+    let topics = summary
+        .channels
         .iter()
         .map(|c| {
             Arc::new(Topic::from_parts(

@@ -49,7 +49,7 @@ pub(crate) fn read(file: &mut File) -> std::io::Result<Option<Summary>> {
     }
     let summary_start = u64_at(footer, 9);
     let footer_start = len - FOOTER_BYTES - 8;
-    if summary_start == 0 || summary_start < 8 || summary_start > footer_start {
+    if summary_start < 8 || summary_start > footer_start {
         return Ok(None); // 0: written without a summary
     }
     let size = footer_start - summary_start;
@@ -94,6 +94,8 @@ fn parse_section(mut rest: &[u8]) -> Option<Summary> {
             _ => {}
         }
     }
+    // In id order, as the channels were numbered.
+    channels.sort_by_key(|c| c.id);
     let channels = channels
         .into_iter()
         .map(|c| SummaryChannel {
