@@ -20,8 +20,8 @@ use tdp_model::checkpoint::{write_hold_run, RunDir};
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{Bool, String as RosString};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
+use tdp_node::system_time_ns;
 use tdp_policy::command::audit;
-use tdp_policy::inputs::system_time_ns;
 use tdp_policy::synthetic::SyntheticRobot;
 use tdp_rosbag::QosProfile;
 

@@ -25,6 +25,9 @@ const READY: [f64; 7] = [
     std::f64::consts::FRAC_PI_4,
 ];
 
+/// When the input bag starts [ns since the epoch].
+const BAG_START_NS: i64 = 1_700_000_000_000_000_000;
+
 /// 9 s: instruction at 1 s; the gripper closes at 4 s and opens at 7 s; at 8 s an
 /// instruction the server refuses (HTTP 401).
 fn write_input_bag(path: &Path) {
@@ -53,7 +56,7 @@ fn write_input_bag(path: &Path) {
     let instruction = bag
         .add_typed_topic::<RosString>("/tdp/instruction", &[QosProfile::ros_default()])
         .unwrap();
-    let t0 = 1_700_000_000_000_000_000u64;
+    let t0 = BAG_START_NS as u64;
     let at = |s: f64| t0 + (s * 1e9) as u64;
     let header = |s: f64| Header {
         stamp: tdp_msgs::builtin_interfaces::msg::Time {
@@ -175,7 +178,9 @@ fn the_node_plans_and_advances_through_sub_tasks_on_gripper_events() {
         .env("ROS_DOMAIN_ID", domain)
         .env_remove("OPENAI_API_KEY")
         .arg("--config")
-        .arg(&config);
+        .arg(&config)
+        // The bag's time, as the twin's: the plan is stamped on the node's ROS clock.
+        .args(["-p", "node.use_sim_time:=true"]);
     let planner = Running::spawn(planner);
     let recorder = common::record(
         domain,
@@ -193,7 +198,14 @@ fn the_node_plans_and_advances_through_sub_tasks_on_gripper_events() {
         recorder,
         domain,
         &input,
-        &["--wait-for-subscribers", "10", "--delay", "1"],
+        &[
+            "--wait-for-subscribers",
+            "10",
+            "--delay",
+            "1",
+            "--clock",
+            "100",
+        ],
     );
 
     assert_eq!(
@@ -208,6 +220,13 @@ fn the_node_plans_and_advances_through_sub_tasks_on_gripper_events() {
         "the refused instruction publishes no plan\n{err}"
     );
     assert_eq!(plans[0].subtasks.len(), 2);
+    // Under use_sim_time the plan carries /clock's time (the bag's, 2023), not the system
+    // clock's.
+    let stamp_ns = plans[0].header.stamp.to_ns();
+    assert!(
+        (BAG_START_NS..BAG_START_NS + 10_000_000_000).contains(&stamp_ns),
+        "plan stamped {stamp_ns}, the bag's time is {BAG_START_NS} + 9 s\n{err}"
+    );
     assert_eq!(plans[0].source, "vlm");
     let subtasks: Vec<SubTask> = read(&out, "/tdp/subtask");
     let indices: Vec<u32> = subtasks.iter().map(|s| s.index).collect();

@@ -118,11 +118,33 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     }
 }
 
-/// Writes via a temporary file and a rename, so a crash never leaves half a checkpoint.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+/// Writes `path` through a temporary file of its own in the same folder and a rename: a
+/// crash never leaves half a file, and two processes writing the same file (two trainings
+/// sharing a dataset cache) each replace it whole instead of renaming each other's
+/// temporary away.
+fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), CheckpointError>,
+) -> Result<(), CheckpointError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}."))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(io(dir))?;
+    write(tmp.path())?;
+    tmp.persist(path).map_err(|e| CheckpointError::Io {
+        path: path.into(),
+        source: e.error,
+    })?;
+    Ok(())
 }
 
 pub fn save_json<T: Serialize>(path: &Path, value: &T) -> Result<(), CheckpointError> {
@@ -130,7 +152,9 @@ pub fn save_json<T: Serialize>(path: &Path, value: &T) -> Result<(), CheckpointE
         path: path.into(),
         message: e.to_string(),
     })?;
-    write_atomic(path, text.as_bytes())
+    write_atomic(path, |tmp| {
+        std::fs::write(tmp, text.as_bytes()).map_err(io(tmp))
+    })
 }
 
 pub fn load_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, CheckpointError> {
@@ -143,21 +167,22 @@ pub fn load_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, Checkpo
 
 /// Saves every variable of `vs` (names as in a PyTorch state dict).
 pub fn save_weights(vs: &VarStore, path: &Path) -> Result<(), CheckpointError> {
-    let tmp = path.with_extension("tmp.safetensors");
     let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
     named.sort_by(|a, b| a.0.cmp(&b.0));
-    save_tensors(&named, &tmp)?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    save_tensors(&named, path)
 }
 
+/// Writes tensors as safetensors, atomically (see `write_atomic`).
 pub fn save_tensors(named: &[(String, Tensor)], path: &Path) -> Result<(), CheckpointError> {
     let cpu: Vec<(String, Tensor)> = named
         .iter()
         .map(|(n, t)| (n.clone(), t.to_device(tch::Device::Cpu).contiguous()))
         .collect();
-    Tensor::write_safetensors(&cpu, path).map_err(|e| CheckpointError::Format {
-        path: path.into(),
-        message: e.to_string(),
+    write_atomic(path, |tmp| {
+        Tensor::write_safetensors(&cpu, tmp).map_err(|e| CheckpointError::Format {
+            path: path.into(),
+            message: e.to_string(),
+        })
     })
 }
 
@@ -256,9 +281,7 @@ pub fn export_run(src: &RunDir, dst: &RunDir) -> Result<u64, CheckpointError> {
         .map(|(n, t)| (n, t.to_kind(tch::Kind::Half)))
         .collect();
     named.sort_by(|a, b| a.0.cmp(&b.0));
-    let tmp = dst.ema().with_extension("tmp.safetensors");
-    save_tensors(&named, &tmp)?;
-    std::fs::rename(&tmp, dst.ema()).map_err(io(&dst.ema()))?;
+    save_tensors(&named, &dst.ema())?;
     Ok(std::fs::metadata(dst.ema()).map_err(io(&dst.ema()))?.len())
 }
 
@@ -412,6 +435,40 @@ mod tests {
     use tch::{nn, Device, Kind};
 
     use super::*;
+
+    /// Two trainings on one dataset write the same cache files at once (measured: the
+    /// second `tdp train` of a side-by-side pair died with "index.json: No such file"
+    /// when both renamed one shared `index.tmp`).
+    #[test]
+    fn two_writers_of_one_file_each_replace_it_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("index.json");
+        let writers: Vec<_> = (0..2u64)
+            .map(|id| {
+                let path = path.clone();
+                std::thread::spawn(move || {
+                    for round in 0..300u64 {
+                        let value = vec![id * 1_000_000 + round; 500];
+                        save_json(&path, &value).expect("a concurrent write fails");
+                        let back: Vec<u64> = load_json(&path).expect("a torn file is read");
+                        assert!(back.len() == 500 && back.iter().all(|v| *v == back[0]));
+                    }
+                })
+            })
+            .collect();
+        for w in writers {
+            w.join().unwrap();
+        }
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(
+            left,
+            vec![std::ffi::OsString::from("index.json")],
+            "temporaries left behind"
+        );
+    }
 
     #[test]
     fn an_exported_run_is_half_the_weights_and_loads_into_the_same_network() {

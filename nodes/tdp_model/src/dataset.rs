@@ -327,12 +327,7 @@ fn write_episode(file: &Path, ep: &EpisodeData, cfg: &DemoConfig) -> Result<(), 
             Tensor::from_slice(&voxels).reshape([-1, 4]),
         ),
     ];
-    let tmp = file.with_extension("tmp");
-    save_tensors(&named, &tmp)?;
-    std::fs::rename(&tmp, file).map_err(|source| CheckpointError::Io {
-        path: file.into(),
-        source,
-    })
+    save_tensors(&named, file)
 }
 
 fn read_episode(file: &Path, name: &str) -> Result<EpisodeData, CheckpointError> {

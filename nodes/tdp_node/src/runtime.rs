@@ -14,6 +14,7 @@ use tdp_msgs::RosMessage;
 use tdp_rosbag::QosProfile;
 use tokio_util::sync::CancellationToken;
 
+use crate::clock::RosClock;
 use crate::config::{DiscoveryRange, NodeSettings};
 use crate::qos::{from_dds, to_ros2_client};
 use crate::raw::{RawPublisher, RawSubscription};
@@ -119,6 +120,7 @@ pub struct NodeRuntime {
     pub node: Node,
     pub context: Context,
     spinner: Option<tokio::task::JoinHandle<()>>,
+    clock: RosClock,
 }
 
 impl NodeRuntime {
@@ -185,6 +187,11 @@ impl NodeRuntime {
             },
             settings.service_mapping.unwrap_or(ServiceMapping::Enhanced)
         );
+        let clock = if settings.use_sim_time {
+            RosClock::simulated()
+        } else {
+            RosClock::system()
+        };
         Ok(Self {
             settings,
             publisher,
@@ -192,7 +199,29 @@ impl NodeRuntime {
             node,
             context,
             spinner: Some(spinner),
+            clock,
         })
+    }
+
+    /// This node's ROS clock (`node.use_sim_time`): stamp and judge ages with it. Under
+    /// sim time it moves only while [`Self::follow_clock`] runs.
+    pub fn clock(&self) -> RosClock {
+        self.clock.clone()
+    }
+
+    /// Keeps [`Self::clock`] on `/clock` under sim time (never ends; returns at once
+    /// never). Run it beside the node's loop, e.g. as a `select!` branch pinned outside
+    /// the loop. With the system clock it only waits.
+    pub async fn follow_clock(&self) {
+        if !self.clock.is_simulated() {
+            return std::future::pending().await;
+        }
+        let mut tick = tokio::time::interval(crate::clock::FOLLOW_PERIOD);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            tick.tick().await;
+            self.clock.set_sim_ns(self.node.time_now().to_nanos());
+        }
     }
 
     /// Leaves the graph in order: stop the spinner and let it drop what it holds, then the

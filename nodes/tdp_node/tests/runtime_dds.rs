@@ -110,25 +110,39 @@ async fn use_sim_time_follows_clock() {
         .publisher::<Clock>("/clock", QosProfile::ros_default())
         .unwrap();
     let sim_ns = 42_000_000_005i64;
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(15);
-    while follower.node.time_now().to_nanos() != sim_ns && tokio::time::Instant::now() < deadline {
-        clock
-            .publish(Clock {
-                clock: Time {
-                    sec: 42,
-                    nanosec: 5,
-                },
-            })
-            .unwrap();
-        tokio::time::sleep(Duration::from_millis(50)).await;
+    let follower_clock = follower.clock();
+    assert!(follower_clock.is_simulated() && !wall.clock().is_simulated());
+    let publish_until_followed = async {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(15);
+        while follower_clock.now_ns() != sim_ns && tokio::time::Instant::now() < deadline {
+            clock
+                .publish(Clock {
+                    clock: Time {
+                        sec: 42,
+                        nanosec: 5,
+                    },
+                })
+                .unwrap();
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    };
+    tokio::select! {
+        () = follower.follow_clock() => unreachable!("follow_clock never ends"),
+        () = publish_until_followed => {}
     }
     assert_eq!(
         follower.node.time_now().to_nanos(),
         sim_ns,
         "use_sim_time: time is the last /clock"
     );
+    assert_eq!(
+        follower_clock.now_ns(),
+        sim_ns,
+        "the node's RosClock follows it"
+    );
     assert!(
-        wall.node.time_now().to_nanos() > 1_700_000_000_000_000_000,
+        wall.node.time_now().to_nanos() > 1_700_000_000_000_000_000
+            && wall.clock().now_ns() > 1_700_000_000_000_000_000,
         "without it: the system clock"
     );
 }

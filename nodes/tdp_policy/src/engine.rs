@@ -8,27 +8,37 @@
 //! states nearest to `t - (n_obs - 1 - k) dt`. Each camera frame that can be part of
 //! the next observation is encoded when it arrives, so only the newest frames' encoders
 //! and the sampling are on the critical path.
+//!
+//! This file is the loop (inputs, timers, one chunk); beside it: `gate` (the checks
+//! that need no inference, refusals), `observation` (histories, encoding, sampling),
+//! `bad_inputs`, `messages` (chunk and markers) and `status`. Times are ROS time in
+//! nanoseconds (`_ns`), from the node's clock.
 
-use std::collections::BTreeMap;
+mod bad_inputs;
+mod gate;
+mod messages;
+mod observation;
+mod status;
+
 use std::time::Instant;
 
-use serde_json::json;
-use tch::Tensor;
-use tdp_geometry::fr3::{self, JOINTS};
-use tdp_geometry::{markers, Cell, VoxelGrid};
-use tdp_model::policy::{Camera, ObsFeatures, Policy};
-use tdp_msgs::builtin_interfaces::msg::Time;
+use tdp_geometry::fr3::JOINTS;
+use tdp_geometry::{Cell, VoxelGrid};
+use tdp_model::policy::{Camera, Policy};
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
-use tdp_msgs::std_msgs::msg::{ColorRGBA, Header};
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, SubTask, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_msgs::visualization_msgs::msg::MarkerArray;
 use tdp_vision::decode_color;
 
-use crate::command::{self, ChunkTiming, Refusal, Seam, Sent, StartState};
+use crate::command::{self, ChunkTiming, Refusal, Sent, StartState};
 use crate::config::{ControllerStart, Validated};
-use crate::gripper::{GripperCommander, GripperGoal, Hand};
+use crate::gripper::{GripperCommander, GripperGoal};
 use crate::inputs::{self, History, InputError, JointMap};
+use bad_inputs::BadInputs;
+use observation::Frame;
+use status::push_recent;
+pub use status::{Stats, RECENT};
 
 /// What the loop consumes.
 #[derive(Debug, Clone)]
@@ -79,64 +89,8 @@ pub enum EngineError {
     Config(String),
 }
 
-struct Frame {
-    rgb: Vec<u8>,
-    features: Option<Tensor>,
-    /// When the frame reached us (wall clock), for the arrival → chunk latency.
-    arrived: Instant,
-}
-
-/// Counts and latest values for the status topic.
-#[derive(Debug, Default, Clone)]
-pub struct Stats {
-    pub chunks_computed: u64,
-    pub chunks_sent: u64,
-    pub refusals: BTreeMap<&'static str, u64>,
-    pub input_errors: BTreeMap<&'static str, u64>,
-    pub last_refusal: Option<String>,
-    pub last_refusal_kind: Option<&'static str>,
-    pub clamped_targets: u64,
-    pub gripper_goals: u64,
-    /// Goals whose result came back.
-    pub gripper_done: u64,
-    pub gripper_failures: u64,
-    /// The last [`RECENT`] chunks' newest-frame arrival → chunk ready [ms], and its
-    /// parts: waiting in the queue before the chunk started, encoding frames not encoded
-    /// on arrival.
-    pub latency_ms: Vec<f64>,
-    pub queued_ms: Vec<f64>,
-    pub encode_ms: Vec<f64>,
-    /// Seams of the last [`RECENT`] sent chunks.
-    pub seams: Vec<Seam>,
-    /// Chunks slowed down to keep the executed spline inside the limits, and the
-    /// stretch of the last [`RECENT`] sent chunks (1 = as predicted).
-    pub retimed: u64,
-    pub stretches: Vec<f64>,
-    /// Times the ROS clock went backwards.
-    pub clock_jumps: u64,
-    /// Chunks the controller dropped because the arm lagged them (path tolerance).
-    pub path_aborts: u64,
-}
-
 /// How far the local copy of /clock may lag the stamps of what the simulator publishes.
 const CLOCK_LAG_NS: i64 = 50_000_000;
-
-/// How many recent values [`Stats`] keeps (a node runs for days).
-pub const RECENT: usize = 1000;
-
-fn push_recent<T>(v: &mut Vec<T>, x: T) {
-    if v.len() >= RECENT {
-        v.remove(0);
-    }
-    v.push(x);
-}
-
-/// Per-observation-step inputs found in the histories.
-struct Step {
-    front: i64,
-    wrist: i64,
-    state: [f64; JOINTS + 1],
-}
 
 pub struct Engine {
     v: Validated,
@@ -154,7 +108,7 @@ pub struct Engine {
     /// Frames to encode when idle: (camera, stamp).
     to_encode: std::collections::VecDeque<(Camera, i64)>,
     /// Inputs whose newest message was bad: no command until a good one comes.
-    bad_inputs: BTreeMap<&'static str, String>,
+    bad_inputs: BadInputs,
     enabled: bool,
     trajectory: Option<(VoxelTrajectory, Vec<Cell>)>,
     subtask: Option<SubTask>,
@@ -214,7 +168,7 @@ impl Engine {
             gripper: History::new(keep_ns),
             frames: [History::new(keep_ns), History::new(keep_ns)],
             to_encode: Default::default(),
-            bad_inputs: BTreeMap::new(),
+            bad_inputs: BadInputs::default(),
             enabled,
             trajectory: None,
             subtask: None,
@@ -272,7 +226,7 @@ impl Engine {
                 if !on {
                     self.hand.cancel_scheduled();
                 }
-                vec![Output::Status(self.status_json(self.now()))]
+                vec![Output::Status(self.status_json(self.now_ns()))]
             }
             // A preview sends the controller nothing: whether it listens does not matter.
             Input::Controller(_) if self.v.config.preview => Vec::new(),
@@ -292,12 +246,12 @@ impl Engine {
                         self.refuse(self.no_controller());
                     }
                 }
-                vec![Output::Status(self.status_json(self.now()))]
+                vec![Output::Status(self.status_json(self.now_ns()))]
             }
             Input::GripperDone { goal, result } => {
-                let newest = self.frames[0].newest().map_or(0, |f| f.0);
-                let now = self.now_at_frame(newest);
-                self.hand.on_done(now, matches!(result, Ok((true, _))));
+                let newest_ns = self.frames[0].newest().map_or(0, |f| f.0);
+                let now_ns = self.now_ns_at_frame(newest_ns);
+                self.hand.on_done(now_ns, matches!(result, Ok((true, _))));
                 self.stats.gripper_done += 1;
                 let what = match goal {
                     GripperGoal::Grasp { .. } => "grasp",
@@ -332,12 +286,12 @@ impl Engine {
     /// Timers: due gripper goals, the image watchdog, the status once a second.
     pub fn tick(&mut self) -> Vec<Output> {
         self.notice_clock_jump();
-        let now = self.now();
-        let mut out: Vec<Output> = self.due_gripper_goal(now).into_iter().collect();
+        let now_ns = self.now_ns();
+        let mut out: Vec<Output> = self.due_gripper_goal(now_ns).into_iter().collect();
         // A stream that stops means no trigger (or a chunk waiting for its wrist frame):
         // the watchdog still has to notice, once per outage.
         if self.frames[0].newest().is_some() {
-            match self.fresh(now) {
+            match self.fresh(now_ns) {
                 Err(r) if !self.stale_flagged => {
                     self.stale_flagged = true;
                     self.refuse(r);
@@ -348,10 +302,10 @@ impl Engine {
         }
         if self
             .last_status_ns
-            .is_none_or(|t| now - t >= 1_000_000_000 || now < t)
+            .is_none_or(|t_ns| now_ns - t_ns >= 1_000_000_000 || now_ns < t_ns)
         {
-            self.last_status_ns = Some(now);
-            out.push(Output::Status(self.status_json(now)));
+            self.last_status_ns = Some(now_ns);
+            out.push(Output::Status(self.status_json(now_ns)));
         }
         out
     }
@@ -362,41 +316,29 @@ impl Engine {
     /// twin's lockstep the world is paused at exactly `t`, which makes the safety checks
     /// that depend on the time (which points are ahead, how long to the first) the same
     /// on every run.
-    fn now_at_frame(&self, t: i64) -> i64 {
+    fn now_ns_at_frame(&self, t_ns: i64) -> i64 {
         // Only a plausible lag is bridged: a frame far ahead is from another clock, which
         // the freshness checks must still see.
-        let now = self.now();
-        if t > now && t - now <= CLOCK_LAG_NS {
-            t
+        let now_ns = self.now_ns();
+        if t_ns > now_ns && t_ns - now_ns <= CLOCK_LAG_NS {
+            t_ns
         } else {
-            now
+            now_ns
         }
     }
 
-    fn now(&self) -> i64 {
+    fn now_ns(&self) -> i64 {
         (self.clock)()
-    }
-
-    /// How far ahead of our clock an input's stamp may be: a few ms on a robot (clocks
-    /// synchronised); with use_sim_time our copy of /clock lags what the simulator
-    /// stamps by up to [`CLOCK_LAG_NS`] (its publishing period, delivery, a loaded CPU).
-    fn max_future_ms(&self) -> f64 {
-        let configured = self.v.config.safety.max_future_ms;
-        if self.v.config.node.use_sim_time {
-            configured.max(CLOCK_LAG_NS as f64 * 1e-6)
-        } else {
-            configured
-        }
     }
 
     /// A clock that went back (sim time reset, a bag replay that looped) makes every
     /// stamp look like the future and every schedule far away: start over from the new
     /// time, once, and say so.
     fn notice_clock_jump(&mut self) {
-        let now = self.now();
-        let last = std::mem::replace(&mut self.last_now_ns, now);
+        let now_ns = self.now_ns();
+        let last_ns = std::mem::replace(&mut self.last_now_ns, now_ns);
         // 1 ms of slack: a sim clock copy may be re-read slightly out of order.
-        if last == i64::MIN || now >= last - 1_000_000 {
+        if last_ns == i64::MIN || now_ns >= last_ns - 1_000_000 {
             return;
         }
         self.stats.clock_jumps += 1;
@@ -410,37 +352,26 @@ impl Engine {
         self.controller_hold = None;
         self.last_status_ns = None;
         self.refuse(Refusal::ClockJumped {
-            back_ms: (last - now) as f64 * 1e-6,
+            back_ms: (last_ns - now_ns) as f64 * 1e-6,
         });
-    }
-
-    fn no_controller(&self) -> Refusal {
-        Refusal::NoController {
-            topic: self.v.config.topics.joint_trajectory.clone(),
-        }
     }
 
     fn input_result(&mut self, what: &'static str, r: Result<(), InputError>) {
         match r {
-            Ok(()) => {
-                if self.bad_inputs.remove(what).is_some() {
-                    tracing::info!("{what}: good again");
-                }
-            }
-            Err(e) => {
-                *self.stats.input_errors.entry(what).or_default() += 1;
-                let msg = e.to_string();
-                if self.bad_inputs.get(what) != Some(&msg) {
-                    tracing::error!("{what} refused: {msg}");
-                }
-                self.bad_inputs.insert(what, msg);
-            }
+            Ok(()) => self.bad_inputs.good(what),
+            Err(e) => self.input_refused(what, e.to_string()),
         }
     }
 
+    /// `what`'s newest message was refused: counted, and no command until a good one.
+    fn input_refused(&mut self, what: &'static str, reason: String) {
+        *self.stats.input_errors.entry(what).or_default() += 1;
+        self.bad_inputs.refuse(what, reason);
+    }
+
     fn on_arm(&mut self, msg: &JointState) -> Result<(), InputError> {
-        let stamp = msg.header.stamp.to_ns();
-        if stamp == 0 {
+        let stamp_ns = msg.header.stamp.to_ns();
+        if stamp_ns == 0 {
             return Err(InputError::NoStamp {
                 what: "arm joint state",
             });
@@ -450,24 +381,24 @@ impl Engine {
             msg,
             self.v.config.safety.measured_margin_rad,
         )?;
-        self.arm.push(stamp, q);
-        self.watch_path_tolerance(stamp, &q);
+        self.arm.push(stamp_ns, q);
+        self.watch_path_tolerance(stamp_ns, &q);
         Ok(())
     }
 
     /// The controller's path check, as it does it: an arm that lags the running chunk
     /// by more than its tolerance makes it drop the chunk and hold where the arm was.
     /// The next chunk's spline starts from that hold.
-    fn watch_path_tolerance(&mut self, stamp: i64, q: &[f64; JOINTS]) {
+    fn watch_path_tolerance(&mut self, stamp_ns: i64, q: &[f64; JOINTS]) {
         let Some(prev) = self.previous.as_ref() else {
             return;
         };
-        let running = prev.start.map_or(prev.due_ns[0], |s| s.at_ns) <= stamp
-            && stamp < *prev.due_ns.last().expect("sent chunks have points");
+        let running = prev.start.map_or(prev.due_ns[0], |s| s.at_ns) <= stamp_ns
+            && stamp_ns < *prev.due_ns.last().expect("sent chunks have points");
         if self.controller_hold.is_some() || !running {
             return;
         }
-        let (desired, _) = prev.sample(stamp);
+        let (desired, _) = prev.sample(stamp_ns);
         let lag = (0..JOINTS)
             .map(|j| (desired[j] - q[j]).abs())
             .fold(0.0, f64::max);
@@ -481,15 +412,15 @@ impl Engine {
     }
 
     fn on_gripper(&mut self, msg: &JointState) -> Result<(), InputError> {
-        let stamp = msg.header.stamp.to_ns();
-        if stamp == 0 {
+        let stamp_ns = msg.header.stamp.to_ns();
+        if stamp_ns == 0 {
             return Err(InputError::NoStamp {
                 what: "gripper joint state",
             });
         }
         let w = inputs::gripper_width(&mut self.finger_map, msg)?;
         self.hand.on_measured(w);
-        self.gripper.push(stamp, w);
+        self.gripper.push(stamp_ns, w);
         Ok(())
     }
 
@@ -498,50 +429,45 @@ impl Engine {
             Camera::Front => "front image",
             Camera::Wrist => "wrist image",
         };
-        let stamp = msg.header.stamp.to_ns();
+        let stamp_ns = msg.header.stamp.to_ns();
         let (w, h) = self.image_size;
-        let decoded = if stamp == 0 {
-            Err(format!("{what} stamp is zero"))
+        let decoded = if stamp_ns == 0 {
+            Err("stamp is zero".to_string())
         } else if (msg.width, msg.height) != (w, h) {
             Err(format!(
-                "{what} is {}x{}, the checkpoint was trained on {w}x{h} (camera_ingest's policy_image)",
+                "{}x{}, the checkpoint was trained on {w}x{h} (camera_ingest's policy_image)",
                 msg.width, msg.height
             ))
         } else {
-            decode_color(msg).map_err(|e| format!("{what}: {e}"))
+            decode_color(msg).map_err(|e| e.to_string())
         };
         let rgb = match decoded {
             Ok(img) => {
-                if self.bad_inputs.remove(what).is_some() {
-                    tracing::info!("{what}: good again");
-                }
+                self.bad_inputs.good(what);
                 img.into_raw()
             }
             Err(e) => {
-                *self.stats.input_errors.entry(what).or_default() += 1;
-                if self.bad_inputs.get(what) != Some(&e) {
-                    tracing::error!("{e}");
-                }
-                self.bad_inputs.insert(what, e.clone());
+                let why = format!("{what}: {e}");
+                self.input_refused(what, e);
                 return match camera {
-                    Camera::Front => vec![self.step(stamp, &[], Some((e, "bad_input")))],
+                    Camera::Front => vec![self.step(stamp_ns, &[], Some((why, "bad_input")))],
                     Camera::Wrist => Vec::new(),
                 };
             }
         };
         let cam = camera as usize;
         self.frames[cam].push(
-            stamp,
+            stamp_ns,
             Frame {
                 rgb,
                 features: None,
                 arrived,
             },
         );
-        if self.may_be_observed(camera, stamp) {
+        if self.may_be_observed(camera, stamp_ns) {
             // Part of the next observation: encoded when the loop is idle, off the
             // critical path (and never ahead of newer inputs).
-            self.to_encode.push_back((camera, stamp));
+            self.to_encode.push_back((camera, stamp_ns));
         }
         // A front frame still waiting for its instant's inputs is answered when the next
         // front frame replaces it.
@@ -549,31 +475,31 @@ impl Engine {
             Camera::Front => self
                 .waiting
                 .take()
-                .map(|t| {
+                .map(|t_ns| {
                     let why = (
                         "its wrist frame or arm state never came".to_string(),
                         "no_observation",
                     );
-                    self.step(t, &[], Some(why))
+                    self.step(t_ns, &[], Some(why))
                 })
                 .into_iter()
                 .collect(),
             Camera::Wrist => Vec::new(),
         };
         match camera {
-            Camera::Front if self.next_obs_ns.is_none_or(|n| stamp >= n) => {
+            Camera::Front if self.next_obs_ns.is_none_or(|n| stamp_ns >= n) => {
                 // The wrist frame and arm state of this instant may still be on their way:
                 // wait for them (until the next front frame) rather than refuse.
-                self.waiting = Some(stamp);
+                self.waiting = Some(stamp_ns);
                 out.extend(self.chunk_if_complete());
             }
             Camera::Wrist => out.extend(self.chunk_if_complete()),
             Camera::Front => {
                 // Goals that fell due since the last tick go out with this frame, so
                 // that what a frame caused is complete when it is answered.
-                let now = self.now_at_frame(stamp);
-                out.extend(self.due_gripper_goal(now));
-                let step = self.step(stamp, &out, None);
+                let now_ns = self.now_ns_at_frame(stamp_ns);
+                out.extend(self.due_gripper_goal(now_ns));
+                let step = self.step(stamp_ns, &out, None);
                 out.push(step);
             }
         }
@@ -584,24 +510,24 @@ impl Engine {
     /// arm state at or after it are here. On a robot the 1 kHz arm state is always ahead
     /// of a camera frame; in the twin both carry the same stamp and race.
     fn chunk_if_complete(&mut self) -> Vec<Output> {
-        let Some(t) = self.waiting else {
+        let Some(t_ns) = self.waiting else {
             return Vec::new();
         };
         let wrist = self.frames[1]
-            .nearest(t, self.image_tolerance_ns())
+            .nearest(t_ns, self.image_tolerance_ns())
             .is_some();
-        let arm = self.arm.newest().is_some_and(|(s, _)| *s >= t);
+        let arm = self.arm.newest().is_some_and(|(s, _)| *s >= t_ns);
         if !(wrist && arm) {
             return Vec::new();
         }
         self.waiting = None;
-        self.chunk_and_step(t)
+        self.chunk_and_step(t_ns)
     }
 
     /// [`Self::chunk`] for front frame `t`, then its [`PolicyStep`].
-    fn chunk_and_step(&mut self, t: i64) -> Vec<Output> {
+    fn chunk_and_step(&mut self, t_ns: i64) -> Vec<Output> {
         let refusals_before = self.stats.refusals.values().sum::<u64>();
-        let mut out = self.chunk(t);
+        let mut out = self.chunk(t_ns);
         let refused = self.stats.refusals.values().sum::<u64>() > refusals_before;
         let refusal = refused.then(|| {
             (
@@ -609,21 +535,21 @@ impl Engine {
                 self.stats.last_refusal_kind.unwrap_or_default(),
             )
         });
-        let step = self.step(t, &out, refusal);
+        let step = self.step(t_ns, &out, refusal);
         out.push(step);
         out
     }
 
     /// The answer to front frame `stamp`, given what it caused (`out`) and, when nothing
     /// was commanded, why (text, kind).
-    fn step(&mut self, stamp: i64, out: &[Output], refusal: Option<(String, &str)>) -> Output {
+    fn step(&mut self, stamp_ns: i64, out: &[Output], refusal: Option<(String, &str)>) -> Output {
         let commanded = out.iter().any(|o| matches!(o, Output::Trajectory(_)));
         let (refusal, refusal_kind) = match refusal {
             Some((text, kind)) if !commanded => (text, kind.to_string()),
             _ => (String::new(), String::new()),
         };
         let answer = PolicyStep {
-            header: self.header(stamp),
+            header: self.header(stamp_ns),
             ready: self.enabled && (self.trajectory.is_some() || !self.policy.needs_trajectory()),
             chunk_computed: out.iter().any(|o| matches!(o, Output::Chunk(_))),
             commanded,
@@ -637,75 +563,16 @@ impl Engine {
     }
 
     /// A scheduled gripper goal that is due at `now` and may be sent.
-    fn due_gripper_goal(&mut self, now: i64) -> Option<Output> {
+    fn due_gripper_goal(&mut self, now_ns: i64) -> Option<Output> {
         self.hand.scheduled()?;
-        match self.gate(now) {
-            Ok(()) => self.tick_gripper_now(now),
+        match self.gate(now_ns) {
+            Ok(()) => self.tick_gripper_now(now_ns),
             Err(r) => {
                 self.hand.cancel_scheduled();
                 self.refuse(r);
                 None
             }
         }
-    }
-
-    /// Whether a frame can be one of the next chunk's observation steps other than the
-    /// newest front frame (which triggers the chunk and is encoded then): only those are
-    /// encoded on arrival, so a waiting or refusing policy spends no CPU on frames.
-    fn may_be_observed(&self, camera: Camera, stamp: i64) -> bool {
-        let Some(next) = self.next_obs_ns else {
-            return false;
-        };
-        let now = self.now();
-        if now - stamp > (self.v.config.safety.watchdog_ms * 1e6) as i64
-            || self.gate_inputs(now).is_err()
-        {
-            return false;
-        }
-        // Older steps: the frame nearest to their time, which is within half the
-        // tolerance (a 30 Hz camera has one there); the newest wrist frames.
-        let tol = self.image_tolerance_ns();
-        let older_steps =
-            (1..self.n_obs as i64).any(|k| (stamp - (next - k * self.dt_ns)).abs() <= tol / 2);
-        older_steps || (camera == Camera::Wrist && stamp >= next - tol)
-    }
-
-    /// Whether [`Self::idle_work`] has frames to encode.
-    pub fn has_idle_work(&self) -> bool {
-        !self.to_encode.is_empty()
-    }
-
-    /// Encodes one frame that may be part of the next observation; the node calls this
-    /// when no input is waiting.
-    pub fn idle_work(&mut self) {
-        while let Some((camera, stamp)) = self.to_encode.pop_front() {
-            if !self.may_be_observed(camera, stamp) {
-                continue;
-            }
-            if let Err(e) = self.encode(camera, stamp) {
-                tracing::error!("encoding a {} frame: {e}", camera.name());
-            }
-            return;
-        }
-    }
-
-    fn image_tolerance_ns(&self) -> i64 {
-        (self.v.config.observation.image_tolerance_ms * 1e6) as i64
-    }
-
-    fn encode(&mut self, camera: Camera, stamp: i64) -> Result<(), String> {
-        let (w, h) = self.image_size;
-        let Some(frame) = self.frames[camera as usize].get_mut(stamp) else {
-            return Err("frame no longer in the history".into());
-        };
-        if frame.features.is_none() {
-            let f = self
-                .policy
-                .encode_camera(camera, &frame.rgb, w, h)
-                .map_err(|e| e.to_string())?;
-            frame.features = Some(f);
-        }
-        Ok(())
     }
 
     fn on_trajectory(&mut self, msg: VoxelTrajectory) -> Vec<Output> {
@@ -755,20 +622,12 @@ impl Engine {
                     msg.subtask_index,
                     cells.len()
                 );
-                self.bad_inputs.remove("voxel trajectory");
+                self.bad_inputs.good("voxel trajectory");
                 self.trajectory = Some((msg, cells));
             }
             Err(e) => {
                 // The old path belongs to another sub-task: drop it rather than follow it.
-                tracing::error!(
-                    "voxel trajectory refused ({e}); no commands until a valid one arrives"
-                );
-                *self
-                    .stats
-                    .input_errors
-                    .entry("voxel trajectory")
-                    .or_default() += 1;
-                self.bad_inputs.insert("voxel trajectory", e);
+                self.input_refused("voxel trajectory", e);
                 self.trajectory = None;
                 self.policy.clear_trajectory();
             }
@@ -776,130 +635,14 @@ impl Engine {
         Vec::new()
     }
 
-    /// Safety checks that need no inference: enabled, fresh and good inputs.
-    fn gate(&self, now: i64) -> Result<(), Refusal> {
-        self.gate_inputs(now)?;
-        // A preview commands nothing: the operator's gate and the controller do not apply.
-        if self.v.config.preview {
-            return Ok(());
-        }
-        if !self.enabled {
-            return Err(Refusal::Disabled);
-        }
-        if !self.controller {
-            return Err(self.no_controller());
-        }
-        Ok(())
-    }
-
-    /// Fresh and good inputs.
-    fn gate_inputs(&self, now: i64) -> Result<(), Refusal> {
-        if let Some((what, e)) = self.bad_inputs.iter().next() {
-            return Err(Refusal::BadInput(format!("{what}: {e}")));
-        }
-        self.fresh(now)
-    }
-
-    /// Each stream's newest stamp and its watchdog [ms].
-    fn newest_stamps(&self) -> [(&'static str, Option<i64>, f64); 4] {
-        let s = &self.v.config.safety;
-        [
-            ("image", self.frames[0].newest().map(|x| x.0), s.watchdog_ms),
-            (
-                "wrist image",
-                self.frames[1].newest().map(|x| x.0),
-                s.watchdog_ms,
-            ),
-            (
-                "joint state",
-                self.arm.newest().map(|x| x.0),
-                s.joint_state_watchdog_ms,
-            ),
-            (
-                "gripper state",
-                self.gripper.newest().map(|x| x.0),
-                s.gripper_state_watchdog_ms,
-            ),
-        ]
-    }
-
-    fn fresh(&self, now: i64) -> Result<(), Refusal> {
-        let future_ms = self.max_future_ms();
-        if now <= 0 {
-            return Err(Refusal::BadInput(
-                "no ROS time yet (use_sim_time is set and nothing arrived on /clock)".into(),
-            ));
-        }
-        for (what, stamp, limit_ms) in self.newest_stamps() {
-            let age_ms = stamp.map_or(f64::INFINITY, |s| (now - s) as f64 * 1e-6);
-            // A stamp from the future means the clocks differ (sim time against the
-            // system clock, an unsynchronised PC): freshness cannot be judged.
-            if age_ms < -future_ms {
-                return Err(Refusal::BadInput(format!(
-                    "{what} is stamped {:.0} ms in the future: its clock and ours differ (use_sim_time? chrony/PTP?)",
-                    -age_ms
-                )));
-            }
-            if age_ms > limit_ms {
-                return Err(Refusal::Stale {
-                    what,
-                    age_ms,
-                    limit_ms,
-                });
-            }
-        }
-        Ok(())
-    }
-
-    fn steps(&self, t: i64) -> Result<Vec<Step>, Refusal> {
-        let obs = &self.v.config.observation;
-        let tol = |ms: f64| (ms * 1e6) as i64;
-        (0..self.n_obs)
-            .map(|k| {
-                let back = (self.n_obs - 1 - k) as i64 * self.dt_ns;
-                let at = t - back;
-                let missing = |what| Refusal::NoObservation {
-                    what,
-                    at_ms: back as f64 * 1e-6,
-                };
-                let front = self.frames[0]
-                    .nearest(at, tol(obs.image_tolerance_ms))
-                    .ok_or(missing("front image"))?;
-                // The wrist frame of the same instant often arrives with the front one;
-                // one already encoded, still within tolerance, keeps it off the
-                // critical path (the dataset pairs frames with the same tolerance).
-                let wrist = self.frames[1]
-                    .nearest_where(at, tol(obs.image_tolerance_ms), |f| f.features.is_some())
-                    .or_else(|| self.frames[1].nearest(at, tol(obs.image_tolerance_ms)))
-                    .ok_or(missing("wrist image"))?;
-                let arm = self
-                    .arm
-                    .nearest(at, tol(obs.joint_tolerance_ms))
-                    .ok_or(missing("arm joint state"))?;
-                let width = self
-                    .gripper
-                    .nearest(at, tol(obs.gripper_tolerance_ms))
-                    .ok_or(missing("gripper state"))?;
-                let mut state = [0.0; JOINTS + 1];
-                state[..JOINTS].copy_from_slice(&arm.1);
-                state[JOINTS] = width.1;
-                Ok(Step {
-                    front: front.0,
-                    wrist: wrist.0,
-                    state,
-                })
-            })
-            .collect()
-    }
-
     /// One chunk for the observation ending at front frame `t`.
-    fn chunk(&mut self, t: i64) -> Vec<Output> {
+    fn chunk(&mut self, t_ns: i64) -> Vec<Output> {
         let mut out = Vec::new();
         let replan_ns = self.v.config.command.replan_after_steps as i64 * self.dt_ns;
         // A frame a little early still counts as the planned one (camera jitter).
         let slack_ns = self.image_tolerance_ns() / 4;
-        let now = self.now_at_frame(t);
-        let prepared = self.gate(now).or_else(|r| match r {
+        let now_ns = self.now_ns_at_frame(t_ns);
+        let prepared = self.gate(now_ns).or_else(|r| match r {
             // Disabled: still compute, as a preview on the chunk and marker topics (not
             // for a controller that is gone: nothing would follow them).
             Refusal::Disabled if self.controller => Ok(()),
@@ -909,19 +652,19 @@ impl Engine {
             if self.policy.needs_trajectory() && self.trajectory.is_none() {
                 return Err(Refusal::NoTrajectory);
             }
-            self.steps(t)
+            self.steps(t_ns)
         });
         let steps = match steps {
             Ok(s) => s,
             Err(r) => {
                 // Try again at the next control step.
-                self.next_obs_ns = Some(t + self.dt_ns - slack_ns);
+                self.next_obs_ns = Some(t_ns + self.dt_ns - slack_ns);
                 self.refuse(r);
                 return out;
             }
         };
         let arrived = self.frames[0]
-            .nearest(t, 0)
+            .nearest(t_ns, 0)
             .map(|(_, f)| f.arrived)
             .unwrap_or_else(Instant::now);
         let started = Instant::now();
@@ -931,7 +674,7 @@ impl Engine {
             &mut self.stats.queued_ms,
             (started - arrived).as_secs_f64() * 1e3,
         );
-        self.next_obs_ns = Some(t + replan_ns - slack_ns);
+        self.next_obs_ns = Some(t_ns + replan_ns - slack_ns);
         let rows = match sampled {
             Ok(rows) => rows,
             Err(r) => {
@@ -942,20 +685,20 @@ impl Engine {
         self.stats.chunks_computed += 1;
         push_recent(&mut self.stats.latency_ms, latency_ms);
         let timing = ChunkTiming {
-            obs_stamp_ns: t,
+            obs_stamp_ns: t_ns,
             dt_ns: self.dt_ns,
             n_obs_steps: self.n_obs,
             first_executed: self.policy.cfg.model.n_obs_steps - 1,
             n_executed: self.policy.cfg.model.n_action_steps,
         };
-        out.push(Output::Chunk(self.action_chunk(&rows, t, latency_ms)));
-        out.push(Output::Markers(self.markers(&rows, &timing, t)));
+        out.push(Output::Chunk(self.action_chunk(&rows, t_ns, latency_ms)));
+        out.push(Output::Markers(self.markers(&rows, &timing, t_ns)));
 
         let min_latency_ns = (self.v.config.command.min_latency_ms * 1e6) as i64;
-        let now = self.now_at_frame(t);
+        let now_ns = self.now_ns_at_frame(t_ns);
         // When the command takes effect (later than now only in the twin's lockstep).
-        let effective = now.max(t + min_latency_ns);
-        let result = self.gate(now).and_then(|()| {
+        let effective = now_ns.max(t_ns + min_latency_ns);
+        let result = self.gate(now_ns).and_then(|()| {
             let measured = self.arm.newest().map(|x| x.1).ok_or(Refusal::Stale {
                 what: "joint state",
                 age_ms: f64::INFINITY,
@@ -1001,7 +744,7 @@ impl Engine {
                 self.previous = Some(cmd.sent);
                 self.controller_hold = None;
                 out.push(Output::Trajectory(cmd.trajectory));
-                out.extend(self.tick_gripper_now(now));
+                out.extend(self.tick_gripper_now(now_ns));
             }
             Err(r) => self.refuse(r),
         }
@@ -1011,14 +754,14 @@ impl Engine {
     /// Where the controller starts the spline to a new chunk at `now`: the running
     /// chunk's desired state (held at its last point once it ended) when the controller
     /// interpolates from the desired state and the arm follows it, else the measured one.
-    fn controller_start(&self, now: i64, measured: &[f64; JOINTS]) -> StartState {
+    fn controller_start(&self, now_ns: i64, measured: &[f64; JOINTS]) -> StartState {
         // An arm farther behind its reference has tripped the controller's path
         // tolerance, and the controller holds where the arm is.
         let tolerance = self.v.config.command.controller_path_tolerance_rad;
         let running = self
             .previous
             .as_ref()
-            .map(|p| p.sample(now))
+            .map(|p| p.sample(now_ns))
             .filter(|(q, _)| (0..JOINTS).all(|j| (q[j] - measured[j]).abs() <= tolerance));
         let (q_rad, dq_rad_s) = match (self.v.config.command.controller_starts_from, running) {
             _ if self.controller_hold.is_some() => {
@@ -1030,226 +773,18 @@ impl Engine {
             (_, None) => (*measured, [0.0; JOINTS]),
         };
         StartState {
-            at_ns: now,
+            at_ns: now_ns,
             q_rad,
             dq_rad_s,
         }
     }
 
-    fn tick_gripper_now(&mut self, now: i64) -> Option<Output> {
+    fn tick_gripper_now(&mut self, now_ns: i64) -> Option<Output> {
         if self.v.config.preview {
             return None;
         }
-        let goal = self.hand.due_goal(now)?;
+        let goal = self.hand.due_goal(now_ns)?;
         self.stats.gripper_goals += 1;
         Some(Output::Gripper(goal))
-    }
-
-    fn sample(&mut self, steps: &[Step]) -> Result<Vec<Vec<f64>>, Refusal> {
-        let started = Instant::now();
-        for (k, s) in steps.iter().enumerate() {
-            for (camera, stamp) in [(Camera::Front, s.front), (Camera::Wrist, s.wrist)] {
-                let ready = self.frames[camera as usize]
-                    .nearest(stamp, 0)
-                    .is_some_and(|(_, f)| f.features.is_some());
-                if !ready {
-                    tracing::debug!("encoding {} frame {stamp} of step {k} on the critical path (next was {:?})", camera.name(), self.next_obs_ns);
-                }
-                self.encode(camera, stamp).map_err(Refusal::Inference)?;
-            }
-        }
-        push_recent(
-            &mut self.stats.encode_ms,
-            started.elapsed().as_secs_f64() * 1e3,
-        );
-        let features = |cam: usize, stamp: i64| -> Result<Tensor, Refusal> {
-            self.frames[cam]
-                .nearest(stamp, 0)
-                .and_then(|(_, f)| f.features.as_ref().map(Tensor::shallow_clone))
-                .ok_or_else(|| Refusal::Inference("encoded frame missing".into()))
-        };
-        let obs = steps
-            .iter()
-            .map(|s| {
-                Ok(ObsFeatures {
-                    front: features(0, s.front)?,
-                    wrist: features(1, s.wrist)?,
-                })
-            })
-            .collect::<Result<Vec<_>, Refusal>>()?;
-        let states: Vec<&[f64]> = steps.iter().map(|s| &s.state[..]).collect();
-        let noise = self
-            .policy
-            .noise(self.v.config.sampling.seed + self.chunk_index)
-            * self.v.config.sampling.noise_scale;
-        self.chunk_index += 1;
-        let chunk = self
-            .policy
-            .sample(&obs, &states, &noise)
-            .map_err(|e| Refusal::Inference(e.to_string()))?;
-        Ok(chunk.actions)
-    }
-
-    fn refuse(&mut self, r: Refusal) {
-        // A goal scheduled from an earlier chunk must not outlive a refusal: the arm no
-        // longer does what that chunk planned around it.
-        self.hand.cancel_scheduled();
-        let kind = r.kind();
-        *self.stats.refusals.entry(kind).or_default() += 1;
-        let text = r.to_string();
-        // Once per episode of trouble, and "disabled" is the operator's choice, not trouble.
-        if self.trouble != Some(kind) {
-            if kind == "disabled" {
-                tracing::info!("not sending: {text}");
-            } else {
-                tracing::warn!("not sending: {text}");
-            }
-            self.trouble = Some(kind);
-        }
-        self.stats.last_refusal = Some(text);
-        self.stats.last_refusal_kind = Some(kind);
-    }
-
-    fn conditioned_on(&self) -> String {
-        if !self.policy.needs_trajectory() {
-            return "none".into();
-        }
-        match &self.trajectory {
-            Some((t, _)) => format!("{}/{}", t.plan_id, t.subtask_index),
-            None => "none".into(),
-        }
-    }
-
-    fn header(&self, t: i64) -> Header {
-        Header {
-            stamp: Time::from_ns(t),
-            frame_id: self.v.config.joints.base_frame.clone(),
-        }
-    }
-
-    fn action_chunk(&self, rows: &[Vec<f64>], t: i64, latency_ms: f64) -> ActionChunk {
-        ActionChunk {
-            header: self.header(t),
-            joint_names: self.v.arm_joints.to_vec(),
-            horizon: rows.len() as u32,
-            executed: self.policy.cfg.model.n_action_steps as u32,
-            dt: self.dt_ns as f64 * 1e-9,
-            positions: rows.iter().flatten().copied().collect(),
-            inference_ms: latency_ms,
-            conditioned_on: self.conditioned_on(),
-        }
-    }
-
-    /// The predicted TCP path (all rows, grey; the executed ones, orange) and the voxel
-    /// trajectory it follows.
-    fn markers(&self, rows: &[Vec<f64>], timing: &ChunkTiming, t: i64) -> MarkerArray {
-        let header = self.header(t);
-        let tcp = |r: &Vec<f64>| {
-            let q: [f64; JOINTS] = r[..JOINTS]
-                .try_into()
-                .expect("rows have 7 joints + gripper");
-            fr3::base_from_tcp(&q).translation.vector.into()
-        };
-        let all: Vec<_> = rows.iter().map(tcp).collect();
-        let executed: Vec<_> = all
-            .iter()
-            .skip(timing.first_executed)
-            .take(timing.n_executed)
-            .copied()
-            .collect();
-        let mut m = match &self.trajectory {
-            Some((_, cells)) => {
-                markers::voxel_path(&self.grid, cells, &header, "tdp_policy/voxel_trajectory")
-            }
-            None => MarkerArray::default(),
-        };
-        let grey = ColorRGBA {
-            r: 0.6,
-            g: 0.6,
-            b: 0.6,
-            a: 0.8,
-        };
-        let orange = ColorRGBA {
-            r: 1.0,
-            g: 0.5,
-            b: 0.0,
-            a: 1.0,
-        };
-        m.markers.extend(markers::polyline(
-            &all,
-            &header,
-            "tdp_policy/predicted_tcp",
-            0,
-            grey,
-        ));
-        m.markers.extend(markers::polyline(
-            &executed,
-            &header,
-            "tdp_policy/executed_tcp",
-            0,
-            orange,
-        ));
-        m
-    }
-
-    fn status_json(&self, now: i64) -> String {
-        let state = if self.v.config.preview {
-            "preview"
-        } else if !self.enabled {
-            "disabled"
-        } else if !self.controller {
-            "no_controller"
-        } else if self.trouble.is_some() {
-            "refusing"
-        } else if self.stats.chunks_sent == 0 {
-            "waiting"
-        } else {
-            "running"
-        };
-        let median = |v: &[f64]| {
-            let mut s: Vec<f64> = v.iter().rev().take(100).copied().collect();
-            s.sort_by(f64::total_cmp);
-            s.get(s.len() / 2).copied()
-        };
-        let seam = self.stats.seams.last();
-        json!({
-            "stamp_ns": now,
-            "state": state,
-            "enabled": self.enabled,
-            "trouble": self.trouble,
-            "last_refusal": self.stats.last_refusal,
-            "chunks_computed": self.stats.chunks_computed,
-            "chunks_sent": self.stats.chunks_sent,
-            "refusals": self.stats.refusals,
-            "input_errors": self.stats.input_errors,
-            "clamped_targets": self.stats.clamped_targets,
-            "latency_ms_median": median(&self.stats.latency_ms),
-            "queued_ms_median": median(&self.stats.queued_ms),
-            "encode_ms_median": median(&self.stats.encode_ms),
-            "seam_position_rad": seam.map(|s| s.position_rad),
-            "seam_velocity_rad_s": seam.map(|s| s.velocity_rad_s),
-            "retimed_chunks": self.stats.retimed,
-            "stretch_last": self.stats.stretches.last(),
-            "stretch_max": self.stats.stretches.iter().rev().take(100).copied().reduce(f64::max),
-            "clock_jumps": self.stats.clock_jumps,
-            "path_aborts": self.stats.path_aborts,
-            // Each stream's newest stamp against our clock (negative: ahead of it).
-            "input_age_ms": self
-                .newest_stamps()
-                .iter()
-                .map(|(what, stamp, _)| (what.to_string(), stamp.map(|s| (now - s) as f64 * 1e-6)))
-                .collect::<BTreeMap<String, Option<f64>>>(),
-            "conditioned_on": self.conditioned_on(),
-            "subtask": self.subtask.as_ref().map(|s| format!("{}/{}: {}", s.plan_id, s.index, s.description)),
-            "gripper": match (self.hand.in_flight(), self.hand.commanded()) {
-                (true, _) => "goal running",
-                (false, Some(Hand::Open)) => "open",
-                (false, Some(Hand::Closed)) => "closed",
-                (false, None) => "unknown",
-            },
-            "gripper_goals": self.stats.gripper_goals,
-            "gripper_failures": self.stats.gripper_failures,
-        })
-        .to_string()
     }
 }

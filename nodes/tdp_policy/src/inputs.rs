@@ -34,14 +34,6 @@ pub enum InputError {
     NoStamp { what: &'static str },
 }
 
-/// The system clock as a ROS stamp would carry it [ns since the epoch].
-pub fn system_time_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as i64)
-        .unwrap_or(0)
-}
-
 pub use tdp_geometry::JointMap;
 
 /// The arm's 7 positions, checked against the FR3 hardware range (+ margin).

@@ -5,8 +5,7 @@
 //! stalls DDS; messages that arrive while a chunk is sampled wait in its queue.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicI64, Ordering};
-use std::sync::{mpsc, Arc};
+use std::sync::mpsc;
 use std::time::Duration;
 
 use futures::StreamExt;
@@ -20,7 +19,7 @@ use tdp_msgs::std_msgs::msg::{Bool, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, SubTask, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_msgs::visualization_msgs::msg::MarkerArray;
-use tdp_node::{qos, NodeRuntime, Shutdown};
+use tdp_node::{qos, NodeRuntime, RosClock, Shutdown};
 use tdp_rosbag::QosProfile;
 use tokio::sync::mpsc as tmpsc;
 
@@ -42,7 +41,7 @@ const CHECKPOINT_RETRY: Duration = Duration::from_secs(5);
 fn engine_thread(
     v: Validated,
     checkpoint: PathBuf,
-    clock: Arc<dyn Fn() -> i64 + Send + Sync>,
+    clock: RosClock,
     inputs: mpsc::Receiver<Input>,
     outputs: tmpsc::Sender<Output>,
 ) {
@@ -72,7 +71,7 @@ fn engine_thread(
             let loaded = Policy::load(&checkpoint, tch::Device::Cpu)
                 .map_err(|e| e.to_string())
                 .and_then(|p| {
-                    let clock: Clock = Box::new(move || c());
+                    let clock: Clock = Box::new(move || c.now_ns());
                     Engine::new(v.clone(), p, clock).map_err(|e| e.to_string())
                 });
             match loaded {
@@ -103,7 +102,7 @@ fn engine_thread(
                         last_error = message.clone();
                     }
                     let status = serde_json::json!({
-                        "stamp_ns": clock(),
+                        "stamp_ns": clock.now_ns(),
                         "state": "no_checkpoint",
                         "enabled": false,
                         "last_refusal": message,
@@ -371,14 +370,8 @@ pub async fn run(
         Some((grasp, moves))
     };
 
-    // The ROS clock for the engine: /clock when use_sim_time, else the system clock.
-    let sim_ns = Arc::new(AtomicI64::new(0));
-    let clock: Arc<dyn Fn() -> i64 + Send + Sync> = if v.config.node.use_sim_time {
-        let s = sim_ns.clone();
-        Arc::new(move || s.load(Ordering::Relaxed))
-    } else {
-        Arc::new(crate::inputs::system_time_ns)
-    };
+    // The engine judges ages and schedules on the node's ROS clock.
+    let clock = node.clock();
     let (in_tx, in_rx) = mpsc::sync_channel::<Input>(INPUT_QUEUE);
     let (out_tx, mut out_rx) = tmpsc::channel::<Output>(OUTPUT_QUEUE);
     let mut hand_over = HandOver::new(in_tx);
@@ -445,9 +438,8 @@ pub async fn run(
         let mut trajectory_s = std::pin::pin!(trajectory.async_stream());
         let mut subtask_s = std::pin::pin!(subtask.async_stream());
         let mut enable_s = std::pin::pin!(enable.async_stream());
-        // Sim time: ros2-client's spinner follows /clock; the engine reads a copy.
-        let mut clock_tick = tokio::time::interval(Duration::from_millis(1));
-        clock_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        // Under sim time the node's clock moves while this runs.
+        let mut follow_clock = std::pin::pin!(node.follow_clock());
         let mut controller_check = tokio::time::interval(CONTROLLER_CHECK);
         controller_check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         // Discovery takes a moment: a missing controller counts after this.
@@ -456,7 +448,6 @@ pub async fn run(
         let mut first_match = std::pin::pin!(trajectory_pub.wait_for_subscription(&node.node));
         let mut matched_once = false;
         let mut absent_since: Option<std::time::Instant> = None;
-        let use_sim_time = v.config.node.use_sim_time;
         // Undecodable samples: once per 10 s per topic.
         let mut bad_samples = tdp_node::logging::RateLimitedLogs::new(Duration::from_secs(10));
         let mut warn = |topic: &str, e: &dyn std::fmt::Debug| {
@@ -478,10 +469,7 @@ pub async fn run(
                     continue;
                 }
                 Some(done) = done_rx.recv() => done,
-                _ = clock_tick.tick(), if use_sim_time => {
-                    sim_ns.store(node.node.time_now().to_nanos(), Ordering::Relaxed);
-                    continue;
-                }
+                () = &mut follow_clock => break,
                 () = &mut first_match, if !matched_once => {
                     matched_once = true;
                     continue;

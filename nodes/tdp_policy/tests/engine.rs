@@ -16,6 +16,7 @@ use tdp_model::{TdpConfig, Variant};
 use tdp_msgs::sensor_msgs::msg::JointState;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_policy::engine::{Engine, Input, Output};
+use tdp_policy::gripper::GripperGoal;
 use tdp_policy::synthetic::SyntheticRobot;
 use tdp_policy::PolicyNodeConfig;
 
@@ -33,19 +34,25 @@ fn tiny(variant: Variant) -> TdpConfig {
 /// A random network whose actions stay within ±0.01 rad of the ready pose (the
 /// normaliser's range), so its chunks are safe to send from there.
 fn policy(variant: Variant) -> Policy {
+    policy_with_widths(variant, [0.0, 0.08])
+}
+
+/// [`policy`] with the predicted gripper width inside `widths_m` [m] (equal ends: always
+/// that width).
+fn policy_with_widths(variant: Variant, widths_m: [f64; 2]) -> Policy {
     let cfg = tiny(variant);
     tch::manual_seed(3);
     let vs = VarStore::new(Device::Cpu);
     let net = TdpNet::new(&vs.root(), &cfg);
-    let rows: Vec<Vec<f64>> = [-0.01, 0.01]
+    let rows: Vec<Vec<f64>> = [(-0.01, widths_m[0]), (0.01, widths_m[1])]
         .iter()
-        .map(|d| {
+        .map(|(d, width_m)| {
             let mut r: Vec<f64> = READY_POSE_RAD.iter().map(|q| q + d).collect();
-            r.push(0.04 + d * 4.0);
+            r.push(*width_m);
             r
         })
         .collect();
-    let mm = MinMax::fit(rows.iter().map(|r| r.as_slice()));
+    let mm = MinMax::fit(rows.iter().map(|r| r.as_slice())).pinning_constants();
     let normalizer = Normalizer {
         state: mm.clone(),
         action: mm,
@@ -69,6 +76,10 @@ fn arm(robot: &SyntheticRobot, t: i64, q: [f64; 7]) -> JointState {
 
 impl Rig {
     fn new(variant: Variant, overrides: &[&str]) -> Self {
+        Self::with_policy(policy(variant), overrides)
+    }
+
+    fn with_policy(policy: Policy, overrides: &[&str]) -> Self {
         let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
         let v = PolicyNodeConfig::layered(None, &overrides)
             .unwrap()
@@ -76,12 +87,7 @@ impl Rig {
             .unwrap();
         let clock = Arc::new(AtomicI64::new(0));
         let c = clock.clone();
-        let engine = Engine::new(
-            v,
-            policy(variant),
-            Box::new(move || c.load(Ordering::Relaxed)),
-        )
-        .unwrap();
+        let engine = Engine::new(v, policy, Box::new(move || c.load(Ordering::Relaxed))).unwrap();
         Self {
             engine,
             robot: SyntheticRobot::new(32),
@@ -674,4 +680,85 @@ fn fault_injection_table_nothing_is_sent_and_the_node_recovers_by_itself() {
             assert_safe(t, &limits);
         }
     }
+}
+
+fn gripper_goals(out: &[Output]) -> Vec<GripperGoal> {
+    out.iter()
+        .filter_map(|o| match o {
+            Output::Gripper(g) => Some(*g),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Issue 16, item 5: a goal scheduled from one chunk must not fire after later chunks
+/// were refused (the arm no longer does what that chunk planned around the goal), even
+/// though the inputs are fresh when it falls due.
+#[test]
+fn a_refused_chunk_cancels_the_gripper_goal_an_earlier_chunk_scheduled() {
+    // The network always predicts a closed hand; the hand is measured open. A failed
+    // grasp at 0.4 s starts the 1.5 s hold, so the grasp the 0.83 s chunk schedules is
+    // due at 1.9 s.
+    let mut rig = Rig::with_policy(
+        policy_with_widths(Variant::Dp, [0.02, 0.02]),
+        &["enable.at_start:=true", "gripper.min_hold_s:=1.5"],
+    );
+    rig.run_with(0, 400, None);
+    let first = gripper_goals(&rig.take());
+    assert!(
+        matches!(first[..], [GripperGoal::Grasp { .. }]),
+        "the first chunk grasps at once: {first:?}"
+    );
+    rig.feed(Input::GripperDone {
+        goal: first[0],
+        result: Ok((false, "the fingers met nothing".into())),
+    });
+    rig.run_with(400, 1_500, None);
+    assert!(
+        gripper_goals(&rig.take()).is_empty(),
+        "the retry waits for the hold"
+    );
+    // From 1.5 s the arm is measured 0.4 rad away: every chunk is refused (too far) while
+    // the hold ends at 1.9 s.
+    rig.run_with(1_500, 2_600, Some(Fault::ArmElsewhere));
+    let during = rig.take();
+    assert!(
+        rig.engine
+            .stats
+            .refusals
+            .get("too_far")
+            .copied()
+            .unwrap_or(0)
+            > 0,
+        "{:?}",
+        rig.engine.stats.refusals
+    );
+    assert!(!during.iter().any(|o| matches!(o, Output::Trajectory(_))));
+    assert_eq!(
+        gripper_goals(&during),
+        [],
+        "a goal from before the refusals went out"
+    );
+    // Back where it should be (the controller restarted): the next chunk that wants the
+    // hand closed sends the grasp, with that chunk.
+    rig.feed(Input::Controller(false));
+    rig.feed(Input::Controller(true));
+    rig.run_with(2_600, 4_000, None);
+    let after = rig.take();
+    let goals = gripper_goals(&after);
+    assert!(
+        matches!(goals[..], [GripperGoal::Grasp { .. }]),
+        "{goals:?} {:?}",
+        rig.engine.stats
+    );
+    let first_goal = after
+        .iter()
+        .position(|o| matches!(o, Output::Gripper(_)))
+        .unwrap();
+    assert!(
+        after[..first_goal]
+            .iter()
+            .any(|o| matches!(o, Output::Trajectory(_))),
+        "the grasp follows a chunk that was sent"
+    );
 }

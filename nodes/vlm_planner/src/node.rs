@@ -4,7 +4,7 @@
 //! bounded channel, so the loop keeps taking gripper and camera messages meanwhile.
 
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use futures::StreamExt;
 use nalgebra::Point3;
@@ -14,7 +14,7 @@ use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{SubTask, TaskPlan, VoxelTrajectory};
 use tdp_msgs::visualization_msgs::msg::MarkerArray;
-use tdp_node::{qos, NodeRuntime, Shutdown};
+use tdp_node::{qos, NodeRuntime, RosClock, Shutdown};
 use tdp_rosbag::QosProfile;
 
 use crate::config::{Mode, Validated};
@@ -64,16 +64,6 @@ impl Latest {
     }
 }
 
-fn now() -> Time {
-    let d = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap_or_default();
-    Time {
-        sec: d.as_secs() as i32,
-        nanosec: d.subsec_nanos(),
-    }
-}
-
 struct Outputs {
     plan: ros2_client::Publisher<TaskPlan>,
     subtask: ros2_client::Publisher<SubTask>,
@@ -102,6 +92,8 @@ struct Session {
     /// A sub-task whose trajectory waits for the first top-down view.
     waiting_for_view: Option<usize>,
     latest: Latest,
+    /// The node's ROS clock (sim time under `use_sim_time`): the plan's stamp.
+    clock: RosClock,
 }
 
 impl Session {
@@ -219,7 +211,7 @@ impl Session {
         match job {
             Job::Plan(Err(e)) => self.fail(&format!("decomposition: {e}")),
             Job::Plan(Ok(plan)) => {
-                let header = self.header(now());
+                let header = self.header(self.clock.now());
                 warn_on(
                     &self.v.config.topics.plan,
                     self.out.plan.publish(publish::task_plan(&plan, &header)),
@@ -368,7 +360,6 @@ pub async fn run(
     let mut gripper_events = GripperTracker::new(v.config.gripper);
     let mut arm_map = JointMap::new(&v.config.joints.arm);
     let mut finger_map = JointMap::new(&v.config.joints.fingers);
-    let started = Instant::now();
     let mut session = Session {
         planner: Arc::new(Planner::new(v.clone(), backend)),
         v,
@@ -380,6 +371,7 @@ pub async fn run(
         pending_instruction: None,
         waiting_for_view: None,
         latest: Latest::default(),
+        clock: node.clock(),
     };
     {
         let mut instruction_s = std::pin::pin!(instruction.async_stream());
@@ -389,9 +381,11 @@ pub async fn run(
         let mut joints_s = std::pin::pin!(joints.async_stream());
         let mut gripper_s = std::pin::pin!(gripper.async_stream());
         let mut bad_input = tdp_node::logging::RateLimitedLog::new(Duration::from_secs(10));
+        let mut follow_clock = std::pin::pin!(node.follow_clock());
         loop {
             tokio::select! {
                 _ = shutdown.token.cancelled() => break,
+                () = &mut follow_clock => break,
                 Some((generation, job)) = results.recv() => session.on_job(generation, job),
                 Some(m) = instruction_s.next() => match m {
                     Ok((msg, _)) => {
@@ -432,9 +426,9 @@ pub async fn run(
                     }
                     if let Ok(w) = width {
                         // The driver's stamps (ROS or sim time); a driver that stamps
-                        // nothing is sampled on arrival.
+                        // nothing is sampled on arrival, on our clock.
                         let stamp_ns = if msg.header.stamp.is_zero() {
-                            started.elapsed().as_nanos() as i64
+                            session.clock.now_ns()
                         } else {
                             msg.header.stamp.to_ns()
                         };

@@ -4,14 +4,16 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use clap::Args;
 use futures::StreamExt;
 use ros2msg::{dynamic, TypeName};
 use tdp_msgs::rosgraph_msgs::msg::Clock;
-use tdp_node::{raw::RawPayload, NodeRuntime, NodeSettings, RawPublisher, Shutdown};
+use tdp_node::{
+    raw::RawPayload, system_time_ns, NodeRuntime, NodeSettings, RawPublisher, Shutdown,
+};
 use tdp_rosbag::{BagReader, BagWriter, Durability, QosProfile, Reliability, Topic, WriterOptions};
 use tokio::sync::mpsc;
 
@@ -72,13 +74,6 @@ pub struct RecordArgs {
     /// Replace the output if it exists.
     #[arg(long)]
     overwrite: bool,
-}
-
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
 }
 
 fn start_node(role: &str) -> anyhow::Result<NodeRuntime> {
@@ -384,7 +379,7 @@ pub fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
                             let mut stream = std::pin::pin!(reader.as_async_stream());
                             while let Some(sample) = stream.next().await {
                                 let Ok(sample) = sample else { continue };
-                                let log_time_ns = now_ns();
+                                let log_time_ns = system_time_ns() as u64;
                                 let publish_time_ns = sample.source_timestamp().map(tdp_node::timestamp_ns).unwrap_or(log_time_ns);
                                 let payload = sample.into_value().payload;
                                 if tx.send(Received { channel, log_time_ns, publish_time_ns, payload }).await.is_err() {

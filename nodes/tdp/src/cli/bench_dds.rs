@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 use std::process::{Command, ExitCode, Stdio};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
@@ -12,7 +12,7 @@ use futures::StreamExt;
 use serde_json::json;
 use tdp_msgs::sensor_msgs::msg::Image;
 use tdp_msgs::RosMessage;
-use tdp_node::{raw::RawPayload, NodeRuntime, NodeSettings};
+use tdp_node::{raw::RawPayload, system_time_ns, NodeRuntime, NodeSettings};
 use tdp_rosbag::QosProfile;
 
 const TOPIC: &str = "/bench/image";
@@ -73,13 +73,6 @@ pub enum Role {
     Sub,
 }
 
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
-}
-
 /// (user + system CPU seconds) of this process so far.
 pub(crate) fn cpu_seconds() -> f64 {
     // SAFETY: getrusage fills the struct we pass; all-zero bytes are a valid rusage.
@@ -117,7 +110,7 @@ pub fn peer(a: PeerArgs) -> anyhow::Result<ExitCode> {
                 let mut payload = Vec::new();
                 for seq in 0..count {
                     ticker.tick().await;
-                    let t = now_ns();
+                    let t = system_time_ns() as u64;
                     image.header.stamp = tdp_msgs::builtin_interfaces::msg::Time::from_ns(t as i64);
                     image.header.frame_id = seq.to_string();
                     tdp_msgs::cdr::encode_into(&image, &mut payload)?;
@@ -152,7 +145,7 @@ pub fn peer(a: PeerArgs) -> anyhow::Result<ExitCode> {
                         Err(_) => continue,
                     };
                     let stamp = image.header.stamp.to_ns() as u64;
-                    latencies_ms.push((now_ns().saturating_sub(stamp)) as f64 / 1e6);
+                    latencies_ms.push(((system_time_ns() as u64).saturating_sub(stamp)) as f64 / 1e6);
                     seen.insert(image.header.frame_id);
                 }
                 let (wall_first, cpu_first) = first.unwrap_or((wall0, cpu0));

@@ -24,9 +24,9 @@ use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::String as RosString;
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, VoxelTrajectory};
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
+use tdp_node::system_time_ns;
 use tdp_node::{NodeRuntime, NodeSettings};
 use tdp_policy::command::{audit, seam, Sent};
-use tdp_policy::inputs::system_time_ns;
 use tdp_policy::synthetic::SyntheticRobot;
 use tdp_rosbag::QosProfile;
 

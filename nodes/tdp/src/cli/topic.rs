@@ -264,10 +264,7 @@ async fn echo(node: &mut NodeRuntime, a: EchoArgs, shutdown: Shutdown) -> anyhow
                 continue;
             }
         };
-        let now_ns = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos() as u64)
-            .unwrap_or(0);
+        let now_ns = tdp_node::system_time_ns() as u64;
         let text = if a.json {
             to_json_line(&value, now_ns, bytes_limit) + "\n"
         } else {
