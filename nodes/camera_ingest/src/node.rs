@@ -21,43 +21,26 @@ pub async fn run(
     let topics = v.config.topics.clone();
     let mut node = NodeRuntime::start_with_logging(v.config.node.clone(), Some(rosout))?;
     // Camera topics: best effort + volatile matches whatever the driver offers.
-    let sensor = |n: &NodeRuntime, t: &str| n.qos_for(t, QosProfile::sensor_data());
-    let color =
-        node.subscription::<Image>(&topics.front_color, sensor(&node, &topics.front_color))?;
-    let depth =
-        node.subscription::<Image>(&topics.front_depth, sensor(&node, &topics.front_depth))?;
-    let info = node.subscription::<CameraInfo>(
-        &topics.front_camera_info,
-        sensor(&node, &topics.front_camera_info),
-    )?;
-    let wrist =
-        node.subscription::<Image>(&topics.wrist_color, sensor(&node, &topics.wrist_color))?;
+    let color = node.subscription::<Image>(&topics.front_color, QosProfile::sensor_data())?;
+    let depth = node.subscription::<Image>(&topics.front_depth, QosProfile::sensor_data())?;
+    let info =
+        node.subscription::<CameraInfo>(&topics.front_camera_info, QosProfile::sensor_data())?;
+    let wrist = node.subscription::<Image>(&topics.wrist_color, QosProfile::sensor_data())?;
     // Static transforms are latched; each broadcaster sends one message, so keep many (as
     // tf2 does) rather than the newest one.
     let tf_static = node.subscription::<TFMessage>(
         &topics.tf_static,
-        node.qos_for(
-            &topics.tf_static,
-            QosProfile {
-                depth: 100,
-                ..qos::latched()
-            },
-        ),
+        QosProfile {
+            depth: 100,
+            ..qos::latched()
+        },
     )?;
     // Policy images stream like camera images; the top-down view is latched so a planner
     // that starts later still gets the last one.
-    let front_pub =
-        node.publisher::<Image>(&topics.front_image, sensor(&node, &topics.front_image))?;
-    let wrist_pub =
-        node.publisher::<Image>(&topics.wrist_image, sensor(&node, &topics.wrist_image))?;
-    let topdown_pub = node.publisher::<Image>(
-        &topics.topdown_image,
-        node.qos_for(&topics.topdown_image, qos::latched()),
-    )?;
-    let height_pub = node.publisher::<Image>(
-        &topics.topdown_height,
-        node.qos_for(&topics.topdown_height, qos::latched()),
-    )?;
+    let front_pub = node.publisher::<Image>(&topics.front_image, QosProfile::sensor_data())?;
+    let wrist_pub = node.publisher::<Image>(&topics.wrist_image, QosProfile::sensor_data())?;
+    let topdown_pub = node.publisher::<Image>(&topics.topdown_image, qos::latched())?;
+    let height_pub = node.publisher::<Image>(&topics.topdown_height, qos::latched())?;
 
     let mut ingest = Ingest::new(v);
     // Top-down views come back from their own thread; the camera path never waits on them.

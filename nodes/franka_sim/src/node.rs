@@ -468,16 +468,12 @@ pub async fn run(
     let t = config.topics.clone();
     let reliable = QosProfile::ros_default();
     let latched = tdp_node::qos::latched();
-    let pub_joints =
-        rt.publisher::<JointState>(&t.joint_states, rt.qos_for(&t.joint_states, reliable))?;
-    let pub_gripper = rt.publisher::<JointState>(
-        &t.gripper_joint_states,
-        rt.qos_for(&t.gripper_joint_states, reliable),
-    )?;
-    let pub_front = rt.publisher::<Image>(&t.front_color, rt.qos_for(&t.front_color, reliable))?;
-    let pub_depth = rt.publisher::<Image>(&t.front_depth, rt.qos_for(&t.front_depth, reliable))?;
+    let pub_joints = rt.publisher::<JointState>(&t.joint_states, reliable)?;
+    let pub_gripper = rt.publisher::<JointState>(&t.gripper_joint_states, reliable)?;
+    let pub_front = rt.publisher::<Image>(&t.front_color, reliable)?;
+    let pub_depth = rt.publisher::<Image>(&t.front_depth, reliable)?;
     let pub_front_info = rt.publisher::<CameraInfo>(&t.front_camera_info, reliable)?;
-    let pub_wrist = rt.publisher::<Image>(&t.wrist_color, rt.qos_for(&t.wrist_color, reliable))?;
+    let pub_wrist = rt.publisher::<Image>(&t.wrist_color, reliable)?;
     let pub_wrist_info = rt.publisher::<CameraInfo>(&t.wrist_camera_info, reliable)?;
     let pub_tf_static = rt.publisher::<TFMessage>("/tf_static", latched)?;
     let pub_clock = rt.publisher::<Clock>("/clock", reliable)?;
@@ -486,8 +482,7 @@ pub async fn run(
     let pub_path = rt.publisher::<PoseArray>("/sim/expert/path", latched)?;
     let pub_result = rt.publisher::<RosString>("/sim/subtask_result", reliable)?;
     let pub_audit = rt.publisher::<RosString>("/sim/controller_audit", latched)?;
-    let trajectories =
-        rt.subscription::<JointTrajectory>(&t.trajectory, rt.qos_for(&t.trajectory, reliable))?;
+    let trajectories = rt.subscription::<JointTrajectory>(&t.trajectory, reliable)?;
 
     let base_from_front = config
         .cameras
@@ -555,8 +550,7 @@ pub async fn run(
     )?;
 
     let step_task = if config.physics.lockstep {
-        let steps =
-            rt.subscription::<PolicyStep>(&t.policy_step, rt.qos_for(&t.policy_step, reliable))?;
+        let steps = rt.subscription::<PolicyStep>(&t.policy_step, reliable)?;
         Some(forward(steps, to_sim.clone(), Incoming::Step))
     } else {
         None

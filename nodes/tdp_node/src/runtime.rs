@@ -303,7 +303,8 @@ impl NodeRuntime {
             .unwrap_or(ServiceMapping::Enhanced)
     }
 
-    /// The QoS for `topic`: the config's entry if there is one, else `default`.
+    /// The QoS for `topic`: the config's entry if there is one, else `default`. Every
+    /// publisher and subscription made here applies it.
     pub fn qos_for(&self, topic: &str, default: QosProfile) -> QosProfile {
         self.settings.qos.get(topic).map(|q| q.0).unwrap_or(default)
     }
@@ -328,12 +329,14 @@ impl NodeRuntime {
             .map_err(dds)
     }
 
-    /// A typed publisher.
+    /// A typed publisher with QoS `qos`, unless the config's `node.qos` names the topic
+    /// (so does every publisher and subscription below).
     pub fn publisher<T: RosMessage>(
         &mut self,
         topic: &str,
         qos: QosProfile,
     ) -> Result<ros2_client::Publisher<T>, RuntimeError> {
+        let qos = self.qos_for(topic, qos);
         let t = self.dds_topic(topic, &T::type_name(), &qos)?;
         self.node
             .create_publisher(&t, Some(to_ros2_client(&qos)))
@@ -346,6 +349,7 @@ impl NodeRuntime {
         topic: &str,
         qos: QosProfile,
     ) -> Result<ros2_client::Subscription<T>, RuntimeError> {
+        let qos = self.qos_for(topic, qos);
         let t = self.dds_topic(topic, &T::type_name(), &qos)?;
         self.node
             .create_subscription(&t, Some(to_ros2_client(&qos)))
@@ -359,6 +363,7 @@ impl NodeRuntime {
         type_name: &TypeName,
         qos: QosProfile,
     ) -> Result<RawPublisher, RuntimeError> {
+        let qos = self.qos_for(topic, qos);
         let t = self.dds_topic(topic, type_name, &qos)?;
         self.publisher
             .create_datawriter_no_key(&t, Some(to_ros2_client(&qos).into()))
@@ -372,6 +377,7 @@ impl NodeRuntime {
         type_name: &TypeName,
         qos: QosProfile,
     ) -> Result<RawSubscription, RuntimeError> {
+        let qos = self.qos_for(topic, qos);
         let t = self.dds_topic(topic, type_name, &qos)?;
         self.subscriber
             .create_simple_datareader_no_key(&t, Some(to_ros2_client(&qos).into()))

@@ -146,3 +146,41 @@ async fn use_sim_time_follows_clock() {
         "without it: the system clock"
     );
 }
+
+/// `node.qos` overrides the QoS a node's code asks for, on every publisher and
+/// subscription (what a peer discovers is what DDS was given).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_config_qos_of_a_topic_replaces_the_one_in_the_code() {
+    use tdp_node::QosSpec;
+    use tdp_rosbag::Reliability;
+    require_netns();
+    let settings = |name: &str| NodeSettings {
+        domain_id: Some(23),
+        rosout: false,
+        ..NodeSettings::named(name)
+    };
+    let mut overridden = settings("overridden");
+    overridden
+        .qos
+        .insert("/probe_a".into(), QosSpec(QosProfile::sensor_data()));
+    let mut talker = NodeRuntime::start(overridden).unwrap();
+    let listener = NodeRuntime::start(settings("listener")).unwrap();
+    let _a = talker
+        .publisher::<RosString>("/probe_a", QosProfile::ros_default())
+        .unwrap();
+    let _b = talker
+        .publisher::<RosString>("/probe_b", QosProfile::ros_default())
+        .unwrap();
+    let reliability = |topic: &'static str| {
+        let listener = &listener;
+        async move {
+            let found = listener
+                .wait_for_writers(topic, Duration::from_secs(15))
+                .await;
+            assert_eq!(found.len(), 1, "{topic}: {found:?}");
+            found[0].qos.reliability
+        }
+    };
+    assert_eq!(reliability("/probe_a").await, Reliability::BestEffort);
+    assert_eq!(reliability("/probe_b").await, Reliability::Reliable);
+}

@@ -318,27 +318,16 @@ pub async fn run(
 ) -> anyhow::Result<()> {
     let topics = v.config.topics.clone();
     let mut node = NodeRuntime::start_with_logging(v.config.node.clone(), Some(rosout))?;
-    let sensor = |n: &NodeRuntime, t: &str| n.qos_for(t, QosProfile::sensor_data());
-    let latched = |n: &NodeRuntime, t: &str| n.qos_for(t, qos::latched());
-    let reliable = |n: &NodeRuntime, t: &str| n.qos_for(t, QosProfile::ros_default());
-    let front =
-        node.subscription::<Image>(&topics.front_image, sensor(&node, &topics.front_image))?;
-    let wrist =
-        node.subscription::<Image>(&topics.wrist_image, sensor(&node, &topics.wrist_image))?;
-    let arm = node.subscription::<JointState>(
-        &topics.arm_joint_states,
-        sensor(&node, &topics.arm_joint_states),
-    )?;
-    let fingers = node.subscription::<JointState>(
-        &topics.gripper_joint_states,
-        sensor(&node, &topics.gripper_joint_states),
-    )?;
-    let trajectory = node.subscription::<VoxelTrajectory>(
-        &topics.voxel_trajectory,
-        latched(&node, &topics.voxel_trajectory),
-    )?;
-    let subtask = node.subscription::<SubTask>(&topics.subtask, latched(&node, &topics.subtask))?;
-    let enable = node.subscription::<Bool>(&topics.enable, latched(&node, &topics.enable))?;
+    let front = node.subscription::<Image>(&topics.front_image, QosProfile::sensor_data())?;
+    let wrist = node.subscription::<Image>(&topics.wrist_image, QosProfile::sensor_data())?;
+    let arm =
+        node.subscription::<JointState>(&topics.arm_joint_states, QosProfile::sensor_data())?;
+    let fingers =
+        node.subscription::<JointState>(&topics.gripper_joint_states, QosProfile::sensor_data())?;
+    let trajectory =
+        node.subscription::<VoxelTrajectory>(&topics.voxel_trajectory, qos::latched())?;
+    let subtask = node.subscription::<SubTask>(&topics.subtask, qos::latched())?;
+    let enable = node.subscription::<Bool>(&topics.enable, qos::latched())?;
     // A preview has no publisher on the controller's topic at all.
     let preview = v.config.preview;
     let trajectory_topic = if preview {
@@ -347,13 +336,12 @@ pub async fn run(
         &topics.joint_trajectory
     };
     let trajectory_pub =
-        node.publisher::<JointTrajectory>(trajectory_topic, reliable(&node, trajectory_topic))?;
+        node.publisher::<JointTrajectory>(trajectory_topic, QosProfile::ros_default())?;
     let chunk_pub =
-        node.publisher::<ActionChunk>(&topics.action_chunk, reliable(&node, &topics.action_chunk))?;
-    let markers_pub =
-        node.publisher::<MarkerArray>(&topics.markers, reliable(&node, &topics.markers))?;
-    let status_pub = node.publisher::<RosString>(&topics.status, latched(&node, &topics.status))?;
-    let step_pub = node.publisher::<PolicyStep>(&topics.step, reliable(&node, &topics.step))?;
+        node.publisher::<ActionChunk>(&topics.action_chunk, QosProfile::ros_default())?;
+    let markers_pub = node.publisher::<MarkerArray>(&topics.markers, QosProfile::ros_default())?;
+    let status_pub = node.publisher::<RosString>(&topics.status, qos::latched())?;
+    let step_pub = node.publisher::<PolicyStep>(&topics.step, QosProfile::ros_default())?;
 
     // A preview has no gripper action clients either: it cannot move the robot.
     let clients = if preview {

@@ -314,39 +314,25 @@ pub async fn run(
     }
     let topics = v.config.topics.clone();
     let mut node = NodeRuntime::start_with_logging(v.config.node.clone(), Some(rosout))?;
-    let sensor = |n: &NodeRuntime, t: &str| n.qos_for(t, QosProfile::sensor_data());
-    let latched = |n: &NodeRuntime, t: &str| n.qos_for(t, qos::latched());
     // Instructions are commands: reliable, every one arrives.
-    let instruction = node.subscription::<RosString>(
-        &topics.instruction,
-        node.qos_for(&topics.instruction, QosProfile::ros_default()),
-    )?;
-    let front =
-        node.subscription::<Image>(&topics.front_color, sensor(&node, &topics.front_color))?;
+    let instruction =
+        node.subscription::<RosString>(&topics.instruction, QosProfile::ros_default())?;
+    let front = node.subscription::<Image>(&topics.front_color, QosProfile::sensor_data())?;
     // camera_ingest latches the view: we get the last one even if it came before us.
-    let topdown =
-        node.subscription::<Image>(&topics.topdown_image, latched(&node, &topics.topdown_image))?;
-    let height = node.subscription::<Image>(
-        &topics.topdown_height,
-        latched(&node, &topics.topdown_height),
-    )?;
+    let topdown = node.subscription::<Image>(&topics.topdown_image, qos::latched())?;
+    let height = node.subscription::<Image>(&topics.topdown_height, qos::latched())?;
     let joints =
-        node.subscription::<JointState>(&topics.joint_states, sensor(&node, &topics.joint_states))?;
-    let gripper = node.subscription::<JointState>(
-        &topics.gripper_joint_states,
-        sensor(&node, &topics.gripper_joint_states),
-    )?;
+        node.subscription::<JointState>(&topics.joint_states, QosProfile::sensor_data())?;
+    let gripper =
+        node.subscription::<JointState>(&topics.gripper_joint_states, QosProfile::sensor_data())?;
     // Plan outputs are latched: a policy or viewer that starts later still gets them.
     let out = Outputs {
-        plan: node.publisher(&topics.plan, latched(&node, &topics.plan))?,
-        subtask: node.publisher(&topics.subtask, latched(&node, &topics.subtask))?,
-        trajectory: node.publisher(
-            &topics.voxel_trajectory,
-            latched(&node, &topics.voxel_trajectory),
-        )?,
-        annotated: node.publisher(&topics.annotated, latched(&node, &topics.annotated))?,
-        markers: node.publisher(&topics.markers, latched(&node, &topics.markers))?,
-        status: node.publisher(&topics.status, latched(&node, &topics.status))?,
+        plan: node.publisher(&topics.plan, qos::latched())?,
+        subtask: node.publisher(&topics.subtask, qos::latched())?,
+        trajectory: node.publisher(&topics.voxel_trajectory, qos::latched())?,
+        annotated: node.publisher(&topics.annotated, qos::latched())?,
+        markers: node.publisher(&topics.markers, qos::latched())?,
+        status: node.publisher(&topics.status, qos::latched())?,
     };
     let backend = Backend::from_config(&v)?;
     tracing::info!(

@@ -186,23 +186,13 @@ pub async fn run(
 ) -> anyhow::Result<()> {
     let topics = v.config.topics.clone();
     let mut node = NodeRuntime::start_with_logging(v.config.node.clone(), Some(rosout))?;
-    let latched = |n: &NodeRuntime, t: &str| n.qos_for(t, qos::latched());
-    let sim_subtask =
-        node.subscription::<SubTask>(&topics.sim_subtask, latched(&node, &topics.sim_subtask))?;
-    let sim_path = node.subscription::<PoseArray>(
-        &topics.sim_expert_path,
-        latched(&node, &topics.sim_expert_path),
-    )?;
-    let plan_pub = node.publisher::<TaskPlan>(&topics.plan, latched(&node, &topics.plan))?;
-    let subtask_pub =
-        node.publisher::<SubTask>(&topics.subtask, latched(&node, &topics.subtask))?;
-    let traj_pub = node.publisher::<VoxelTrajectory>(
-        &topics.voxel_trajectory,
-        latched(&node, &topics.voxel_trajectory),
-    )?;
-    let markers_pub =
-        node.publisher::<MarkerArray>(&topics.markers, latched(&node, &topics.markers))?;
-    let status_pub = node.publisher::<RosString>(&topics.status, latched(&node, &topics.status))?;
+    let sim_subtask = node.subscription::<SubTask>(&topics.sim_subtask, qos::latched())?;
+    let sim_path = node.subscription::<PoseArray>(&topics.sim_expert_path, qos::latched())?;
+    let plan_pub = node.publisher::<TaskPlan>(&topics.plan, qos::latched())?;
+    let subtask_pub = node.publisher::<SubTask>(&topics.subtask, qos::latched())?;
+    let traj_pub = node.publisher::<VoxelTrajectory>(&topics.voxel_trajectory, qos::latched())?;
+    let markers_pub = node.publisher::<MarkerArray>(&topics.markers, qos::latched())?;
+    let status_pub = node.publisher::<RosString>(&topics.status, qos::latched())?;
     tracing::info!(
         "vlm_planner ({}): {} + {} -> {}",
         v.config.mode.source(),
