@@ -91,16 +91,18 @@ pub fn top_down(
             {
                 continue;
             }
-            // A camera pixel covers about depth / f metres of table; splat it over that
-            // many top-down pixels so a low-resolution camera still paints a solid view.
+            // A camera pixel covers about depth / f metres of table: paint every top-down
+            // pixel its footprint touches, so footprints of neighbouring camera pixels
+            // abut (rounding the half width down left 1-px speckle wherever a camera
+            // pixel covered 1-2 top-down pixels).
             let half = ((f64::from(d) / intrinsics.fx / metres_per_px) * 0.5)
-                .clamp(0.0, MAX_SPLAT_HALF_PX) as i64;
+                .clamp(0.0, MAX_SPLAT_HALF_PX);
             let h = (p.z - table_z).max(0.0) as f32;
             let c = color.get_pixel(u, v).0;
-            for sv in (pv as i64 - half).max(0)..=(pv as i64 + half).min(i64::from(height_px) - 1) {
-                for su in
-                    (pu as i64 - half).max(0)..=(pu as i64 + half).min(i64::from(width_px) - 1)
-                {
+            let (v0, v1) = ((pv - half).floor() as i64, (pv + half).floor() as i64);
+            let (u0, u1) = ((pu - half).floor() as i64, (pu + half).floor() as i64);
+            for sv in v0.max(0)..=v1.min(i64::from(height_px) - 1) {
+                for su in u0.max(0)..=u1.min(i64::from(width_px) - 1) {
                     let idx = (sv as u32 * width_px + su as u32) as usize;
                     if h > heights[idx] {
                         heights[idx] = h;
@@ -271,6 +273,36 @@ mod tests {
             (box_pixels as f64 - expected as f64).abs() < 0.2 * expected as f64,
             "{box_pixels} vs {expected}"
         );
+    }
+
+    /// A camera pixel that covers 1-2 top-down pixels must paint all of them: rounding
+    /// its half width down painted one, leaving most of an open table speckled
+    /// (unobserved, then filled as "table" whatever was there).
+    #[test]
+    fn an_open_table_is_painted_solid_when_a_camera_pixel_covers_a_few_view_pixels() {
+        let (color, depth, k, base_from_camera) = scene();
+        let grid = VoxelGrid::new(
+            Point3::new(0.2, -0.3, 0.0),
+            Point3::new(0.8, 0.3, 0.5),
+            [6, 6, 6],
+        )
+        .unwrap();
+        // 2.5 mm per view pixel; the camera sees ~4 mm per pixel on the table.
+        for (w, h) in [(240u32, 240u32), (320, 320)] {
+            let view = top_down(&color, &depth, &k, &base_from_camera, &grid, w, h).unwrap();
+            let (mut seen, mut all) = (0, 0);
+            for x in [0.56, 0.6, 0.65, 0.7] {
+                for y in [-0.15, -0.1, -0.05, 0.05, 0.1, 0.15] {
+                    for dx in 0..8 {
+                        let p = Point3::new(x + dx as f64 * 0.0011, y, 0.0);
+                        let (u, v) = grid.pixel_of(&p, w, h);
+                        all += 1;
+                        seen += usize::from(view.observed[(v as u32 * w + u as u32) as usize]);
+                    }
+                }
+            }
+            assert_eq!(seen, all, "{w}x{h}: {} of {all} table pixels unobserved", all - seen);
+        }
     }
 
     #[test]

@@ -65,6 +65,11 @@ pub struct PeerArgs {
     rate: f64,
     #[arg(long)]
     seconds: f64,
+    /// Image size [px] (rgb8): 1280x720 is a camera frame, 16x4 the size of a command.
+    #[arg(long, default_value_t = 1280)]
+    width: u32,
+    #[arg(long, default_value_t = 720)]
+    height: u32,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -101,8 +106,8 @@ pub fn peer(a: PeerArgs) -> anyhow::Result<ExitCode> {
                     tokio::time::sleep(Duration::from_millis(20)).await;
                 }
                 tokio::time::sleep(Duration::from_secs(1)).await; // the match must be mutual
-                let mut image = Image { height: 720, width: 1280, encoding: "rgb8".into(), step: 3840, ..Image::default() };
-                image.data = (0..1280 * 720 * 3).map(|i: u32| (i % 251) as u8).collect();
+                let mut image = Image { height: a.height, width: a.width, encoding: "rgb8".into(), step: 3 * a.width, ..Image::default() };
+                image.data = (0..a.width * a.height * 3).map(|i: u32| (i % 251) as u8).collect();
                 let count = (a.rate * a.seconds).round() as u64;
                 let mut ticker = tokio::time::interval(Duration::from_secs_f64(1.0 / a.rate));
                 let (wall_pub, cpu_pub) = (Instant::now(), cpu_seconds());
@@ -152,7 +157,7 @@ pub fn peer(a: PeerArgs) -> anyhow::Result<ExitCode> {
                 let cpu = 100.0 * (cpu_seconds() - cpu_first) / wall_first.elapsed().as_secs_f64().max(1e-3);
                 latencies_ms.sort_by(f64::total_cmp);
                 let pct = |p: f64| latencies_ms.get(((latencies_ms.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(f64::NAN);
-                json!({"received": seen.len(), "p50_ms": pct(0.5), "p99_ms": pct(0.99), "cpu_pct": cpu})
+                json!({"received": seen.len(), "p50_ms": pct(0.5), "p99_ms": pct(0.99), "max_ms": pct(1.0), "cpu_pct": cpu})
             }
         };
         node.close().await;

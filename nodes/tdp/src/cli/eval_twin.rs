@@ -35,7 +35,7 @@ use tdp_rosbag::QosProfile;
 
 use super::eval_report::{self, EpisodeResult, SubTaskOutcome};
 use super::eval_video::VideoRecorder;
-use super::nodes::Nodes;
+use super::nodes::{parse_prefix, Nodes};
 
 /// What --video shows: the twin's cameras (the RealSense driver's names), the top-down
 /// view, the voxel path and the arm's joints.
@@ -143,6 +143,12 @@ pub struct TwinArgs {
     /// DDS domain of the evaluation's processes.
     #[arg(long, default_value_t = 71)]
     domain: u16,
+    /// Run a node under a command, NODE=COMMAND (repeatable): `taskset -c 1` to pin it,
+    /// `nsenter -t PID -n` to put it on another network namespace (a host of its own).
+    /// Nodes: franka_sim, camera_ingest, vlm_planner, tdp_policy. The command must exec
+    /// the node (signals go to it).
+    #[arg(long = "node-prefix", value_name = "NODE=COMMAND")]
+    node_prefixes: Vec<String>,
 }
 
 /// What this evaluation is: everything that decides the outcomes.
@@ -246,6 +252,9 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
     }
     if !(a.latency_ms >= 0.0 && a.latency_ms < 1000.0) {
         bail!("--latency-ms {} is not in [0, 1000)", a.latency_ms);
+    }
+    for p in &a.node_prefixes {
+        parse_prefix(p, &NODE_NAMES)?;
     }
     let (variations, variation_params) = variation_overrides(&a.variation);
     let probe = Episode::generate(task, a.seed, &variations);
@@ -413,6 +422,9 @@ fn subtask_result(text: &str) -> Option<(usize, bool, f64)> {
     ))
 }
 
+/// The node processes of an episode, as `--node-prefix` names them.
+const NODE_NAMES: [&str; 4] = ["franka_sim", "camera_ingest", "vlm_planner", "tdp_policy"];
+
 #[allow(clippy::too_many_arguments)]
 fn run_episode(
     a: &TwinArgs,
@@ -424,7 +436,12 @@ fn run_episode(
     dir: &Path,
 ) -> anyhow::Result<EpisodeResult> {
     let wall = Instant::now();
-    let mut nodes = Nodes(Vec::new());
+    let mut nodes = Nodes::with_prefixes(
+        a.node_prefixes
+            .iter()
+            .map(|p| parse_prefix(p, &NODE_NAMES))
+            .collect::<anyhow::Result<Vec<_>>>()?,
+    );
     let p = |s: &str| ["-p".to_string(), s.to_string()];
     let mut sim_args: Vec<String> = vec![
         "--task".into(),

@@ -2,6 +2,7 @@
 //! `tdp replay` run the real node set (the same executables a lab runs, found next to
 //! this one).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -18,9 +19,41 @@ pub struct NodeProcess {
 }
 
 /// The nodes of one episode; stopped (SIGINT, then SIGKILL) when dropped.
-pub struct Nodes(pub Vec<NodeProcess>);
+#[derive(Default)]
+pub struct Nodes {
+    running: Vec<NodeProcess>,
+    /// Commands a node runs under (`nsenter -t PID -n`, `taskset -c 1`), by node name.
+    prefixes: BTreeMap<String, Vec<String>>,
+}
+
+/// `NODE=COMMAND`: run NODE (one of `nodes`) under COMMAND, e.g.
+/// `tdp_policy=nsenter -t 4242 -n` or `franka_sim=taskset -c 1`.
+pub fn parse_prefix(text: &str, nodes: &[&str]) -> anyhow::Result<(String, Vec<String>)> {
+    let Some((node, command)) = text.split_once('=') else {
+        bail!("--node-prefix {text}: expected NODE=COMMAND, e.g. tdp_policy='taskset -c 1'");
+    };
+    if !nodes.contains(&node) {
+        bail!(
+            "--node-prefix {text}: no node {node:?} here (the nodes are {})",
+            nodes.join(", ")
+        );
+    }
+    let words: Vec<String> = command.split_whitespace().map(str::to_string).collect();
+    if words.is_empty() {
+        bail!("--node-prefix {text}: the command is empty");
+    }
+    Ok((node.to_string(), words))
+}
 
 impl Nodes {
+    /// Nodes started under the given prefixes (see [`parse_prefix`]).
+    pub fn with_prefixes(prefixes: impl IntoIterator<Item = (String, Vec<String>)>) -> Self {
+        Self {
+            running: Vec::new(),
+            prefixes: prefixes.into_iter().collect(),
+        }
+    }
+
     /// Starts the node binary `name` (next to this executable), logging to dir/NAME.log.
     pub fn spawn(
         &mut self,
@@ -66,7 +99,15 @@ impl Nodes {
         }
         let log = dir.join(format!("{name}.log"));
         let file = std::fs::File::create(&log)?;
-        let child = Command::new(&exe)
+        let mut command = match self.prefixes.get(name) {
+            Some(prefix) => {
+                let mut c = Command::new(&prefix[0]);
+                c.args(&prefix[1..]).arg(&exe);
+                c
+            }
+            None => Command::new(&exe),
+        };
+        let child = command
             .args(args)
             .env("ROS_DOMAIN_ID", domain.to_string())
             .stdin(Stdio::null())
@@ -74,7 +115,7 @@ impl Nodes {
             .stderr(file)
             .spawn()
             .with_context(|| format!("starting {name}"))?;
-        self.0.push(NodeProcess {
+        self.running.push(NodeProcess {
             name,
             child,
             log,
@@ -85,7 +126,7 @@ impl Nodes {
 
     /// The first node that has exited, with its status and log.
     pub fn died(&mut self) -> Option<String> {
-        for n in &mut self.0 {
+        for n in &mut self.running {
             if let Ok(Some(status)) = n.child.try_wait() {
                 return Some(format!(
                     "{} exited ({status}) during the episode; its log: {}\n{}",
@@ -103,7 +144,7 @@ impl Nodes {
     /// Returns the nodes that had to be killed or did not exit cleanly.
     pub fn stop(&mut self, grace: Duration) -> Vec<String> {
         let mut bad = Vec::new();
-        let (recorder, nodes): (Vec<NodeProcess>, Vec<NodeProcess>) = std::mem::take(&mut self.0)
+        let (recorder, nodes): (Vec<NodeProcess>, Vec<NodeProcess>) = std::mem::take(&mut self.running)
             .into_iter()
             .partition(|n| n.recorder);
         for mut group in [nodes, recorder] {

@@ -245,7 +245,7 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<ExitCode> {
     }
     let checkpoint = a.checkpoint.display().to_string();
     let param = |s: String| ["-p".to_string(), s];
-    let mut nodes = Nodes(Vec::new());
+    let mut nodes = Nodes::default();
     let mut ingest = vec!["--policy-image-from".to_string(), checkpoint.clone()];
     ingest.extend(param("node.use_sim_time:=true".into()));
     nodes.spawn("camera_ingest", &ingest, out, a.domain)?;

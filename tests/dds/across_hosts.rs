@@ -1,0 +1,346 @@
+//! Across hosts (a lab's layout: the robot PC, a vision PC, a GPU PC for the policy):
+//! the twin, camera_ingest + vlm_planner and tdp_policy each in a network namespace of
+//! its own ("host"), joined by a bridge in the test's namespace, every link into a host
+//! dropping 1 % of its packets at random and shaped to 1 Gbit/s (a lab's switch).
+//!
+//! Loss without `tc netem` (this kernel has none): an htb root on each link sends a
+//! random 1 % of packets (classic BPF's random load, `tc ... bpf bytecode`) to a class
+//! whose queue holds nothing. No delay is added: on a switched LAN it is ~0.1 ms.
+//!
+//! 1. One lockstep episode across the three hosts gives the same outcome and exactly the
+//!    same commands (fingerprint) as over loopback: the loss is repaired, and lockstep
+//!    waits for every announced command.
+//! 2. What the loss costs: `tdp bench dds-peer` from the robot's host to the policy's,
+//!    1280x720 rgb8 images (fragmented) and command-sized messages, reliable and best
+//!    effort, on the lossless and on the lossy link: lost samples and latency p50 / p99 /
+//!    max, printed as a table.
+//!
+//! Runs as root inside netns-run (the test command does), so every namespace and link
+//! here lives inside that private network namespace.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use common::bin;
+
+fn ip(args: &[&str]) {
+    run("ip", args);
+}
+
+fn run(program: &str, args: &[&str]) {
+    let out = Command::new(program)
+        .args(args)
+        .output()
+        .expect("ip/tc run");
+    assert!(
+        out.status.success(),
+        "{program} {}: {} (this test needs root inside a private network namespace: run it under netns-run)",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Classic BPF for cls_bpf: `ld rand; jge #T, pass, drop; ret #1:2; ret #0`, i.e. a
+/// packet goes to class 1:2 (which drops it) with probability `loss`.
+fn random_drop_bytecode(loss: f64) -> String {
+    // SKF_AD_OFF (-0x1000) + SKF_AD_RANDOM (56), as the u32 the kernel reads.
+    let random = (-0x1000i64 + 56) as u32;
+    let threshold = (loss * f64::from(u32::MAX)).round() as u32;
+    format!("4,32 0 0 {random},53 1 0 {threshold},6 0 0 65538,6 0 0 0")
+}
+
+/// Three hosts on one bridge: 10.78.0.1 here (the test and its recorder), 10.78.0.11,
+/// .12 and .13 there.
+struct Lan {
+    hosts: Vec<Child>,
+}
+
+impl Lan {
+    fn new(n: usize) -> Self {
+        let _ = Command::new("ip").args(["link", "del", "tdpbr"]).output();
+        ip(&["link", "add", "tdpbr", "type", "bridge", "mcast_snooping", "0"]);
+        ip(&["addr", "add", "10.78.0.1/24", "dev", "tdpbr"]);
+        ip(&["link", "set", "tdpbr", "up", "multicast", "on"]);
+        let mut hosts = Vec::new();
+        for h in 1..=n {
+            let holder = Command::new("unshare")
+                .args(["--net", "sleep", "1200"])
+                .spawn()
+                .expect("unshare runs");
+            std::thread::sleep(Duration::from_millis(200));
+            let pid = holder.id().to_string();
+            let (here, there) = (format!("tdph{h}"), format!("tdpx{h}"));
+            let _ = Command::new("ip").args(["link", "del", &here]).output();
+            ip(&["link", "add", &here, "type", "veth", "peer", "name", &there]);
+            ip(&["link", "set", &there, "netns", &pid]);
+            ip(&["link", "set", &here, "master", "tdpbr"]);
+            ip(&["link", "set", &here, "up"]);
+            let setup = format!(
+                "ip link set lo up && ip addr add 10.78.0.1{h}/24 dev {there} && \
+                 ip link set {there} up multicast on && ip route add 224.0.0.0/4 dev {there}"
+            );
+            let status = Command::new("nsenter")
+                .args(["-t", &pid, "-n", "sh", "-c", &setup])
+                .status()
+                .unwrap();
+            assert!(status.success(), "setting up host {h}");
+            hosts.push(holder);
+        }
+        Self { hosts }
+    }
+
+    /// Every packet into host `h` is dropped with probability `loss`, and the link runs
+    /// at 1 Gbit/s.
+    fn degrade(&self, h: usize, loss: f64) {
+        let dev = format!("tdph{h}");
+        let _ = Command::new("tc")
+            .args(["qdisc", "del", "dev", &dev, "root"])
+            .output();
+        let tc = |args: &[&str]| run("tc", args);
+        tc(&[
+            "qdisc", "add", "dev", &dev, "root", "handle", "1:", "htb", "default", "1", "r2q",
+            "1000",
+        ]);
+        for class in ["1:1", "1:2"] {
+            tc(&[
+                "class", "add", "dev", &dev, "parent", "1:", "classid", class, "htb", "rate",
+                "1gbit",
+            ]);
+        }
+        tc(&[
+            "qdisc", "add", "dev", &dev, "parent", "1:2", "handle", "20:", "pfifo", "limit",
+            "0",
+        ]);
+        // A switch's buffer: a 2.8 MB image is ~1900 packets queued at once.
+        tc(&[
+            "qdisc", "add", "dev", &dev, "parent", "1:1", "handle", "10:", "pfifo", "limit",
+            "20000",
+        ]);
+        tc(&[
+            "filter",
+            "add",
+            "dev",
+            &dev,
+            "parent",
+            "1:",
+            "bpf",
+            "bytecode",
+            &random_drop_bytecode(loss),
+            "classid",
+            "1:2",
+        ]);
+    }
+
+    /// Packets dropped on the link into host `h` so far.
+    fn dropped(&self, h: usize) -> u64 {
+        let out = Command::new("tc")
+            .args(["-s", "qdisc", "show", "dev", &format!("tdph{h}")])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        // The pfifo's line: "Sent 0 bytes 0 pkt (dropped N, ...".
+        text.split("qdisc pfifo 20:")
+            .nth(1)
+            .and_then(|s| s.split("dropped ").nth(1))
+            .and_then(|s| s.split(',').next())
+            .and_then(|n| n.trim().parse().ok())
+            .unwrap_or(0)
+    }
+
+    /// `nsenter` into host `h`'s network, as a command prefix.
+    fn prefix(&self, h: usize) -> String {
+        format!("nsenter -t {} -n", self.hosts[h - 1].id())
+    }
+
+    fn command(&self, h: usize, program: &Path) -> Command {
+        let mut c = Command::new("nsenter");
+        c.args(["-t", &self.hosts[h - 1].id().to_string(), "-n"])
+            .arg(program);
+        c
+    }
+}
+
+impl Drop for Lan {
+    fn drop(&mut self) {
+        for h in &mut self.hosts {
+            let _ = h.kill();
+            let _ = h.wait();
+        }
+        let _ = Command::new("ip").args(["link", "del", "tdpbr"]).output();
+    }
+}
+
+fn require_netns() {
+    assert_eq!(
+        std::env::var("TDP_NETNS").as_deref(),
+        Ok("1"),
+        "run inside ../shared/tools/netns-run (test.sh does)"
+    );
+}
+
+/// One lockstep episode of the twin checkpoint; `prefixes` place nodes on hosts.
+fn episode(out: &Path, domain: u16, prefixes: &[(&str, String)]) -> serde_json::Value {
+    let ckpt = common::twin_checkpoint::twin_checkpoint();
+    let mut eval = Command::new(bin("tdp"));
+    eval.args(["eval", "--task", ckpt.task, "--run"])
+        .arg(&ckpt.run)
+        .args([
+            "--planner",
+            "oracle",
+            "--allow-training-seeds",
+            "--noise-scale",
+            "0",
+            "--episodes",
+            "1",
+            "--seed",
+            &ckpt.seeds[0].to_string(),
+            "--time-limit-s",
+            "8",
+            "--domain",
+            &domain.to_string(),
+            "--out",
+        ])
+        .arg(out);
+    for (node, prefix) in prefixes {
+        eval.arg("--node-prefix").arg(format!("{node}={prefix}"));
+    }
+    let status = eval.status().unwrap();
+    assert!(status.success(), "tdp eval failed (logs under {})", out.display());
+    let text = std::fs::read_to_string(out.join("results.json")).unwrap();
+    let results: serde_json::Value = serde_json::from_str(&text).unwrap();
+    results["episodes"][0].clone()
+}
+
+#[test]
+fn an_episode_across_three_lossy_hosts_commands_exactly_what_it_does_over_loopback() {
+    require_netns();
+    let tmp = tempfile::tempdir().unwrap();
+    let here = episode(&tmp.path().join("loopback"), 81, &[]);
+
+    let lan = Lan::new(3);
+    for h in 1..=3 {
+        lan.degrade(h, 0.01);
+    }
+    let (robot, vision, policy) = (lan.prefix(1), lan.prefix(2), lan.prefix(3));
+    let across = episode(
+        &tmp.path().join("across"),
+        82,
+        &[
+            ("franka_sim", robot),
+            ("camera_ingest", vision.clone()),
+            ("vlm_planner", vision),
+            ("tdp_policy", policy),
+        ],
+    );
+    let dropped: Vec<u64> = (1..=3).map(|h| lan.dropped(h)).collect();
+    println!(
+        "loopback: {} commands in {:.1} s wall; across three hosts (1 % loss): {} commands in {:.1} s wall; packets dropped into robot/vision/policy hosts: {dropped:?}",
+        here["commands"], here["wall_s"], across["commands"], across["wall_s"]
+    );
+    assert!(
+        dropped.iter().all(|d| *d > 0),
+        "the links dropped nothing: the loss is not in place ({dropped:?})"
+    );
+    for e in [&here, &across] {
+        assert_eq!(e["lockstep_timeouts"], 0, "{e}");
+        assert_eq!(e["controller_audit"]["violations"], 0, "{e}");
+        assert!(e["commands"].as_u64().unwrap() >= 5, "{e}");
+    }
+    for key in ["success", "commands", "commands_fingerprint"] {
+        assert_eq!(
+            here[key], across[key],
+            "{key} differs across hosts (logs: {})",
+            across["log_dir"]
+        );
+    }
+}
+
+/// One `tdp bench dds-peer` pair: publisher on host 1, subscriber on host 3.
+fn bench_pair(lan: &Lan, domain: u16, reliability: &str, size: (u32, u32)) -> [f64; 5] {
+    let peer = |h: usize, role: &str| {
+        let mut c = lan.command(h, &bin("tdp"));
+        c.args([
+            "bench",
+            "dds-peer",
+            "--role",
+            role,
+            "--reliability",
+            reliability,
+            "--rate",
+            "30",
+            "--seconds",
+            "8",
+            "--width",
+            &size.0.to_string(),
+            "--height",
+            &size.1.to_string(),
+        ])
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null());
+        c
+    };
+    let sub = peer(3, "sub").spawn().unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    let publisher = peer(1, "pub").output().unwrap();
+    let sub = sub.wait_with_output().unwrap();
+    let summary = |o: &std::process::Output| -> serde_json::Value {
+        let text = String::from_utf8_lossy(&o.stdout);
+        let line = text
+            .lines()
+            .rev()
+            .find(|l| l.starts_with('{'))
+            .unwrap_or_else(|| panic!("no summary from a bench peer ({})", o.status));
+        serde_json::from_str(line).unwrap()
+    };
+    let (p, s) = (summary(&publisher), summary(&sub));
+    let sent = p["sent"].as_f64().unwrap();
+    let received = s["received"].as_f64().unwrap();
+    [
+        sent,
+        sent - received,
+        s["p50_ms"].as_f64().unwrap_or(f64::NAN),
+        s["p99_ms"].as_f64().unwrap_or(f64::NAN),
+        s["max_ms"].as_f64().unwrap_or(f64::NAN),
+    ]
+}
+
+#[test]
+fn what_one_percent_loss_costs_images_and_commands_between_hosts() {
+    require_netns();
+    let lan = Lan::new(3);
+    println!(
+        "{:<10} {:<22} {:<12} {:>5} {:>5} {:>8} {:>8} {:>8}",
+        "link", "message", "qos", "sent", "lost", "p50 ms", "p99 ms", "max ms"
+    );
+    let mut domain = 83;
+    let mut rows = Vec::new();
+    for (link, loss) in [("lossless", 0.0), ("1 % loss", 0.01)] {
+        for h in 1..=3 {
+            lan.degrade(h, loss);
+        }
+        for (message, size) in [
+            ("1280x720 rgb8 (2.8 MB)", (1280, 720)),
+            ("16x4 rgb8 (a command)", (16, 4)),
+        ] {
+            for reliability in ["reliable", "best-effort"] {
+                domain += 1;
+                let r = bench_pair(&lan, domain, reliability, size);
+                println!(
+                    "{link:<10} {message:<22} {reliability:<12} {:>5} {:>5} {:>8.1} {:>8.1} {:>8.1}",
+                    r[0], r[1], r[2], r[3], r[4]
+                );
+                rows.push((link, message, reliability, r));
+            }
+        }
+    }
+    for (link, message, reliability, r) in &rows {
+        assert!(r[0] >= 200.0, "{link} {message}: sent only {}", r[0]);
+        if *reliability == "reliable" {
+            assert_eq!(r[1], 0.0, "{link} {message}: a reliable sample was lost");
+        }
+    }
+}
