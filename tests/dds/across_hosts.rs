@@ -61,7 +61,15 @@ struct Lan {
 impl Lan {
     fn new(n: usize) -> Self {
         let _ = Command::new("ip").args(["link", "del", "tdpbr"]).output();
-        ip(&["link", "add", "tdpbr", "type", "bridge", "mcast_snooping", "0"]);
+        ip(&[
+            "link",
+            "add",
+            "tdpbr",
+            "type",
+            "bridge",
+            "mcast_snooping",
+            "0",
+        ]);
         ip(&["addr", "add", "10.78.0.1/24", "dev", "tdpbr"]);
         ip(&["link", "set", "tdpbr", "up", "multicast", "on"]);
         let mut hosts = Vec::new();
@@ -111,8 +119,7 @@ impl Lan {
             ]);
         }
         tc(&[
-            "qdisc", "add", "dev", &dev, "parent", "1:2", "handle", "20:", "pfifo", "limit",
-            "0",
+            "qdisc", "add", "dev", &dev, "parent", "1:2", "handle", "20:", "pfifo", "limit", "0",
         ]);
         // A switch's buffer: a 2.8 MB image is ~1900 packets queued at once.
         tc(&[
@@ -208,7 +215,11 @@ fn episode(out: &Path, domain: u16, prefixes: &[(&str, String)]) -> serde_json::
         eval.arg("--node-prefix").arg(format!("{node}={prefix}"));
     }
     let status = eval.status().unwrap();
-    assert!(status.success(), "tdp eval failed (logs under {})", out.display());
+    assert!(
+        status.success(),
+        "tdp eval failed (logs under {})",
+        out.display()
+    );
     let text = std::fs::read_to_string(out.join("results.json")).unwrap();
     let results: serde_json::Value = serde_json::from_str(&text).unwrap();
     results["episodes"][0].clone()

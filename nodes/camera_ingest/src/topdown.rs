@@ -301,7 +301,12 @@ mod tests {
                     }
                 }
             }
-            assert_eq!(seen, all, "{w}x{h}: {} of {all} table pixels unobserved", all - seen);
+            assert_eq!(
+                seen,
+                all,
+                "{w}x{h}: {} of {all} table pixels unobserved",
+                all - seen
+            );
         }
     }
 

@@ -144,9 +144,10 @@ impl Nodes {
     /// Returns the nodes that had to be killed or did not exit cleanly.
     pub fn stop(&mut self, grace: Duration) -> Vec<String> {
         let mut bad = Vec::new();
-        let (recorder, nodes): (Vec<NodeProcess>, Vec<NodeProcess>) = std::mem::take(&mut self.running)
-            .into_iter()
-            .partition(|n| n.recorder);
+        let (recorder, nodes): (Vec<NodeProcess>, Vec<NodeProcess>) =
+            std::mem::take(&mut self.running)
+                .into_iter()
+                .partition(|n| n.recorder);
         for mut group in [nodes, recorder] {
             for n in group.iter().rev() {
                 // SAFETY: kill(2) on our own child's pid.
