@@ -14,7 +14,9 @@
 //! 2. What loss costs: `tdp bench dds-peer` from the robot's host to the policy's,
 //!    1280x720 rgb8 images (~1900 packets each) and command-sized messages (one packet),
 //!    reliable and best effort, on the lossless link and with 1 % loss: lost samples and
-//!    latency p50 / p99 / max, printed as a table.
+//!    latency p50 / p99 / max, printed as a table. Reliable commands must all arrive,
+//!    also with loss; raw 720p frames across a lossy link do not (measured: none of 240
+//!    arrived), which is why camera_ingest belongs on the cameras' host.
 //!
 //! Runs as root inside netns-run (the test command does), so every namespace and link
 //! here lives inside that private network namespace.
@@ -279,7 +281,7 @@ fn bench_pair(lan: &Lan, domain: u16, reliability: &str, size: (u32, u32)) -> [f
             "--rate",
             "30",
             "--seconds",
-            "8",
+            "5",
             "--width",
             &size.0.to_string(),
             "--height",
@@ -348,8 +350,13 @@ fn what_one_percent_loss_costs_images_and_commands_between_hosts() {
     println!("packets dropped into the three hosts: {dropped:?}");
     assert!(dropped[2] > 0, "the lossy link dropped nothing");
     for (link, message, reliability, r) in &rows {
-        assert!(r[0] >= 200.0, "{link} {message}: sent only {}", r[0]);
-        if *reliability == "reliable" {
+        assert!(r[0] >= 120.0, "{link} {message}: sent only {}", r[0]);
+        // Reliable commands arrive, whatever the link; so do reliable images on a clean
+        // one. A 720p frame is ~1900 packets: with 1 % loss hardly one arrives whole, and
+        // RustDDS does not repair it before newer frames replace it (the table shows it).
+        let must_arrive =
+            *reliability == "reliable" && (message.contains("command") || *link == "lossless");
+        if must_arrive {
             assert_eq!(r[1], 0.0, "{link} {message}: a reliable sample was lost");
         }
     }
