@@ -11,6 +11,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use tdp_msgs::sensor_msgs::msg::Image;
 use tdp_rosbag::{BagWriter, QosProfile, WriterOptions};
 
+use super::bench_all::{Figure, FiguresOut};
+
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
     /// Read throughput (MB/s) and peak memory of `tdp bag echo --json` on a bag of
@@ -39,6 +41,10 @@ pub enum BenchCommand {
     /// The digital twin: physics steps/s, render ms per camera frame, real-time factor
     /// with 1 kHz joint states and both cameras at 10 Hz, time to record 40 demos.
     Sim(super::bench_sim::SimBenchArgs),
+    /// Every benchmark above that runs without a robot (bag-echo, policy, ingest,
+    /// planner; dds inside netns-run), one JSON of figures with their yardsticks, and
+    /// with --baseline a check that no ratio got worse than a committed run.
+    All(super::bench_all::AllArgs),
     /// One side of a `tdp bench dds` run.
     #[command(hide = true)]
     DdsPeer(super::bench_dds::PeerArgs),
@@ -58,6 +64,8 @@ pub struct BagEchoArgs {
     /// Python with `mcap` and `mcap-ros2-support` (default: $TDP_PYTHON, then python3).
     #[arg(long)]
     python: Option<PathBuf>,
+    #[command(flatten)]
+    out: FiguresOut,
 }
 
 const TOPIC: &str = "/camera/camera/color/image_raw";
@@ -74,6 +82,7 @@ pub fn run(command: BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Sim(a) => super::bench_sim::run(a),
         BenchCommand::PolicyNode(a) => super::bench_policy_node::run(a),
         BenchCommand::DdsPeer(a) => super::bench_dds::peer(a),
+        BenchCommand::All(a) => super::bench_all::all(a),
     }
 }
 
@@ -230,5 +239,11 @@ fn bag_echo(args: BagEchoArgs) -> anyhow::Result<ExitCode> {
         results[1].0 / results[0].0,
         100.0 * results[0].1 as f64 / size_bytes as f64
     );
+    let mb_s = |t: f64| size_bytes as f64 / 1e6 / t;
+    let python = "Python mcap + mcap-ros2-support, same bag";
+    args.out.write(&[
+        Figure::against("bag echo --json read", "MB/s", mb_s(results[0].0), mb_s(results[1].0), python, false),
+        Figure::against("bag echo --json peak memory", "MB", results[0].1 as f64 / 1e6, results[1].1 as f64 / 1e6, python, true),
+    ])?;
     Ok(ExitCode::SUCCESS)
 }

@@ -53,6 +53,8 @@ pub struct DdsArgs {
     /// Skip the runs with a Cyclone DDS peer.
     #[arg(long)]
     rustdds_only: bool,
+    #[command(flatten)]
+    out: super::bench_all::FiguresOut,
 }
 
 #[derive(Debug, Args)]
@@ -251,13 +253,17 @@ pub fn dds(a: DdsArgs) -> anyhow::Result<ExitCode> {
         "publisher -> sub", "qos", "sent", "lost", "p50 ms", "p99 ms", "pub CPU%", "sub CPU%"
     );
     let mut domain = 60;
+    let mut figures = Vec::new();
     for r in [Reliability::Reliable, Reliability::BestEffort] {
         let mut pairs: Vec<(&str, Command, Command)> =
             vec![("RustDDS -> RustDDS", ours("pub", r), ours("sub", r))];
         if !a.rustdds_only {
             pairs.push(("RustDDS -> Cyclone", ours("pub", r), cyclone("sub", r)));
             pairs.push(("Cyclone -> RustDDS", cyclone("pub", r), ours("sub", r)));
+            // The yardstick: what rmw_cyclonedds_cpp users get.
+            pairs.push(("Cyclone -> Cyclone", cyclone("pub", r), cyclone("sub", r)));
         }
+        let mut latency = std::collections::BTreeMap::new();
         for (label, p, s) in pairs {
             domain += 1;
             let (p, s) = run_pair(p, s, domain)?;
@@ -272,7 +278,27 @@ pub fn dds(a: DdsArgs) -> anyhow::Result<ExitCode> {
                 p["cpu_pct"].as_f64().unwrap_or(f64::NAN),
                 s["cpu_pct"].as_f64().unwrap_or(f64::NAN),
             );
+            latency.insert(
+                label,
+                (
+                    s["p50_ms"].as_f64().unwrap_or(f64::NAN),
+                    s["p99_ms"].as_f64().unwrap_or(f64::NAN),
+                    sent.saturating_sub(received),
+                ),
+            );
+        }
+        let ours = latency.get("RustDDS -> RustDDS").copied();
+        let yardstick = latency.get("Cyclone -> Cyclone").copied();
+        if let Some((p50, p99, lost)) = ours {
+            let what = format!("DDS 1280x720 rgb8 {}", r.name());
+            figures.push(Figure::alone(format!("{what} lost"), "samples", lost as f64, true));
+            if let Some((y50, y99, _)) = yardstick {
+                let cyclone = "Cyclone DDS -> Cyclone DDS, same run";
+                figures.push(Figure::against(format!("{what} p50"), "ms", p50, y50, cyclone, true));
+                figures.push(Figure::against(format!("{what} p99"), "ms", p99, y99, cyclone, true));
+            }
         }
     }
+    a.out.write(&figures)?;
     Ok(ExitCode::SUCCESS)
 }

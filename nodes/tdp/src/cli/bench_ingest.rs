@@ -29,6 +29,8 @@ pub struct IngestArgs {
     /// Frame rate of the paced stream [Hz].
     #[arg(long, default_value_t = 30.0)]
     stream_hz: f64,
+    #[command(flatten)]
+    out: super::bench_all::FiguresOut,
 }
 
 pub fn run(a: IngestArgs) -> anyhow::Result<ExitCode> {
@@ -102,6 +104,13 @@ pub fn run(a: IngestArgs) -> anyhow::Result<ExitCode> {
         percentile(&topdown_ms, 0.5),
         percentile(&topdown_ms, 0.99)
     );
+    use super::bench_all::Figure;
+    a.out.write(&[
+        Figure::alone("ingest 1280x720 -> policy image p50", "ms", percentile(&policy_ms, 0.5), true),
+        Figure::alone("ingest 1280x720 -> policy image p99", "ms", percentile(&policy_ms, 0.99), true),
+        Figure::alone("ingest 1280x720 -> top-down view p50", "ms", percentile(&topdown_ms, 0.5), true),
+        Figure::alone("ingest 1280x720 -> top-down view p99", "ms", percentile(&topdown_ms, 0.99), true),
+    ])?;
     if a.stream_s > 0.0 {
         stream(&a, &color_msg, &depth_msg, &info)?;
     }

@@ -20,6 +20,8 @@ pub struct PlannerArgs {
     /// Timed repetitions (after 3 warm-up runs).
     #[arg(long, default_value_t = 50)]
     runs: usize,
+    #[command(flatten)]
+    out: super::bench_all::FiguresOut,
 }
 
 /// The target for the whole pre-processing [ms].
@@ -97,6 +99,10 @@ pub fn run(a: PlannerArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let total_p50 = percentile(&times[3], 0.5);
+    a.out.write(&[
+        super::bench_all::Figure::alone("planner pre-processing p50", "ms", total_p50, true),
+        super::bench_all::Figure::alone("planner pre-processing p99", "ms", percentile(&times[3], 0.99), true),
+    ])?;
     println!(
         "PNG payload {:.0} KiB per request; target <= {TARGET_MS:.0} ms: {}",
         png_bytes as f64 / 1024.0,

@@ -3,6 +3,7 @@
 //! tch (ours) and the PyTorch implementation of the same network
 //! (`tests/peers/tdp_torch.py`) with the same weights, CPU and thread count.
 
+use super::bench_all::{Figure, FiguresOut};
 use super::stats::percentile;
 use std::path::PathBuf;
 use std::process::{Command, ExitCode};
@@ -49,6 +50,8 @@ pub struct PolicyBenchArgs {
     /// Only measure tch.
     #[arg(long)]
     no_python: bool,
+    #[command(flatten)]
+    out: FiguresOut,
 }
 
 struct Numbers {
@@ -130,6 +133,20 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
         )
     };
     row("tch (tdp_model)", &ours);
+    let which = a
+        .config
+        .as_deref()
+        .map_or("config/tdp.yaml".to_string(), |p| p.display().to_string());
+    let mut figures = Vec::new();
+    if let Some(t) = &theirs {
+        let torch = "PyTorch eager, same network and weights";
+        figures = vec![
+            Figure::against(format!("policy chunk p50 [{which}]"), "ms", ours.p50_ms, t.p50_ms, torch, true),
+            Figure::against(format!("policy chunk p99 [{which}]"), "ms", ours.p99_ms, t.p99_ms, torch, true),
+            Figure::against(format!("policy training [{which}]"), "samples/s", ours.train_samples_per_s, t.train_samples_per_s, torch, false),
+        ];
+    }
+    a.out.write(&figures)?;
     if let Some(t) = &theirs {
         row("PyTorch (tdp_torch.py)", t);
         println!(

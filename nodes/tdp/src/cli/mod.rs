@@ -3,6 +3,7 @@
 mod bag;
 mod bag_dds;
 mod bench;
+mod bench_all;
 mod bench_dds;
 mod bench_ingest;
 mod bench_planner;
