@@ -5,7 +5,8 @@
 #
 # Steps: setup.sh (idempotent) -> env.sh -> cargo fmt --check -> clippy -D warnings ->
 # release build -> all tests (release) inside a private loopback-only network namespace
-# (../shared/tools/netns-run), so no DDS traffic can reach a real interface.
+# (../shared/tools/netns-run), so no DDS traffic can reach a real interface -> the quick
+# benchmarks against bench/baseline.json.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
@@ -46,3 +47,9 @@ if ((status != 0)); then
   exit "$status"
 fi
 step "all tests passed"
+# No performance regressions: every benchmark briefly, each figure as a ratio to its
+# yardstick measured in the same run, against the committed bench/baseline.json (only the
+# figures listed there are checked; README "Performance").
+step "tdp bench all --quick (ratios against bench/baseline.json)"
+"$netns_run" target/release/tdp bench all --quick --baseline bench/baseline.json \
+  --out "log/bench-$(date +%Y%m%d-%H%M%S).json"

@@ -242,8 +242,22 @@ fn bag_echo(args: BagEchoArgs) -> anyhow::Result<ExitCode> {
     let mb_s = |t: f64| size_bytes as f64 / 1e6 / t;
     let python = "Python mcap + mcap-ros2-support, same bag";
     args.out.write(&[
-        Figure::against("bag echo --json read", "MB/s", mb_s(results[0].0), mb_s(results[1].0), python, false),
-        Figure::against("bag echo --json peak memory", "MB", results[0].1 as f64 / 1e6, results[1].1 as f64 / 1e6, python, true),
+        Figure::against(
+            "bag echo --json read",
+            "MB/s",
+            mb_s(results[0].0),
+            mb_s(results[1].0),
+            python,
+            false,
+        ),
+        Figure::against(
+            "bag echo --json peak memory",
+            "MB",
+            results[0].1 as f64 / 1e6,
+            results[1].1 as f64 / 1e6,
+            python,
+            true,
+        ),
     ])?;
     Ok(ExitCode::SUCCESS)
 }

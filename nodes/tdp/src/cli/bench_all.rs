@@ -125,7 +125,14 @@ fn benchmarks(quick: bool) -> Vec<(&'static str, Vec<String>, bool)> {
         (
             "bag-echo",
             args(
-                &["--size-mb", "60", "--runs", "1", "--bag", "target/bench/images_60mb.mcap"],
+                &[
+                    "--size-mb",
+                    "60",
+                    "--runs",
+                    "1",
+                    "--bag",
+                    "target/bench/images_60mb.mcap",
+                ],
                 &[],
             ),
             false,
@@ -133,12 +140,25 @@ fn benchmarks(quick: bool) -> Vec<(&'static str, Vec<String>, bool)> {
         (
             "policy",
             args(
-                &["--config", "models/stack1_tdp_cpu/config.yaml", "--iterations", "10", "--warmup", "2", "--train-steps", "1"],
+                &[
+                    "--config",
+                    "models/stack1_tdp_cpu/config.yaml",
+                    "--iterations",
+                    "10",
+                    "--warmup",
+                    "2",
+                    "--train-steps",
+                    "1",
+                ],
                 &["--config", "models/stack1_tdp_cpu/config.yaml"],
             ),
             false,
         ),
-        ("ingest", args(&["--runs", "20", "--stream-s", "2"], &[]), false),
+        (
+            "ingest",
+            args(&["--runs", "20", "--stream-s", "2"], &[]),
+            false,
+        ),
         ("planner", args(&["--runs", "10"], &[]), false),
         ("dds", args(&["--seconds", "3"], &[]), true),
     ]
@@ -164,7 +184,9 @@ pub fn all(a: AllArgs) -> anyhow::Result<ExitCode> {
     let mut figures = Vec::new();
     for (name, args, needs_netns) in benchmarks(a.quick) {
         if needs_netns && !in_netns {
-            eprintln!("tdp bench {name}: skipped (DDS benchmarks run inside ../shared/tools/netns-run)");
+            eprintln!(
+                "tdp bench {name}: skipped (DDS benchmarks run inside ../shared/tools/netns-run)"
+            );
             continue;
         }
         let file = scratch.path().join(format!("{name}.json"));
@@ -209,7 +231,9 @@ pub fn all(a: AllArgs) -> anyhow::Result<ExitCode> {
     if worse.is_empty() {
         println!(
             "no ratio worse than {} by more than {:.0} %",
-            a.baseline.as_deref().map_or(Path::new("").display(), Path::display),
+            a.baseline
+                .as_deref()
+                .map_or(Path::new("").display(), Path::display),
             a.margin * 100.0
         );
         Ok(ExitCode::SUCCESS)

@@ -13,6 +13,8 @@ use serde_json::json;
 use tdp_msgs::sensor_msgs::msg::Image;
 use tdp_msgs::RosMessage;
 use tdp_node::{raw::RawPayload, system_time_ns, NodeRuntime, NodeSettings};
+
+use super::bench_all::Figure;
 use tdp_rosbag::QosProfile;
 
 const TOPIC: &str = "/bench/image";
@@ -291,11 +293,30 @@ pub fn dds(a: DdsArgs) -> anyhow::Result<ExitCode> {
         let yardstick = latency.get("Cyclone -> Cyclone").copied();
         if let Some((p50, p99, lost)) = ours {
             let what = format!("DDS 1280x720 rgb8 {}", r.name());
-            figures.push(Figure::alone(format!("{what} lost"), "samples", lost as f64, true));
+            figures.push(Figure::alone(
+                format!("{what} lost"),
+                "samples",
+                lost as f64,
+                true,
+            ));
             if let Some((y50, y99, _)) = yardstick {
                 let cyclone = "Cyclone DDS -> Cyclone DDS, same run";
-                figures.push(Figure::against(format!("{what} p50"), "ms", p50, y50, cyclone, true));
-                figures.push(Figure::against(format!("{what} p99"), "ms", p99, y99, cyclone, true));
+                figures.push(Figure::against(
+                    format!("{what} p50"),
+                    "ms",
+                    p50,
+                    y50,
+                    cyclone,
+                    true,
+                ));
+                figures.push(Figure::against(
+                    format!("{what} p99"),
+                    "ms",
+                    p99,
+                    y99,
+                    cyclone,
+                    true,
+                ));
             }
         }
     }

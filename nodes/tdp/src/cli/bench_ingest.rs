@@ -106,10 +106,30 @@ pub fn run(a: IngestArgs) -> anyhow::Result<ExitCode> {
     );
     use super::bench_all::Figure;
     a.out.write(&[
-        Figure::alone("ingest 1280x720 -> policy image p50", "ms", percentile(&policy_ms, 0.5), true),
-        Figure::alone("ingest 1280x720 -> policy image p99", "ms", percentile(&policy_ms, 0.99), true),
-        Figure::alone("ingest 1280x720 -> top-down view p50", "ms", percentile(&topdown_ms, 0.5), true),
-        Figure::alone("ingest 1280x720 -> top-down view p99", "ms", percentile(&topdown_ms, 0.99), true),
+        Figure::alone(
+            "ingest 1280x720 -> policy image p50",
+            "ms",
+            percentile(&policy_ms, 0.5),
+            true,
+        ),
+        Figure::alone(
+            "ingest 1280x720 -> policy image p99",
+            "ms",
+            percentile(&policy_ms, 0.99),
+            true,
+        ),
+        Figure::alone(
+            "ingest 1280x720 -> top-down view p50",
+            "ms",
+            percentile(&topdown_ms, 0.5),
+            true,
+        ),
+        Figure::alone(
+            "ingest 1280x720 -> top-down view p99",
+            "ms",
+            percentile(&topdown_ms, 0.99),
+            true,
+        ),
     ])?;
     if a.stream_s > 0.0 {
         stream(&a, &color_msg, &depth_msg, &info)?;

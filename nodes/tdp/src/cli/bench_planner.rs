@@ -101,7 +101,12 @@ pub fn run(a: PlannerArgs) -> anyhow::Result<ExitCode> {
     let total_p50 = percentile(&times[3], 0.5);
     a.out.write(&[
         super::bench_all::Figure::alone("planner pre-processing p50", "ms", total_p50, true),
-        super::bench_all::Figure::alone("planner pre-processing p99", "ms", percentile(&times[3], 0.99), true),
+        super::bench_all::Figure::alone(
+            "planner pre-processing p99",
+            "ms",
+            percentile(&times[3], 0.99),
+            true,
+        ),
     ])?;
     println!(
         "PNG payload {:.0} KiB per request; target <= {TARGET_MS:.0} ms: {}",

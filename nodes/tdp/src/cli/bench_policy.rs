@@ -141,9 +141,30 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
     if let Some(t) = &theirs {
         let torch = "PyTorch eager, same network and weights";
         figures = vec![
-            Figure::against(format!("policy chunk p50 [{which}]"), "ms", ours.p50_ms, t.p50_ms, torch, true),
-            Figure::against(format!("policy chunk p99 [{which}]"), "ms", ours.p99_ms, t.p99_ms, torch, true),
-            Figure::against(format!("policy training [{which}]"), "samples/s", ours.train_samples_per_s, t.train_samples_per_s, torch, false),
+            Figure::against(
+                format!("policy chunk p50 [{which}]"),
+                "ms",
+                ours.p50_ms,
+                t.p50_ms,
+                torch,
+                true,
+            ),
+            Figure::against(
+                format!("policy chunk p99 [{which}]"),
+                "ms",
+                ours.p99_ms,
+                t.p99_ms,
+                torch,
+                true,
+            ),
+            Figure::against(
+                format!("policy training [{which}]"),
+                "samples/s",
+                ours.train_samples_per_s,
+                t.train_samples_per_s,
+                torch,
+                false,
+            ),
         ];
     }
     a.out.write(&figures)?;
