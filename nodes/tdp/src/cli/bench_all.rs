@@ -126,12 +126,13 @@ fn benchmarks(quick: bool) -> Vec<(&'static str, Vec<String>, bool)> {
             "bag-echo",
             args(
                 &[
+                    // Large enough that the reader, not process start-up, is timed.
                     "--size-mb",
-                    "60",
+                    "200",
                     "--runs",
                     "1",
                     "--bag",
-                    "target/bench/images_60mb.mcap",
+                    "target/bench/images_200mb.mcap",
                 ],
                 &[],
             ),
