@@ -24,27 +24,11 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use common::bin;
-
-fn ip(args: &[&str]) {
-    run("ip", args);
-}
-
-fn run(program: &str, args: &[&str]) {
-    let out = Command::new(program)
-        .args(args)
-        .output()
-        .expect("ip/tc run");
-    assert!(
-        out.status.success(),
-        "{program} {}: {} (this test needs root inside a private network namespace: run it under netns-run)",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
+use common::netns::{ip, run, Host};
 
 /// Classic BPF for cls_bpf: `ld rand; jge #T, pass, drop; ret #1:2; ret #0`, i.e. a
 /// packet goes to class 1:2 (which drops it) with probability `loss`.
@@ -58,7 +42,7 @@ fn random_drop_bytecode(loss: f64) -> String {
 /// Three hosts on one bridge: 10.78.0.1 here (the test and its recorder), 10.78.0.11,
 /// .12 and .13 there.
 struct Lan {
-    hosts: Vec<Child>,
+    hosts: Vec<Host>,
 }
 
 impl Lan {
@@ -75,31 +59,16 @@ impl Lan {
         ]);
         ip(&["addr", "add", "10.78.0.1/24", "dev", "tdpbr"]);
         ip(&["link", "set", "tdpbr", "up", "multicast", "on"]);
-        let mut hosts = Vec::new();
-        for h in 1..=n {
-            let holder = Command::new("unshare")
-                .args(["--net", "sleep", "1200"])
-                .spawn()
-                .expect("unshare runs");
-            std::thread::sleep(Duration::from_millis(200));
-            let pid = holder.id().to_string();
-            let (here, there) = (format!("tdph{h}"), format!("tdpx{h}"));
-            let _ = Command::new("ip").args(["link", "del", &here]).output();
-            ip(&["link", "add", &here, "type", "veth", "peer", "name", &there]);
-            ip(&["link", "set", &there, "netns", &pid]);
-            ip(&["link", "set", &here, "master", "tdpbr"]);
-            ip(&["link", "set", &here, "up"]);
-            let setup = format!(
-                "ip link set lo up && ip addr add 10.78.0.1{h}/24 dev {there} && \
-                 ip link set {there} up multicast on && ip route add 224.0.0.0/4 dev {there}"
-            );
-            let status = Command::new("nsenter")
-                .args(["-t", &pid, "-n", "sh", "-c", &setup])
-                .status()
-                .unwrap();
-            assert!(status.success(), "setting up host {h}");
-            hosts.push(holder);
-        }
+        let hosts = (1..=n)
+            .map(|h| {
+                let host = Host::new();
+                let here = format!("tdph{h}");
+                host.link(&here, &format!("tdpx{h}"), &format!("10.78.0.1{h}/24"));
+                ip(&["link", "set", &here, "master", "tdpbr"]);
+                ip(&["link", "set", &here, "up"]);
+                host
+            })
+            .collect();
         Self { hosts }
     }
 
@@ -162,23 +131,17 @@ impl Lan {
 
     /// `nsenter` into host `h`'s network, as a command prefix.
     fn prefix(&self, h: usize) -> String {
-        format!("nsenter -t {} -n", self.hosts[h - 1].id())
+        self.hosts[h - 1].prefix()
     }
 
     fn command(&self, h: usize, program: &Path) -> Command {
-        let mut c = Command::new("nsenter");
-        c.args(["-t", &self.hosts[h - 1].id().to_string(), "-n"])
-            .arg(program);
-        c
+        self.hosts[h - 1].command(program)
     }
 }
 
 impl Drop for Lan {
     fn drop(&mut self) {
-        for h in &mut self.hosts {
-            let _ = h.kill();
-            let _ = h.wait();
-        }
+        self.hosts.clear();
         let _ = Command::new("ip").args(["link", "del", "tdpbr"]).output();
     }
 }
@@ -193,39 +156,16 @@ fn require_netns() {
 
 /// One lockstep episode of the twin checkpoint; `prefixes` place nodes on hosts.
 fn episode(out: &Path, domain: u16, prefixes: &[(&str, String)]) -> serde_json::Value {
-    let ckpt = common::twin_checkpoint::twin_checkpoint();
-    let mut eval = Command::new(bin("tdp"));
-    eval.args(["eval", "--task", ckpt.task, "--run"])
-        .arg(&ckpt.run)
-        .args([
-            "--planner",
-            "oracle",
-            "--allow-training-seeds",
-            "--noise-scale",
-            "0",
-            "--episodes",
-            "1",
-            "--seed",
-            &ckpt.seeds[0].to_string(),
-            "--time-limit-s",
-            "8",
-            "--domain",
-            &domain.to_string(),
-            "--out",
-        ])
-        .arg(out);
+    let seed = common::twin_checkpoint::twin_checkpoint().seeds[0].to_string();
+    let mut args: Vec<String> = ["--episodes", "1", "--seed", &seed, "--time-limit-s", "8"]
+        .map(String::from)
+        .to_vec();
     for (node, prefix) in prefixes {
-        eval.arg("--node-prefix").arg(format!("{node}={prefix}"));
+        args.push("--node-prefix".into());
+        args.push(format!("{node}={prefix}"));
     }
-    let status = eval.status().unwrap();
-    assert!(
-        status.success(),
-        "tdp eval failed (logs under {})",
-        out.display()
-    );
-    let text = std::fs::read_to_string(out.join("results.json")).unwrap();
-    let results: serde_json::Value = serde_json::from_str(&text).unwrap();
-    results["episodes"][0].clone()
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    common::twin_checkpoint::eval(&args, out, domain)["episodes"][0].clone()
 }
 
 #[test]

@@ -17,9 +17,8 @@
 mod common;
 
 use std::path::Path;
-use std::process::Command;
 
-use common::{bin, read_topic_at};
+use common::read_topic_at;
 use nalgebra::Point3;
 use tdp_msgs::sensor_msgs::msg::JointState;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
@@ -31,29 +30,7 @@ const Q_MAX: [f64; 7] = [2.3476, 1.5454, 2.4937, -0.4226, 2.5100, 4.2841, 2.7045
 const DQ_MAX: [f64; 7] = [2.0, 1.0, 1.5, 1.25, 3.0, 1.5, 3.0];
 
 fn eval(args: &[&str], out: &Path, domain: u16) -> serde_json::Value {
-    let ckpt = common::twin_checkpoint::twin_checkpoint();
-    let status = Command::new(bin("tdp"))
-        .args(["eval", "--task", ckpt.task, "--run"])
-        .arg(&ckpt.run)
-        .args([
-            "--planner",
-            "oracle",
-            "--allow-training-seeds",
-            "--noise-scale",
-            "0",
-        ])
-        .args(["--domain", &domain.to_string(), "--out"])
-        .arg(out)
-        .args(args)
-        .status()
-        .unwrap();
-    assert!(
-        status.success(),
-        "tdp eval failed (logs under {})",
-        out.display()
-    );
-    let text = std::fs::read_to_string(out.join("results.json")).unwrap();
-    serde_json::from_str(&text).unwrap()
+    common::twin_checkpoint::eval(args, out, domain)
 }
 
 /// Every rule a JointTrajectory for the FR3 must keep, checked against the arm state

@@ -7,64 +7,34 @@
 
 mod common;
 
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use common::netns::{ip, Host};
 use common::{bin, python, repo_root, Running};
 
 /// A second namespace with a veth link to ours: 10.77.0.1 here, 10.77.0.2 there.
 struct RemoteHost {
-    holder: Child,
-}
-
-fn ip(args: &[&str]) {
-    let out = Command::new("ip").args(args).output().expect("ip runs");
-    assert!(
-        out.status.success(),
-        "ip {}: {} (this test needs root inside a private network namespace: run it under netns-run)",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    host: Host,
 }
 
 impl RemoteHost {
     fn new() -> Self {
-        let holder = Command::new("unshare")
-            .args(["--net", "sleep", "600"])
-            .spawn()
-            .expect("unshare runs");
-        std::thread::sleep(Duration::from_millis(300));
-        let pid = holder.id().to_string();
-        let _ = Command::new("ip").args(["link", "del", "tdpa"]).output();
-        ip(&[
-            "link", "add", "tdpa", "type", "veth", "peer", "name", "tdpb",
-        ]);
-        ip(&["link", "set", "tdpb", "netns", &pid]);
+        let host = Host::new();
+        host.link("tdpa", "tdpb", "10.77.0.2/24");
         ip(&["addr", "add", "10.77.0.1/24", "dev", "tdpa"]);
         ip(&["link", "set", "tdpa", "up", "multicast", "on"]);
-        let there = "ip link set lo up && ip addr add 10.77.0.2/24 dev tdpb && \
-                     ip link set tdpb up multicast on && ip route add 224.0.0.0/4 dev tdpb";
-        let status = Command::new("nsenter")
-            .args(["-t", &pid, "-n", "sh", "-c", there])
-            .status()
-            .unwrap();
-        assert!(status.success(), "setting up the remote namespace");
-        Self { holder }
+        Self { host }
     }
 
     /// A command run in the remote namespace.
     fn command(&self, program: &std::path::Path) -> Command {
-        let mut c = Command::new("nsenter");
-        c.args(["-t", &self.holder.id().to_string(), "-n"])
-            .arg(program);
-        c
+        self.host.command(program)
     }
 }
 
 impl Drop for RemoteHost {
     fn drop(&mut self) {
-        let _ = self.holder.kill();
-        let _ = self.holder.wait();
         let _ = Command::new("ip").args(["link", "del", "tdpa"]).output();
     }
 }

@@ -225,15 +225,20 @@ mod tests {
         (color, depth, k, base_from_camera)
     }
 
-    #[test]
-    fn a_box_appears_where_it_is_at_its_height_and_its_shadow_is_table() {
-        let (color, depth, k, base_from_camera) = scene();
-        let grid = VoxelGrid::new(
+    /// The default workspace: 0.6 x 0.6 x 0.5 m in front of the robot.
+    fn grid() -> VoxelGrid {
+        VoxelGrid::new(
             Point3::new(0.2, -0.3, 0.0),
             Point3::new(0.8, 0.3, 0.5),
             [6, 6, 6],
         )
-        .unwrap();
+        .unwrap()
+    }
+
+    #[test]
+    fn a_box_appears_where_it_is_at_its_height_and_its_shadow_is_table() {
+        let (color, depth, k, base_from_camera) = scene();
+        let grid = grid();
         let (w, h) = (120u32, 120u32); // 5 mm per pixel
         let view = top_down(&color, &depth, &k, &base_from_camera, &grid, w, h).unwrap();
         let pixel = |x: f64, y: f64| {
@@ -281,12 +286,7 @@ mod tests {
     #[test]
     fn an_open_table_is_painted_solid_when_a_camera_pixel_covers_a_few_view_pixels() {
         let (color, depth, k, base_from_camera) = scene();
-        let grid = VoxelGrid::new(
-            Point3::new(0.2, -0.3, 0.0),
-            Point3::new(0.8, 0.3, 0.5),
-            [6, 6, 6],
-        )
-        .unwrap();
+        let grid = grid();
         // 2.5 mm per view pixel; the camera sees ~4 mm per pixel on the table.
         for (w, h) in [(240u32, 240u32), (320, 320)] {
             let view = top_down(&color, &depth, &k, &base_from_camera, &grid, w, h).unwrap();
@@ -313,12 +313,7 @@ mod tests {
     #[test]
     fn mismatched_frames_are_refused() {
         let (color, depth, k, pose) = scene();
-        let grid = VoxelGrid::new(
-            Point3::new(0.2, -0.3, 0.0),
-            Point3::new(0.8, 0.3, 0.5),
-            [6, 6, 6],
-        )
-        .unwrap();
+        let grid = grid();
         let small = DepthImage {
             width: 10,
             height: 10,

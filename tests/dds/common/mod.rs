@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod netns;
 pub mod twin_checkpoint;
 
 /// A workspace binary next to the test executable (`target/<profile>/<name>`).

@@ -271,3 +271,31 @@ pub fn twin_checkpoint() -> TwinCheckpoint {
     fs::write(&done, format!("{key}\n")).unwrap();
     finish(ckpt)
 }
+
+/// `tdp eval` of the checkpoint on its training seeds, deterministic (oracle planner,
+/// `--noise-scale 0`), with `args` added; returns results.json.
+pub fn eval(args: &[&str], out: &Path, domain: u16) -> serde_json::Value {
+    let ckpt = twin_checkpoint();
+    let status = Command::new(super::bin("tdp"))
+        .args(["eval", "--task", ckpt.task, "--run"])
+        .arg(&ckpt.run)
+        .args([
+            "--planner",
+            "oracle",
+            "--allow-training-seeds",
+            "--noise-scale",
+            "0",
+        ])
+        .args(["--domain", &domain.to_string(), "--out"])
+        .arg(out)
+        .args(args)
+        .status()
+        .unwrap();
+    assert!(
+        status.success(),
+        "tdp eval failed (logs under {})",
+        out.display()
+    );
+    let text = fs::read_to_string(out.join("results.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
