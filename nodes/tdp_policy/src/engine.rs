@@ -730,14 +730,12 @@ impl Engine {
                     self.stats.retimed += 1;
                 }
                 push_recent(&mut self.stats.stretches, cmd.stretch);
-                // The gripper: the executed rows and the one after the last (a goal goes
-                // out one step before its crossing, so with the last point sent at the
-                // latest, never while the arm holds with nothing commanded); times as sent.
+                // The gripper sees the rows sent (times as sent) and the one after them.
                 let last_row = *cmd.rows.last().expect("a command has points");
-                let widths: Vec<(i64, f64)> = (timing.first_executed
-                    ..(last_row + 2).min(rows.len()))
-                    .map(|r| (cmd.due_ns(&timing, r), rows[r][JOINTS]))
-                    .collect();
+                let widths: Vec<(i64, f64)> =
+                    crate::gripper::rows_for_gripper(timing.first_executed, last_row, rows.len())
+                        .map(|r| (cmd.due_ns(&timing, r), rows[r][JOINTS]))
+                        .collect();
                 if !self.v.config.preview {
                     self.hand.on_chunk(&widths, self.dt_ns);
                 }

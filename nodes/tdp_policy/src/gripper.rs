@@ -27,6 +27,18 @@ pub enum GripperGoal {
     },
 }
 
+/// The rows of a chunk whose predicted widths may schedule a goal: from the first
+/// executed one to one after the last row sent to the arm. A goal goes out one step
+/// before its crossing, so it is due by the last point sent at the latest: never while
+/// the arm holds with nothing commanded, never for rows the arm will not execute.
+pub fn rows_for_gripper(
+    first_executed: usize,
+    last_sent: usize,
+    rows: usize,
+) -> std::ops::Range<usize> {
+    first_executed..(last_sent + 2).min(rows)
+}
+
 #[derive(Debug, Clone)]
 pub struct GripperCommander {
     cfg: GripperConfig,
@@ -199,6 +211,30 @@ mod tests {
         assert_eq!(g.scheduled(), Some((0, Hand::Closed)));
         g.on_chunk(&[(200, 0.08)], DT);
         assert_eq!(g.scheduled(), None);
+    }
+
+    #[test]
+    fn only_the_rows_sent_and_the_next_one_can_schedule_a_goal() {
+        // 12 predicted rows, 8 executed from row 1: rows 1-8 sent, row 9 is the next;
+        // a crossing in rows 10-11 (never executed) schedules nothing.
+        assert_eq!(rows_for_gripper(1, 8, 12), 1..10);
+        // The last row sent is the chunk's last: nothing beyond the chunk.
+        assert_eq!(rows_for_gripper(1, 11, 12), 1..12);
+        let mut g = commander();
+        g.on_measured(0.08);
+        let widths: Vec<(i64, f64)> = (0..12)
+            .map(|r| (r as i64 * DT, if r >= 10 { 0.02 } else { 0.08 }))
+            .collect();
+        let seen: Vec<(i64, f64)> = rows_for_gripper(1, 8, 12).map(|r| widths[r]).collect();
+        g.on_chunk(&seen, DT);
+        assert_eq!(
+            g.scheduled(),
+            None,
+            "a close predicted after the last point sent"
+        );
+        let seen: Vec<(i64, f64)> = rows_for_gripper(1, 9, 12).map(|r| widths[r]).collect();
+        g.on_chunk(&seen, DT);
+        assert_eq!(g.scheduled(), Some((9 * DT, Hand::Closed)));
     }
 
     #[test]
