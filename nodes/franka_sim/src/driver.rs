@@ -5,9 +5,7 @@
 
 use nalgebra::Isometry3;
 use tdp_msgs::builtin_interfaces::msg::Time;
-use tdp_msgs::geometry_msgs::msg::{
-    Point, Pose, PoseArray, Quaternion, Transform, TransformStamped, Vector3,
-};
+use tdp_msgs::geometry_msgs::msg::{Point, Pose, PoseArray, Quaternion, TransformStamped};
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
 use tdp_msgs::tdp_msgs::msg::SubTask;
@@ -74,17 +72,15 @@ pub fn camera_info(
     t_ns: u64,
 ) -> CameraInfo {
     let (fx, fy, cx, cy) = intrinsics(width_px, height_px, fovy_deg);
-    CameraInfo {
-        header: header(t_ns, frame),
-        height: height_px,
-        width: width_px,
-        distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
-        k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        ..Default::default()
+    tdp_vision::Intrinsics {
+        fx,
+        fy,
+        cx,
+        cy,
+        width_px,
+        height_px,
     }
+    .camera_info(header(t_ns, frame))
 }
 
 /// A colour image (rgb8) and, for the front camera, the aligned depth (16UC1 mm, 0 = no
@@ -122,25 +118,7 @@ pub fn images(frame: &Frame, frame_id: &str, t_ns: u64) -> (Image, Option<Image>
 }
 
 fn transform(parent: &str, child: &str, pose: &Isometry3<f64>, t_ns: u64) -> TransformStamped {
-    let t = pose.translation.vector;
-    let q = pose.rotation;
-    TransformStamped {
-        header: header(t_ns, parent),
-        child_frame_id: child.into(),
-        transform: Transform {
-            translation: Vector3 {
-                x: t.x,
-                y: t.y,
-                z: t.z,
-            },
-            rotation: Quaternion {
-                x: q.i,
-                y: q.j,
-                z: q.k,
-                w: q.w,
-            },
-        },
-    }
+    tdp_geometry::tf::transform_stamped(header(t_ns, parent), child, pose)
 }
 
 /// `/tf_static`: both cameras' optical frames (front in the base, wrist in the hand).

@@ -12,7 +12,6 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Point3, Vector3};
 use tdp_geometry::fr3;
 use tdp_msgs::builtin_interfaces::msg::Time;
-use tdp_msgs::geometry_msgs::msg::{Quaternion, TransformStamped, Vector3 as RosVector3};
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
 use tdp_msgs::std_msgs::msg::Header;
 use tdp_msgs::tf2_msgs::msg::TFMessage;
@@ -123,22 +122,6 @@ fn header(ns: u64, frame_id: &str) -> Header {
     }
 }
 
-fn camera_info(k: &Intrinsics, h: Header) -> CameraInfo {
-    CameraInfo {
-        header: h,
-        height: k.height_px,
-        width: k.width_px,
-        distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
-        k: [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
-        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [
-            k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
-        ],
-        ..Default::default()
-    }
-}
-
 /// The synthetic scene's front camera (its optical frame in the base frame, written to the
 /// bag's /tf_static): 1.3 m in front of the robot, 0.9 m up, looking at the table centre,
 /// like the default `T_base_camera` of config/camera_ingest.yaml.
@@ -179,26 +162,11 @@ pub fn write_demo_bag(path: &Path, demo: &SyntheticDemo) -> Result<PathBuf, BagE
     let k = Intrinsics::new(focal, focal, cx, cy, w, h)
         .map_err(|e| invalid(path, format!("synthetic intrinsics: {e}")))?;
     let t0 = demo.start_ns;
-    let mut pose = TransformStamped {
-        header: header(t0, "fr3_link0"),
-        child_frame_id: "camera_color_optical_frame".into(),
-        ..Default::default()
-    };
-    let (tr, q) = (
-        base_from_front.translation.vector,
-        base_from_front.rotation.quaternion(),
+    let pose = tdp_geometry::tf::transform_stamped(
+        header(t0, "fr3_link0"),
+        "camera_color_optical_frame",
+        &base_from_front,
     );
-    pose.transform.translation = RosVector3 {
-        x: tr.x,
-        y: tr.y,
-        z: tr.z,
-    };
-    pose.transform.rotation = Quaternion {
-        x: q.i,
-        y: q.j,
-        z: q.k,
-        w: q.w,
-    };
     bag.write_message(
         tf_static,
         t0,
@@ -265,7 +233,7 @@ pub fn write_demo_bag(path: &Path, demo: &SyntheticDemo) -> Result<PathBuf, BagE
                     bag.write_message(depth, now, &d_msg)?;
                 }
                 if wanted(&t.front_camera_info) {
-                    bag.write_message(info, now, &camera_info(&k, hdr))?;
+                    bag.write_message(info, now, &k.camera_info(hdr))?;
                 }
                 if wanted(&t.wrist_color) {
                     // The wrist camera sits 8 cm behind the TCP, looking along its z.

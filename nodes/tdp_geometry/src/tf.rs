@@ -6,7 +6,41 @@
 use std::collections::HashMap;
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use tdp_msgs::geometry_msgs::msg::{
+    Quaternion as RosQuaternion, Transform, TransformStamped, Vector3,
+};
+use tdp_msgs::std_msgs::msg::Header;
 use tdp_msgs::tf2_msgs::msg::TFMessage;
+
+/// The message for one edge: `header.frame_id` <- `child`, what [`StaticTransforms`]
+/// reads back.
+pub fn transform_stamped(
+    header: Header,
+    child: &str,
+    parent_from_child: &Isometry3<f64>,
+) -> TransformStamped {
+    let (t, q) = (
+        parent_from_child.translation.vector,
+        parent_from_child.rotation,
+    );
+    TransformStamped {
+        header,
+        child_frame_id: child.into(),
+        transform: Transform {
+            translation: Vector3 {
+                x: t.x,
+                y: t.y,
+                z: t.z,
+            },
+            rotation: RosQuaternion {
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
+            },
+        },
+    }
+}
 
 /// Every static edge seen so far, keyed by child frame.
 #[derive(Debug, Clone, Default)]
@@ -75,31 +109,42 @@ impl StaticTransforms {
 mod tests {
     use super::*;
     use nalgebra::{Point3, Vector3};
-    use tdp_msgs::geometry_msgs::msg::{
-        Quaternion as RosQuaternion, Transform, TransformStamped, Vector3 as RosVector3,
-    };
 
     fn edge(parent: &str, child: &str, pose: &Isometry3<f64>) -> TransformStamped {
-        let (t, q) = (pose.translation.vector, pose.rotation);
-        let mut m = TransformStamped {
-            child_frame_id: child.into(),
-            transform: Transform {
-                translation: RosVector3 {
-                    x: t.x,
-                    y: t.y,
-                    z: t.z,
-                },
-                rotation: RosQuaternion {
-                    x: q.i,
-                    y: q.j,
-                    z: q.k,
-                    w: q.w,
-                },
-            },
+        let header = Header {
+            frame_id: parent.into(),
             ..Default::default()
         };
-        m.header.frame_id = parent.into();
-        m
+        transform_stamped(header, child, pose)
+    }
+
+    /// The message layout against numbers written out by hand (ROS: quaternion x, y, z,
+    /// w): 90 degrees about z, then 1 m along x.
+    #[test]
+    fn an_edge_message_holds_ros_order_and_reads_back() {
+        let pose = Isometry3::new(
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::z() * std::f64::consts::FRAC_PI_2,
+        );
+        let m = edge("fr3_link0", "cam", &pose);
+        let (t, q) = (&m.transform.translation, &m.transform.rotation);
+        let half = std::f64::consts::FRAC_1_SQRT_2;
+        assert_eq!((t.x, t.y, t.z), (1.0, 0.0, 0.0));
+        for (got, want) in [(q.x, 0.0), (q.y, 0.0), (q.z, half), (q.w, half)] {
+            assert!((got - want).abs() < 1e-12, "{q:?}");
+        }
+        assert_eq!(
+            (m.header.frame_id.as_str(), m.child_frame_id.as_str()),
+            ("fr3_link0", "cam")
+        );
+        let mut tf = StaticTransforms::default();
+        tf.insert(&TFMessage {
+            transforms: vec![m],
+        })
+        .unwrap();
+        // The camera's x axis points along the base's y.
+        let p = tf.lookup("fr3_link0", "cam").unwrap() * Point3::new(1.0, 0.0, 0.0);
+        assert!((p - Point3::new(1.0, 1.0, 0.0)).norm() < 1e-12, "{p}");
     }
 
     #[test]

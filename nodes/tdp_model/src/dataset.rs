@@ -173,26 +173,20 @@ impl Dataset {
                 .entries
                 .get(&name)
                 .filter(|e| e.size == size && e.mtime_ns == mtime_ns);
-            let entry = match hit {
-                Some(e) if e.skipped.is_some() => e.clone(),
-                Some(e) if file.exists() => match read_episode(&file, &name) {
-                    Ok(ep) => {
-                        cached += 1;
-                        episodes.push(ep);
-                        e.clone()
-                    }
-                    Err(_) => build(
-                        &bag,
-                        &name,
-                        &file,
-                        cfg,
-                        &grid,
-                        size,
-                        mtime_ns,
-                        &mut episodes,
-                    )?,
-                },
-                _ => build(
+            // From the cache when it holds this bag as it is now, else decoded again
+            // (also when the cached file is unreadable).
+            let cached_entry = match hit {
+                Some(e) if e.skipped.is_some() => Some(e.clone()),
+                Some(e) if file.exists() => read_episode(&file, &name).ok().map(|ep| {
+                    cached += 1;
+                    episodes.push(ep);
+                    e.clone()
+                }),
+                _ => None,
+            };
+            let entry = match cached_entry {
+                Some(e) => e,
+                None => build(
                     &bag,
                     &name,
                     &file,

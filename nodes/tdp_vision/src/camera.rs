@@ -3,6 +3,7 @@
 
 use nalgebra::Point3;
 use tdp_msgs::sensor_msgs::msg::CameraInfo;
+use tdp_msgs::std_msgs::msg::Header;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CameraError {
@@ -54,6 +55,23 @@ impl Intrinsics {
     pub fn from_camera_info(info: &CameraInfo) -> Result<Self, CameraError> {
         let k = &info.k;
         Self::new(k[0], k[4], k[2], k[5], info.width, info.height)
+    }
+
+    /// The CameraInfo a driver publishes for these intrinsics: no distortion
+    /// (`plumb_bob`, all zeros), identity rectification, P = [K | 0].
+    pub fn camera_info(&self, header: Header) -> CameraInfo {
+        let (fx, fy, cx, cy) = (self.fx, self.fy, self.cx, self.cy);
+        CameraInfo {
+            header,
+            height: self.height_px,
+            width: self.width_px,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.0; 5],
+            k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+            ..Default::default()
+        }
     }
 
     /// The point at pixel (u, v) whose depth (distance along the optical axis) is `depth_m`.

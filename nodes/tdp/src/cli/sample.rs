@@ -8,7 +8,6 @@ use camera_ingest::config::CameraIngestConfig;
 use nalgebra::Point3;
 use tdp_geometry::{Cell, VoxelGrid};
 use tdp_msgs::builtin_interfaces::msg::{Duration as RosDuration, Time};
-use tdp_msgs::geometry_msgs::msg::{Quaternion, TransformStamped, Vector3};
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image, JointState};
 use tdp_msgs::std_msgs::msg::{Header, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, SubTask, TaskPlan, VoxelTrajectory};
@@ -91,26 +90,11 @@ pub fn write(path: &Path, overwrite: bool) -> anyhow::Result<u64> {
     // The front camera where camera_ingest's shipped config expects it, looking at a table
     // with a red and a blue block; colour and depth are ray-cast, so they agree.
     let base_from_camera = CameraIngestConfig::embedded().validate()?.base_from_camera;
-    let mut camera_pose = TransformStamped {
-        header: header(START_NS, "fr3_link0"),
-        ..Default::default()
-    };
-    camera_pose.child_frame_id = "camera_color_optical_frame".into();
-    let (t, q) = (
-        base_from_camera.translation.vector,
-        base_from_camera.rotation.quaternion(),
+    let camera_pose = tdp_geometry::tf::transform_stamped(
+        header(START_NS, "fr3_link0"),
+        "camera_color_optical_frame",
+        &base_from_camera,
     );
-    camera_pose.transform.translation = Vector3 {
-        x: t.x,
-        y: t.y,
-        z: t.z,
-    };
-    camera_pose.transform.rotation = Quaternion {
-        x: q.i,
-        y: q.j,
-        z: q.k,
-        w: q.w,
-    };
     bag.write_message(
         tf_static,
         START_NS,
@@ -227,22 +211,7 @@ pub fn write(path: &Path, overwrite: bool) -> anyhow::Result<u64> {
                 },
             )?;
         }
-        let (fx, fy) = (FOCAL_PX, FOCAL_PX);
-        bag.write_message(
-            info,
-            t_ns,
-            &CameraInfo {
-                header: header(t_ns, optical),
-                height: HEIGHT_PX,
-                width: WIDTH_PX,
-                distortion_model: "plumb_bob".into(),
-                d: vec![0.0; 5],
-                k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-                r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-                ..Default::default()
-            },
-        )?;
+        bag.write_message(info, t_ns, &intrinsics.camera_info(header(t_ns, optical)))?;
         // The policy's prediction for this frame: 12 steps at 0.1 s, 8 executed.
         let (horizon, executed, dt_s) = (12usize, 8usize, 0.1);
         let future: Vec<[f64; JOINTS]> = (1..=horizon)
