@@ -39,6 +39,10 @@ fn random_drop_bytecode(loss: f64) -> String {
     format!("4,32 0 0 {random},53 1 0 {threshold},6 0 0 65538,6 0 0 0")
 }
 
+/// One [`Lan`] at a time: the tests of this file share its device names and addresses,
+/// and a benchmark beside an episode would measure the episode.
+static ONE_LAN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Three hosts on one bridge: 10.78.0.1 here (the test and its recorder), 10.78.0.11,
 /// .12 and .13 there.
 struct Lan {
@@ -171,6 +175,9 @@ fn episode(out: &Path, domain: u16, prefixes: &[(&str, String)]) -> serde_json::
 #[test]
 fn an_episode_across_three_hosts_commands_exactly_what_it_does_over_loopback() {
     require_netns();
+    let _lan = ONE_LAN
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
     let tmp = tempfile::tempdir().unwrap();
     let here = episode(&tmp.path().join("loopback"), 81, &[]);
 
@@ -260,6 +267,9 @@ fn bench_pair(lan: &Lan, domain: u16, reliability: &str, size: (u32, u32)) -> [f
 #[test]
 fn what_one_percent_loss_costs_images_and_commands_between_hosts() {
     require_netns();
+    let _lan = ONE_LAN
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
     let lan = Lan::new(3);
     println!(
         "{:<10} {:<22} {:<12} {:>5} {:>5} {:>8} {:>8} {:>8}",
