@@ -100,9 +100,11 @@ pub struct AllArgs {
     /// yardstick is worse than the baseline's by more than --margin.
     #[arg(long)]
     baseline: Option<PathBuf>,
-    /// How much worse a ratio may get before it fails (0.5: 50 %; ratios of short runs
-    /// on a shared machine move by 10-30 %).
-    #[arg(long, default_value_t = 0.5)]
+    /// How much worse a ratio may get before it fails (1.0: twice the baseline's cost
+    /// relative to the yardstick). Quick runs on a 2-core machine moved the policy's
+    /// ratio from 0.33 to 0.52 between two runs, so the gate catches gross regressions
+    /// (a lost optimisation, an allocation per step), not 10 %.
+    #[arg(long, default_value_t = 1.0)]
     margin: f64,
 }
 
@@ -145,9 +147,9 @@ fn benchmarks(quick: bool) -> Vec<(&'static str, Vec<String>, bool)> {
                     "--config",
                     "models/stack1_tdp_cpu/config.yaml",
                     "--iterations",
-                    "10",
+                    "30",
                     "--warmup",
-                    "2",
+                    "5",
                     "--train-steps",
                     "1",
                 ],
