@@ -305,7 +305,7 @@ impl NodeRuntime {
 
     /// The QoS for `topic`: the config's entry if there is one, else `default`. Every
     /// publisher and subscription made here applies it.
-    pub fn qos_for(&self, topic: &str, default: QosProfile) -> QosProfile {
+    fn qos_for(&self, topic: &str, default: QosProfile) -> QosProfile {
         self.settings.qos.get(topic).map(|q| q.0).unwrap_or(default)
     }
 

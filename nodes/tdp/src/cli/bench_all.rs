@@ -172,13 +172,14 @@ pub fn all(a: AllArgs) -> anyhow::Result<ExitCode> {
         bail!("--margin {} must be a finite number >= 0", a.margin);
     }
     // Read the baseline first: a bad path fails before minutes of benchmarks.
-    let baseline: Option<AllFigures> = match &a.baseline {
-        Some(p) => Some(
+    let baseline: Option<(&Path, AllFigures)> = match &a.baseline {
+        Some(p) => Some((
+            p,
             serde_json::from_str(
                 &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
             )
             .with_context(|| format!("{}: not a `tdp bench all` file", p.display()))?,
-        ),
+        )),
         None => None,
     };
     let in_netns = std::env::var("TDP_NETNS").as_deref() == Ok("1");
@@ -225,18 +226,16 @@ pub fn all(a: AllArgs) -> anyhow::Result<ExitCode> {
     }
     std::fs::write(&a.out, serde_json::to_string_pretty(&result)?)
         .with_context(|| format!("writing {}", a.out.display()))?;
-    print_table(&result.figures, baseline.as_ref());
+    print_table(&result.figures, baseline.as_ref().map(|(_, b)| b));
     println!("figures: {}", a.out.display());
-    let Some(baseline) = baseline else {
+    let Some((baseline_path, baseline)) = baseline else {
         return Ok(ExitCode::SUCCESS);
     };
     let worse = regressions(&result.figures, &baseline.figures, a.margin);
     if worse.is_empty() {
         println!(
             "no ratio worse than {} by more than {:.0} %",
-            a.baseline
-                .as_deref()
-                .map_or(Path::new("").display(), Path::display),
+            baseline_path.display(),
             a.margin * 100.0
         );
         Ok(ExitCode::SUCCESS)

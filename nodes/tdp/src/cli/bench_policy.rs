@@ -137,10 +137,9 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
         .config
         .as_deref()
         .map_or("config/tdp.yaml".to_string(), |p| p.display().to_string());
-    let mut figures = Vec::new();
-    if let Some(t) = &theirs {
-        let torch = "PyTorch eager, same network and weights";
-        figures = vec![
+    let torch = "PyTorch eager, same network and weights";
+    let figures = theirs.as_ref().map_or_else(Vec::new, |t| {
+        vec![
             Figure::against(
                 format!("policy chunk p50 [{which}]"),
                 "ms",
@@ -165,8 +164,8 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
                 torch,
                 false,
             ),
-        ];
-    }
+        ]
+    });
     a.out.write(&figures)?;
     if let Some(t) = &theirs {
         row("PyTorch (tdp_torch.py)", t);
