@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
+    tdp_node::allocator::reuse_frame_buffers();
     tdp_node::logging::init();
     let args = cli::Cli::parse();
     match cli::run(args) {

@@ -1,5 +1,6 @@
 //! The node runtime every VLM-TDP node (and `tdp topic` / `tdp bag play|record`) uses.
 //!
+//! - [`allocator`]: keeps freed camera-frame buffers for reuse (call first in `main`).
 //! - [`args`]: the command line every node takes (`--config`, `-p key:=value`, `--check`).
 //! - [`clock`]: the node's ROS clock (system time, or `/clock` under `use_sim_time`).
 //! - [`config`]: the one YAML loader (unknown keys refused, errors name the key) and the
@@ -10,6 +11,7 @@
 //!   and shutdown on SIGINT/SIGTERM.
 //! - [`raw`]: publish and receive CDR payloads of any type without a Rust struct.
 
+pub mod allocator;
 pub mod args;
 pub mod clock;
 pub mod config;

@@ -25,6 +25,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    tdp_node::allocator::reuse_frame_buffers();
     let rosout = tdp_node::logging::init();
     let args = Args::parse();
     let mut params = args.node.params.clone();
