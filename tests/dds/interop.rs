@@ -818,3 +818,50 @@ fn a_grasp_goal_reaches_an_action_server_speaking_rmw_cyclonedds_request_reply()
         }
     }
 }
+
+/// A reliable 30 Hz 1280x720 rgb8 publisher (2.76 MB a frame) with a subscriber that
+/// keeps up must not hold more than its History depth of acknowledged frames. Unpatched
+/// RustDDS 0.15.1 held every frame until a 6 s cache-cleaning timer: 5 s of frames is
+/// 414 MB (vendor/rustdds-0.15.1/PATCHES.md). The bound is the kernel's peak RSS of the
+/// publisher process, not anything RustDDS reports about itself.
+#[test]
+fn a_reliable_camera_publisher_keeps_memory_flat() {
+    require_netns();
+    let domain = 29;
+    let peer_args = |role: &str| {
+        let mut c = tdp(domain);
+        c.args([
+            "bench",
+            "dds-peer",
+            "--role",
+            role,
+            "--reliability",
+            "reliable",
+        ])
+        .args(["--rate", "30", "--seconds", "5"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null());
+        c
+    };
+    let subscriber = peer_args("sub").spawn().unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    #[allow(clippy::zombie_processes)] // reaped by wait4 below, which also gives its rusage
+    let publisher = peer_args("pub").spawn().unwrap();
+    let mut status = 0;
+    // SAFETY: plain FFI; all-zero bytes are a valid `rusage`, and the pointers are valid.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let pid = publisher.id() as libc::pid_t;
+    // SAFETY: waits for our own child.
+    assert_eq!(unsafe { libc::wait4(pid, &mut status, 0, &mut usage) }, pid);
+    assert!(libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0);
+    let peak_mb = usage.ru_maxrss as f64 * 1024.0 / 1e6;
+    let out = subscriber.wait_with_output().unwrap();
+    // Libraries and the runtime are ~120 MB; 10 frames of History are 28 MB.
+    assert!(
+        peak_mb < 300.0,
+        "the publisher's peak RSS was {peak_mb:.0} MB for 150 frames of 2.76 MB"
+    );
+    let summary = json_lines(&String::from_utf8_lossy(&out.stdout));
+    let received = summary.last().and_then(|s| s["received"].as_u64());
+    assert_eq!(received, Some(150), "the subscriber's summary: {summary:?}");
+}

@@ -228,7 +228,7 @@ def bench(a, dp):
     if a.cmd == "bench-pub":
         writer = DataWriter(dp, topic, qos=qos(a.qos, 10))
         end = time.time() + 30
-        while writer.get_publication_matched_status().current_count == 0 and time.time() < end:
+        while writer.get_publication_matched_status().current_count < a.subscribers and time.time() < end:
             time.sleep(0.01)
         time.sleep(1.0)
         data = bytes(i % 251 for i in range(1280 * 720 * 3))
@@ -408,6 +408,7 @@ def main():
         x.add_argument("--qos", default="reliable")
         x.add_argument("--rate", type=float, default=30)
         x.add_argument("--seconds", type=float, default=20)
+        x.add_argument("--subscribers", type=int, default=1, help="bench-pub starts once this many have matched")
     a = p.parse_args()
 
     dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID") or 0))

@@ -1,6 +1,8 @@
 //! `tdp bench dds`: 1280x720 rgb8 images at 30 Hz over loopback between two processes —
 //! messages lost, latency p50/p99 (stamp → received and decoded), CPU% of each side —
-//! for RustDDS↔RustDDS and RustDDS↔Cyclone DDS, reliable and best effort.
+//! for RustDDS↔RustDDS and RustDDS↔Cyclone DDS, reliable and best effort, to one
+//! subscriber or several of the same topic (`--subscribers 1,2,4`: the fan-out of a
+//! camera that the policy, the planner and a recorder all read).
 
 use std::path::PathBuf;
 use std::process::{Command, ExitCode, Stdio};
@@ -55,6 +57,10 @@ pub struct DdsArgs {
     /// Skip the runs with a Cyclone DDS peer.
     #[arg(long)]
     rustdds_only: bool,
+    /// Subscriber processes of the one topic, a row each (comma-separated); latency and
+    /// CPU are the worst and the mean subscriber's, lost counts every subscriber's.
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    subscribers: Vec<usize>,
     #[command(flatten)]
     out: super::bench_all::FiguresOut,
 }
@@ -74,6 +80,9 @@ pub struct PeerArgs {
     width: u32,
     #[arg(long, default_value_t = 720)]
     height: u32,
+    /// The publisher starts once this many subscribers have matched.
+    #[arg(long, default_value_t = 1)]
+    subscribers: usize,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -106,7 +115,7 @@ pub fn peer(a: PeerArgs) -> anyhow::Result<ExitCode> {
             Role::Pub => {
                 let writer = node.raw_publisher(TOPIC, &Image::type_name(), a.reliability.qos())?;
                 let deadline = Instant::now() + Duration::from_secs(30);
-                while node.remote_subscriptions(TOPIC) == 0 && Instant::now() < deadline {
+                while node.remote_subscriptions(TOPIC) < a.subscribers && Instant::now() < deadline {
                     tokio::time::sleep(Duration::from_millis(20)).await;
                 }
                 tokio::time::sleep(Duration::from_secs(1)).await; // the match must be mutual
@@ -170,21 +179,28 @@ pub fn peer(a: PeerArgs) -> anyhow::Result<ExitCode> {
     })
 }
 
-fn run_pair(
+/// Runs one publisher and its subscribers on `domain`; returns their JSON summaries.
+fn run_group(
     mut publisher: Command,
-    mut subscriber: Command,
+    mut subscribers: Vec<Command>,
     domain: u16,
-) -> anyhow::Result<(serde_json::Value, serde_json::Value)> {
-    for c in [&mut publisher, &mut subscriber] {
+) -> anyhow::Result<(serde_json::Value, Vec<serde_json::Value>)> {
+    for c in std::iter::once(&mut publisher).chain(subscribers.iter_mut()) {
         c.env("ROS_DOMAIN_ID", domain.to_string())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
     }
-    let sub = subscriber.spawn().context("starting subscriber")?;
+    let subs = subscribers
+        .iter_mut()
+        .map(|s| s.spawn().context("starting subscriber"))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     std::thread::sleep(Duration::from_secs(2));
     let publ = publisher.spawn().context("starting publisher")?;
     let p = publ.wait_with_output()?;
-    let s = sub.wait_with_output()?;
+    let s = subs
+        .into_iter()
+        .map(|s| s.wait_with_output())
+        .collect::<Result<Vec<_>, _>>()?;
     let parse = |o: &std::process::Output, what: &str| -> anyhow::Result<serde_json::Value> {
         let text = String::from_utf8_lossy(&o.stdout);
         let Some(line) = text.lines().rev().find(|l| l.starts_with('{')) else {
@@ -198,7 +214,11 @@ fn run_pair(
         };
         Ok(serde_json::from_str(line)?)
     };
-    Ok((parse(&p, "publisher")?, parse(&s, "subscriber")?))
+    let subs = s
+        .iter()
+        .map(|o| parse(o, "subscriber"))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    Ok((parse(&p, "publisher")?, subs))
 }
 
 pub fn dds(a: DdsArgs) -> anyhow::Result<ExitCode> {
@@ -215,7 +235,7 @@ pub fn dds(a: DdsArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(|| PathBuf::from("python3"));
     let script =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/peers/cyclone_peer.py");
-    let ours = |role: &str, r: Reliability| {
+    let ours = |role: &str, r: Reliability, subscribers: usize| {
         let mut c = Command::new(&tdp);
         c.args([
             "bench",
@@ -234,10 +254,12 @@ pub fn dds(a: DdsArgs) -> anyhow::Result<ExitCode> {
             &a.rate.to_string(),
             "--seconds",
             &a.seconds.to_string(),
+            "--subscribers",
+            &subscribers.to_string(),
         ]);
         c
     };
-    let cyclone = |role: &str, r: Reliability| {
+    let cyclone = |role: &str, r: Reliability, subscribers: usize| {
         let mut c = Command::new(&python);
         c.arg(&script).arg(format!("bench-{role}")).args([
             "--qos",
@@ -246,80 +268,142 @@ pub fn dds(a: DdsArgs) -> anyhow::Result<ExitCode> {
             &a.rate.to_string(),
             "--seconds",
             &a.seconds.to_string(),
+            "--subscribers",
+            &subscribers.to_string(),
         ]);
         c
     };
     println!("1280x720 rgb8 (2.76 MB) at {} Hz for {} s over loopback; latency = header.stamp -> received and decoded", a.rate, a.seconds);
+    if a.subscribers.iter().any(|&n| n > 1) {
+        println!("with several subscribers: the worst subscriber's p50/p99, their mean CPU%, every subscriber's losses");
+    }
     println!(
-        "{:<22} {:<12} {:>6} {:>6} {:>9} {:>9} {:>8} {:>8}",
+        "{:<26} {:<12} {:>6} {:>6} {:>9} {:>9} {:>8} {:>8}",
         "publisher -> sub", "qos", "sent", "lost", "p50 ms", "p99 ms", "pub CPU%", "sub CPU%"
     );
     let mut domain = 60;
     let mut figures = Vec::new();
     for r in [Reliability::Reliable, Reliability::BestEffort] {
-        let mut pairs: Vec<(&str, Command, Command)> =
-            vec![("RustDDS -> RustDDS", ours("pub", r), ours("sub", r))];
-        if !a.rustdds_only {
-            pairs.push(("RustDDS -> Cyclone", ours("pub", r), cyclone("sub", r)));
-            pairs.push(("Cyclone -> RustDDS", cyclone("pub", r), ours("sub", r)));
-            // The yardstick: what rmw_cyclonedds_cpp users get.
-            pairs.push(("Cyclone -> Cyclone", cyclone("pub", r), cyclone("sub", r)));
-        }
-        let mut latency = std::collections::BTreeMap::new();
-        for (label, p, s) in pairs {
-            domain += 1;
-            let (p, s) = run_pair(p, s, domain)?;
-            let sent = p["sent"].as_u64().unwrap_or(0);
-            let received = s["received"].as_u64().unwrap_or(0);
-            println!(
-                "{label:<22} {:<12} {sent:>6} {:>6} {:>9.2} {:>9.2} {:>8.0} {:>8.0}",
-                r.name(),
-                sent.saturating_sub(received),
-                s["p50_ms"].as_f64().unwrap_or(f64::NAN),
-                s["p99_ms"].as_f64().unwrap_or(f64::NAN),
-                p["cpu_pct"].as_f64().unwrap_or(f64::NAN),
-                s["cpu_pct"].as_f64().unwrap_or(f64::NAN),
-            );
-            latency.insert(
-                label,
-                (
-                    s["p50_ms"].as_f64().unwrap_or(f64::NAN),
-                    s["p99_ms"].as_f64().unwrap_or(f64::NAN),
-                    sent.saturating_sub(received),
-                ),
-            );
-        }
-        let ours = latency.get("RustDDS -> RustDDS").copied();
-        let yardstick = latency.get("Cyclone -> Cyclone").copied();
-        if let Some((p50, p99, lost)) = ours {
-            let what = format!("DDS 1280x720 rgb8 {}", r.name());
-            figures.push(Figure::alone(
-                format!("{what} lost"),
-                "samples",
-                lost as f64,
-                true,
-            ));
-            if let Some((y50, y99, _)) = yardstick {
-                let cyclone = "Cyclone DDS -> Cyclone DDS, same run";
-                figures.push(Figure::against(
-                    format!("{what} p50"),
-                    "ms",
-                    p50,
-                    y50,
-                    cyclone,
+        for &n in &a.subscribers {
+            let n = n.max(1);
+            let subs = |make: &dyn Fn() -> Command| (0..n).map(|_| make()).collect::<Vec<_>>();
+            let mut groups: Vec<(&str, Command, Vec<Command>)> = vec![(
+                "RustDDS -> RustDDS",
+                ours("pub", r, n),
+                subs(&|| ours("sub", r, n)),
+            )];
+            if !a.rustdds_only {
+                groups.push((
+                    "RustDDS -> Cyclone",
+                    ours("pub", r, n),
+                    subs(&|| cyclone("sub", r, n)),
+                ));
+                groups.push((
+                    "Cyclone -> RustDDS",
+                    cyclone("pub", r, n),
+                    subs(&|| ours("sub", r, n)),
+                ));
+                // The yardstick: what rmw_cyclonedds_cpp users get.
+                groups.push((
+                    "Cyclone -> Cyclone",
+                    cyclone("pub", r, n),
+                    subs(&|| cyclone("sub", r, n)),
+                ));
+            }
+            let mut latency = std::collections::BTreeMap::new();
+            for (label, p, s) in groups {
+                domain += 1;
+                let (p, s) = run_group(p, s, domain)?;
+                let row = GroupRow::of(&p, &s);
+                let shown = if n > 1 {
+                    label.replacen("-> ", &format!("-> {n}x "), 1)
+                } else {
+                    label.to_string()
+                };
+                println!(
+                    "{shown:<26} {:<12} {:>6} {:>6} {:>9.2} {:>9.2} {:>8.0} {:>8.0}",
+                    r.name(),
+                    row.sent,
+                    row.lost,
+                    row.p50_ms,
+                    row.p99_ms,
+                    row.pub_cpu_pct,
+                    row.sub_cpu_pct,
+                );
+                latency.insert(label, row);
+            }
+            let what = if n > 1 {
+                format!("DDS 1280x720 rgb8 {} to {n} subscribers", r.name())
+            } else {
+                format!("DDS 1280x720 rgb8 {}", r.name())
+            };
+            if let Some(ours) = latency.get("RustDDS -> RustDDS") {
+                figures.push(Figure::alone(
+                    format!("{what} lost"),
+                    "samples",
+                    ours.lost as f64,
                     true,
                 ));
-                figures.push(Figure::against(
-                    format!("{what} p99"),
-                    "ms",
-                    p99,
-                    y99,
-                    cyclone,
-                    true,
-                ));
+                if let Some(yardstick) = latency.get("Cyclone -> Cyclone") {
+                    let cyclone = "Cyclone DDS -> Cyclone DDS, same run";
+                    for (name, ours, theirs) in [
+                        ("p50", ours.p50_ms, yardstick.p50_ms),
+                        ("p99", ours.p99_ms, yardstick.p99_ms),
+                    ] {
+                        figures.push(Figure::against(
+                            format!("{what} {name}"),
+                            "ms",
+                            ours,
+                            theirs,
+                            cyclone,
+                            true,
+                        ));
+                    }
+                }
             }
         }
     }
     a.out.write(&figures)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// One publisher's run to its subscribers, summarised.
+struct GroupRow {
+    sent: u64,
+    /// Samples some subscriber missed, summed over the subscribers.
+    lost: u64,
+    /// The worst subscriber's.
+    p50_ms: f64,
+    p99_ms: f64,
+    pub_cpu_pct: f64,
+    /// The subscribers' mean.
+    sub_cpu_pct: f64,
+}
+
+impl GroupRow {
+    fn of(publisher: &serde_json::Value, subscribers: &[serde_json::Value]) -> Self {
+        let sent = publisher["sent"].as_u64().unwrap_or(0);
+        let number = |s: &serde_json::Value, key: &str| s[key].as_f64().unwrap_or(f64::NAN);
+        let worst = |key: &str| {
+            subscribers
+                .iter()
+                .map(|s| number(s, key))
+                .fold(f64::NAN, f64::max)
+        };
+        Self {
+            sent,
+            lost: subscribers
+                .iter()
+                .map(|s| sent.saturating_sub(s["received"].as_u64().unwrap_or(0)))
+                .sum(),
+            p50_ms: worst("p50_ms"),
+            p99_ms: worst("p99_ms"),
+            pub_cpu_pct: number(publisher, "cpu_pct"),
+            sub_cpu_pct: subscribers
+                .iter()
+                .map(|s| number(s, "cpu_pct"))
+                .sum::<f64>()
+                / subscribers.len().max(1) as f64,
+        }
+    }
 }
