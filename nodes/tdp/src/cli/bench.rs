@@ -26,6 +26,10 @@ pub enum BenchCommand {
     /// camera_ingest's per-frame cost: 1280x720 colour → policy image, colour + depth →
     /// top-down view (median, p99).
     Ingest(super::bench_ingest::IngestArgs),
+    /// The camera_ingest process under a RealSense-like load over loopback DDS: front
+    /// colour + aligned depth + wrist colour at 1280x720 and 30 Hz, frames dropped and
+    /// stamp → policy image latency (p50/p99), its CPU%. Run inside netns-run.
+    IngestNode(super::bench_ingest_node::IngestNodeArgs),
     /// The planner's pre-processing per trajectory request: top-down view, grid
     /// annotation, PNG encoding (p50, p99; target <= 50 ms).
     Planner(super::bench_planner::PlannerArgs),
@@ -77,6 +81,7 @@ pub fn run(command: BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::BagEcho(a) => bag_echo(a),
         BenchCommand::Dds(a) => super::bench_dds::dds(a),
         BenchCommand::Ingest(a) => super::bench_ingest::run(a),
+        BenchCommand::IngestNode(a) => super::bench_ingest_node::run(a),
         BenchCommand::Planner(a) => super::bench_planner::run(a),
         BenchCommand::Policy(a) => super::bench_policy::run(a),
         BenchCommand::Sim(a) => super::bench_sim::run(a),

@@ -6,6 +6,7 @@ mod bench;
 mod bench_all;
 mod bench_dds;
 mod bench_ingest;
+mod bench_ingest_node;
 mod bench_planner;
 mod bench_policy;
 mod bench_policy_node;
