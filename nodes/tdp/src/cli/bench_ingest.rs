@@ -33,30 +33,40 @@ pub struct IngestArgs {
     out: super::bench_all::FiguresOut,
 }
 
-pub fn run(a: IngestArgs) -> anyhow::Result<ExitCode> {
-    let mut config = CameraIngestConfig::embedded();
-    config.topdown.rate_hz = 1e9; // a top-down view for every pair
-    let v = config.validate()?;
+/// A RealSense-like front frame set: a D435's 1280x720 colour (fx ~ fy ~ 910 px) and its
+/// aligned 16UC1 depth of a red block on the table, ray-cast from the camera pose of
+/// `config`, with the matching CameraInfo (unstamped).
+pub(crate) fn realsense_frames(
+    config: &camera_ingest::config::Validated,
+) -> anyhow::Result<(Image, Image, CameraInfo)> {
     let (w, h) = (1280u32, 720u32);
-    // D435 colour at 1280x720: fx ~ fy ~ 910 px.
     let k = Intrinsics::new(910.0, 910.0, 639.5, 359.5, w, h)?;
     let blocks = [SceneBox {
         min_in_base: Point3::new(0.47, 0.07, 0.0),
         max_in_base: Point3::new(0.53, 0.13, 0.06),
         color: [200, 30, 30],
     }];
-    let (rgb, depth) = render(&k, &v.base_from_camera, &blocks);
+    let (rgb, depth) = render(&k, &config.base_from_camera, &blocks);
     let header = Header {
         frame_id: "camera_color_optical_frame".into(),
         ..Default::default()
     };
-    let (color_msg, mut depth_msg) = to_messages(&rgb, &depth, &header);
+    let (color, depth) = to_messages(&rgb, &depth, &header);
     let info = CameraInfo {
+        header,
         width: w,
         height: h,
         k: [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
         ..Default::default()
     };
+    Ok((color, depth, info))
+}
+
+pub fn run(a: IngestArgs) -> anyhow::Result<ExitCode> {
+    let mut config = CameraIngestConfig::embedded();
+    config.topdown.rate_hz = 1e9; // a top-down view for every pair
+    let v = config.validate()?;
+    let (color_msg, mut depth_msg, info) = realsense_frames(&v)?;
     let mut ingest = Ingest::new(v);
     ingest.on_camera_info(&info)?;
 

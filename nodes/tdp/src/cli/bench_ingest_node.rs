@@ -15,14 +15,10 @@ use std::time::Duration;
 use anyhow::{bail, Context};
 use clap::Args;
 use futures::StreamExt;
-use nalgebra::Point3;
 use tdp_msgs::builtin_interfaces::msg::Time;
 use tdp_msgs::sensor_msgs::msg::{CameraInfo, Image};
-use tdp_msgs::std_msgs::msg::Header;
 use tdp_node::{system_time_ns, NodeRuntime, NodeSettings};
 use tdp_rosbag::QosProfile;
-use tdp_vision::synthetic::{render, to_messages, SceneBox};
-use tdp_vision::Intrinsics;
 
 use super::bench_all::Figure;
 
@@ -39,15 +35,6 @@ pub struct IngestNodeArgs {
     domain: u16,
     #[command(flatten)]
     out: super::bench_all::FiguresOut,
-}
-
-/// Kills the node when the bench ends, however it ends.
-struct Child(std::process::Child);
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 /// CPU seconds (user + system) of process `pid` so far, from /proc.
@@ -79,7 +66,7 @@ pub fn run(a: IngestNodeArgs) -> anyhow::Result<ExitCode> {
             ingest_bin.display()
         );
     }
-    let node = Child(
+    let node = super::bench_policy_node::Child(
         Command::new(&ingest_bin)
             .args(["-p", "node.rosout:=false"])
             .env("ROS_DOMAIN_ID", a.domain.to_string())
@@ -90,28 +77,8 @@ pub fn run(a: IngestNodeArgs) -> anyhow::Result<ExitCode> {
     );
     let pid = node.0.id();
 
-    // The scene of `tdp bench ingest`: a D435-like colour camera at 1280x720.
     let config = camera_ingest::config::CameraIngestConfig::embedded().validate()?;
-    let (w, h) = (1280u32, 720u32);
-    let k = Intrinsics::new(910.0, 910.0, 639.5, 359.5, w, h)?;
-    let blocks = [SceneBox {
-        min_in_base: Point3::new(0.47, 0.07, 0.0),
-        max_in_base: Point3::new(0.53, 0.13, 0.06),
-        color: [200, 30, 30],
-    }];
-    let (rgb, depth) = render(&k, &config.base_from_camera, &blocks);
-    let header = Header {
-        frame_id: "camera_color_optical_frame".into(),
-        ..Default::default()
-    };
-    let (color_msg, depth_msg) = to_messages(&rgb, &depth, &header);
-    let info = CameraInfo {
-        header: header.clone(),
-        width: w,
-        height: h,
-        k: [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
-        ..Default::default()
-    };
+    let (color_msg, depth_msg, info) = super::bench_ingest::realsense_frames(&config)?;
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

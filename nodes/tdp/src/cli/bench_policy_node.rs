@@ -48,7 +48,7 @@ pub struct PolicyNodeBenchArgs {
 }
 
 /// Kills the node when the bench ends, however it ends.
-struct Child(std::process::Child);
+pub(crate) struct Child(pub(crate) std::process::Child);
 impl Drop for Child {
     fn drop(&mut self) {
         let _ = self.0.kill();
