@@ -164,6 +164,7 @@ fn benchmarks(quick: bool) -> Vec<(&'static str, Vec<String>, bool)> {
         ),
         ("planner", args(&["--runs", "10"], &[]), false),
         ("dds", args(&["--seconds", "3"], &[]), true),
+        ("ingest-node", args(&["--seconds", "3"], &[]), true),
     ]
 }
 
