@@ -91,6 +91,17 @@ pub fn run(command: BenchCommand) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// A node process a benchmark started: killed and reaped when the benchmark ends,
+/// however it ends.
+pub(crate) struct KillOnDrop(pub(crate) std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// Camera-like frames: a moving gradient with per-pixel noise (xorshift), so chunks
 /// don't compress to nothing.
 fn generate_image_bag(path: &Path, size_mb: u64) -> anyhow::Result<()> {

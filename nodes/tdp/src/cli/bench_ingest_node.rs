@@ -66,7 +66,7 @@ pub fn run(a: IngestNodeArgs) -> anyhow::Result<ExitCode> {
             ingest_bin.display()
         );
     }
-    let node = super::bench_policy_node::Child(
+    let node = super::bench::KillOnDrop(
         Command::new(&ingest_bin)
             .args(["-p", "node.rosout:=false"])
             .env("ROS_DOMAIN_ID", a.domain.to_string())

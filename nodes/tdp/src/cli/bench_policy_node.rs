@@ -47,15 +47,6 @@ pub struct PolicyNodeBenchArgs {
     domain: u16,
 }
 
-/// Kills the node when the bench ends, however it ends.
-pub(crate) struct Child(pub(crate) std::process::Child);
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
     if std::env::var("TDP_NETNS").as_deref() != Ok("1") {
         bail!(
@@ -90,7 +81,7 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
         policy_bin.display(),
         checkpoint.display()
     );
-    let _node = Child(
+    let _node = super::bench::KillOnDrop(
         Command::new(&policy_bin)
             .arg("--checkpoint")
             .arg(&checkpoint)
