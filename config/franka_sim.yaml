@@ -84,6 +84,16 @@ variations:
   # Each table RGB channel (on [0, 1]) moves by up to this much; 0 = off.
   table_color_jitter: 0.0
 
+# The scripted expert of `tdp sim record` (the twin's own oracle paths never detour).
+expert:
+  # Recovery demonstrations: with detour_probability, a sub-task's approach point (above
+  # the block to grasp, or above the place) is missed sideways by detour_m/2..detour_m,
+  # and the expert then corrects to the exact pose before it descends. Policies drift a
+  # few cm on the way down; demos that only ever arrive exactly never show the way back.
+  # 0 = off (exact demos) [m].
+  detour_m: 0.0
+  detour_probability: 0.5
+
 # Prefix of the FR3 joint names (e.g. "left_" for left_fr3_joint1).
 joint_prefix: ""
 

@@ -64,7 +64,7 @@ fn main() -> anyhow::Result<()> {
             }
         }
         let cell = cell.as_mut().expect("built above");
-        let outcome = run_expert_episode(cell, 0.1, |_, _, _| Ok(()))?;
+        let outcome = run_expert_episode(cell, 0.1, config.expert, |_, _, _| Ok(()))?;
         if outcome.success {
             successes += 1;
         } else if verbose {

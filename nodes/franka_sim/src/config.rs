@@ -2,12 +2,15 @@
 
 use std::path::Path;
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use tdp_geometry::PoseConfig;
 use tdp_node::{ConfigError, NodeSettings};
 
 use crate::model::{default_panda_dir, CameraSpec, SceneSpec};
 use crate::tasks::{Episode, TaskKind, Variations};
+
+/// A detour beyond a block's width or two would leave the workspace the demos cover [m].
+const MAX_DETOUR_M: f64 = 0.1;
 
 /// The embedded defaults (the file in `config/`).
 pub const DEFAULT_YAML: &str = include_str!("../../../config/franka_sim.yaml");
@@ -88,6 +91,17 @@ pub struct SimConfig {
     pub controller: ControllerConfig,
     pub audit: crate::audit::AuditLimits,
     pub topics: Topics,
+    pub expert: ExpertConfig,
+}
+
+/// The scripted expert of `tdp sim record`.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpertConfig {
+    /// Recovery demonstrations: the largest sideways miss of a detour [m]; 0 = none.
+    pub detour_m: f64,
+    /// The chance that a sub-task's approach takes a detour.
+    pub detour_probability: f64,
 }
 
 /// `fr3_arm_controller`'s settings that change what the arm does.
@@ -182,6 +196,19 @@ impl SimConfig {
                 format!("[{lo}, {hi}] must lie in [0.02, 0.06] m"),
             ));
         }
+        let e = &self.expert;
+        if !(0.0..=MAX_DETOUR_M).contains(&e.detour_m) {
+            return Err(invalid(
+                "expert.detour_m",
+                format!("{} m is outside [0, {MAX_DETOUR_M}]", e.detour_m),
+            ));
+        }
+        if !(0.0..=1.0).contains(&e.detour_probability) {
+            return Err(invalid(
+                "expert.detour_probability",
+                format!("{} is outside [0, 1]", e.detour_probability),
+            ));
+        }
         Ok(())
     }
 
@@ -242,5 +269,18 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("rates.camera_hz"), "{e}");
+        for (key, layer) in [
+            ("expert.detour_m", "expert.detour_m:=0.5"),
+            ("expert.detour_m", "expert.detour_m:=-0.01"),
+            (
+                "expert.detour_probability",
+                "expert.detour_probability:=1.5",
+            ),
+        ] {
+            let e = SimConfig::layered(None, &[layer.into()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{layer}: {e}");
+        }
     }
 }

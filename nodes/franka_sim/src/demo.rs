@@ -7,6 +7,7 @@ use tdp_msgs::builtin_interfaces::msg::Duration;
 use tdp_msgs::trajectory_msgs::msg::{JointTrajectory, JointTrajectoryPoint};
 
 use crate::cell::{Cell, CellEvent};
+use crate::config::ExpertConfig;
 use crate::expert::Expert;
 
 /// How an expert episode ended.
@@ -44,14 +45,16 @@ pub fn trajectory_to(
     }
 }
 
-/// Runs the expert at `control_dt_s` until the episode ends (or fails), calling
-/// `after_step` after every physics step with the step's events.
+/// Runs the expert at `control_dt_s` (taking the detours `config` asks for) until the
+/// episode ends (or fails), calling `after_step` after every physics step with the
+/// step's events.
 pub fn run_expert_episode(
     cell: &mut Cell,
     control_dt_s: f64,
+    config: ExpertConfig,
     mut after_step: impl FnMut(&mut Cell, &[CellEvent], Option<&Expert>) -> anyhow::Result<()>,
 ) -> anyhow::Result<ExpertOutcome> {
-    let mut expert = Expert::new(control_dt_s);
+    let mut expert = Expert::new(control_dt_s).with_detours(config, cell.episode.seed);
     let mut planned = usize::MAX;
     let mut next_tick_s = cell.time_s();
     let mut subtask_started_s = cell.time_s();

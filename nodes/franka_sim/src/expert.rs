@@ -4,8 +4,11 @@
 //! exactly as a policy would.
 
 use nalgebra::{Isometry3, Matrix6x1, SMatrix, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use tdp_geometry::fr3::{base_from_tcp, READY_POSE_RAD};
 
+use crate::config::ExpertConfig;
 use crate::gripper::{GripperGoal, MAX_WIDTH_M};
 use crate::model::{FR3_Q_MAX_RAD, FR3_Q_MIN_RAD};
 use crate::tasks::{Episode, ObjectKind, ObjectState, SubTaskGoal};
@@ -102,6 +105,31 @@ const TCP_SPEED_DESCENT_M_S: f64 = 0.04;
 /// Released this far above resting height [m] (a short drop beats pushing on the stack).
 const PLACE_CLEARANCE_M: f64 = 0.012;
 
+/// After a detour, the exact point above the block the expert corrects to before its
+/// grasp descent [m above the block's centre].
+const REAIM_ABOVE_GRASP_M: f64 = 0.05;
+
+/// Recovery detours (`expert:` of config/franka_sim.yaml): approach points missed on
+/// purpose, so that demonstrations also show the correction back to the exact pose.
+#[derive(Debug, Clone)]
+struct Detours {
+    max_m: f64,
+    probability: f64,
+    rng: ChaCha8Rng,
+}
+
+impl Detours {
+    /// This sub-task's sideways miss: none, or detour_m/2..detour_m in a random direction.
+    fn draw(&mut self) -> Option<Vector3<f64>> {
+        if !self.rng.gen_bool(self.probability) {
+            return None;
+        }
+        let r = self.rng.gen_range(0.5 * self.max_m..=self.max_m);
+        let a = self.rng.gen_range(0.0..std::f64::consts::TAU);
+        Some(Vector3::new(r * a.cos(), r * a.sin(), 0.0))
+    }
+}
+
 /// The scripted expert's state.
 #[derive(Debug, Clone)]
 pub struct Expert {
@@ -115,6 +143,8 @@ pub struct Expert {
     /// The place poses to re-aim from the held block's measured in-hand offset just before
     /// they start (the block slips a little in the fingers while it is carried).
     refine: Vec<Refine>,
+    /// None: exact demonstrations.
+    detours: Option<Detours>,
 }
 
 /// A place pose re-aimed by [`Expert::observe`] when the expert is about to move to it.
@@ -171,7 +201,24 @@ impl Expert {
             q_command: None,
             waiting_for_gripper: false,
             refine: Vec::new(),
+            detours: None,
         }
+    }
+
+    /// The same expert taking recovery detours as `config` says, drawn from `seed` (the
+    /// episode's: the same seed, the same detours).
+    pub fn with_detours(mut self, config: ExpertConfig, seed: u64) -> Self {
+        self.detours =
+            (config.detour_m > 0.0 && config.detour_probability > 0.0).then(|| Detours {
+                max_m: config.detour_m,
+                probability: config.detour_probability,
+                rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6465_746f_7572),
+            });
+        self
+    }
+
+    fn draw_detour(&mut self) -> Option<Vector3<f64>> {
+        self.detours.as_mut().and_then(Detours::draw)
     }
 
     /// Plans the actions of a sub-task from the current ground truth and TCP pose.
@@ -198,10 +245,16 @@ impl Expert {
                     Vector3::new(here.x, here.y, up),
                     yaw,
                 )));
-                actions.push(Action::Reach(top_down_pose(
-                    Vector3::new(p.x, p.y, p.z + APPROACH_HEIGHT_M),
-                    yaw,
-                )));
+                let above = Vector3::new(p.x, p.y, p.z + APPROACH_HEIGHT_M);
+                if let Some(miss) = self.draw_detour() {
+                    actions.push(Action::Reach(top_down_pose(above + miss, yaw)));
+                    actions.push(Action::Reach(top_down_pose(
+                        Vector3::new(p.x, p.y, p.z + REAIM_ABOVE_GRASP_M),
+                        yaw,
+                    )));
+                } else {
+                    actions.push(Action::Reach(top_down_pose(above, yaw)));
+                }
                 actions.push(Action::Reach(top_down_pose(
                     Vector3::new(p.x, p.y, p.z - 0.005),
                     yaw,
@@ -280,8 +333,10 @@ impl Expert {
             Vector3::new(here.x, here.y, carry),
             tcp_yaw,
         )));
+        // A detour misses the point above the target; the re-aimed hover below corrects it.
+        let miss = self.draw_detour().unwrap_or_else(Vector3::zeros);
         actions.push(Action::Reach(top_down_pose(
-            Vector3::new(target.x, target.y, carry),
+            Vector3::new(target.x, target.y, carry) + miss,
             yaw,
         )));
         for above_m in [HOVER_M, 0.0] {

@@ -50,6 +50,8 @@ pub struct RecordSummary {
     pub kept: usize,
     pub expert_success_rate: f64,
     pub camera_px: [u32; 4],
+    /// The expert's recovery detours (none when detour_m is 0).
+    pub expert: crate::config::ExpertConfig,
     pub wall_duration_s: f64,
     pub results: Vec<EpisodeSummary>,
 }
@@ -127,7 +129,7 @@ fn record_episode(
     let mut announced = usize::MAX;
     let plan_id = format!("sim-{}-{}", cell.episode.task, cell.episode.seed);
 
-    let outcome = run_expert_episode(cell, 0.1, |cell, events, expert| {
+    let outcome = run_expert_episode(cell, 0.1, config.expert, |cell, events, expert| {
         let now = cell.time_s();
         let t_ns = ns(now);
         if joints.due(now) {
@@ -306,6 +308,7 @@ pub fn record(
             config.cameras.wrist.width_px,
             config.cameras.wrist.height_px,
         ],
+        expert: config.expert,
         wall_duration_s: started.elapsed().as_secs_f64(),
         results,
     };

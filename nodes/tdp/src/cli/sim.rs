@@ -42,6 +42,14 @@ pub struct RecordArgs {
     /// Both cameras' size, e.g. 640x480 (realistic) or 128x128 (the policy's; default).
     #[arg(long, value_parser = parse_size)]
     camera_size: Option<(u32, u32)>,
+    /// Recovery demonstrations: miss the point above the block (or the place) sideways by
+    /// up to this much [m], then correct to the exact pose before descending, so that the
+    /// demos show a policy the way back from a drift (config: expert.detour_m; 0 = off).
+    #[arg(long)]
+    detour_m: Option<f64>,
+    /// The chance that a sub-task takes such a detour (config: expert.detour_probability).
+    #[arg(long)]
+    detour_probability: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -77,7 +85,15 @@ pub fn run(c: SimCommand) -> anyhow::Result<ExitCode> {
 }
 
 fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
-    let mut config = SimConfig::load(a.config.as_deref())?;
+    let mut overrides = Vec::new();
+    if let Some(m) = a.detour_m {
+        overrides.push(format!("expert.detour_m:={m}"));
+    }
+    if let Some(p) = a.detour_probability {
+        overrides.push(format!("expert.detour_probability:={p}"));
+    }
+    // Layered like a node's parameters, so the config's checks apply to the flags too.
+    let mut config = SimConfig::layered(a.config.as_deref(), &overrides)?;
     if let Some((w, h)) = a.camera_size {
         config.cameras.front.width_px = w;
         config.cameras.front.height_px = h;
