@@ -49,7 +49,39 @@ pub struct EpisodeResult {
     /// What the twin's controller commanded, checked by the twin at every physics step
     /// (`/sim/controller_audit`); None if it never reported.
     pub controller_audit: Option<franka_sim::audit::AuditReport>,
+    /// Where a failed place left its block (the twin's ground truth when the episode
+    /// ended); None when the episode did not fail in a place.
+    pub place_miss: Option<PlaceMiss>,
     pub log_dir: String,
+}
+
+/// Where the block of a failed place was when the episode ended, from `/sim/objects`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PlaceMiss {
+    /// The block's centre minus its target's (the block it goes on, or the bowl's
+    /// centre), in the base frame [m].
+    pub dx_m: f64,
+    pub dy_m: f64,
+    /// How far the block's centre is above where it rests once placed [m]; more than a
+    /// centimetre means it is still in the hand (or tilted on an edge).
+    pub above_m: f64,
+}
+
+impl PlaceMiss {
+    pub fn sideways_m(&self) -> f64 {
+        self.dx_m.hypot(self.dy_m)
+    }
+
+    /// For a failure's cause, in cm.
+    pub fn describe(&self) -> String {
+        format!(
+            "the block ended {:.1} cm from its target sideways (dx {:+.1}, dy {:+.1} cm) and {:.1} cm above its place",
+            100.0 * self.sideways_m(),
+            100.0 * self.dx_m,
+            100.0 * self.dy_m,
+            100.0 * self.above_m
+        )
+    }
 }
 
 /// k successes of n: the rate and its 95 % Wilson score interval.
@@ -115,6 +147,10 @@ pub struct RunSummary {
     pub peak_velocity_ratio: f64,
     pub peak_acceleration_ratio: f64,
     pub failures: Vec<(u64, String)>,
+    /// Failed places: how many, and the medians of their sideways miss and height [m].
+    pub place_misses: usize,
+    pub place_miss_sideways_m_p50: Option<f64>,
+    pub place_miss_above_m_p50: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -157,6 +193,9 @@ impl Report {
                     .collect();
                 let latency: Vec<f64> = mine.iter().flat_map(|e| e.latency_ms.clone()).collect();
                 let seams: Vec<f64> = mine.iter().flat_map(|e| e.seams_rad.clone()).collect();
+                let misses: Vec<PlaceMiss> = mine.iter().filter_map(|e| e.place_miss).collect();
+                let sideways: Vec<f64> = misses.iter().map(PlaceMiss::sideways_m).collect();
+                let above: Vec<f64> = misses.iter().map(|m| m.above_m).collect();
                 let audits: Vec<&franka_sim::audit::AuditReport> = mine
                     .iter()
                     .filter_map(|e| e.controller_audit.as_ref())
@@ -186,6 +225,9 @@ impl Report {
                         .iter()
                         .filter_map(|e| e.cause.clone().map(|c| (e.seed, c)))
                         .collect(),
+                    place_misses: misses.len(),
+                    place_miss_sideways_m_p50: percentile(&sideways, 0.5),
+                    place_miss_above_m_p50: percentile(&above, 0.5),
                 }
             })
             .collect();
@@ -286,6 +328,17 @@ impl Report {
                 s.push_str(&format!(
                     "\n**{}: {} lockstep timeouts** (the twin went on without the policy's answer): those episodes are not deterministic.\n",
                     r.run, r.lockstep_timeouts
+                ));
+            }
+            if let (Some(side), Some(above)) =
+                (r.place_miss_sideways_m_p50, r.place_miss_above_m_p50)
+            {
+                s.push_str(&format!(
+                    "\n{}: {} failed places; when the episode ended, their blocks were a median {:.1} cm from the target sideways and {:.1} cm above their place (the twin's ground truth).\n",
+                    r.run,
+                    r.place_misses,
+                    100.0 * side,
+                    100.0 * above
                 ));
             }
             if !r.failures.is_empty() {

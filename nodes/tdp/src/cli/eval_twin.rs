@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use franka_sim::tasks::{Episode, GripperEvent, TaskKind, Variations};
+use franka_sim::tasks::{Episode, GripperEvent, ObjectKind, SubTaskGoal, TaskKind, Variations};
 use futures::StreamExt;
 use serde::{Deserialize, Serialize};
 use tdp_model::checkpoint::{load_json, RunDir, RunInfo};
@@ -28,12 +28,13 @@ use tdp_msgs::rosgraph_msgs::msg::Clock;
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
 use tdp_msgs::std_msgs::msg::String as RosString;
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, VoxelTrajectory};
+use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 use tdp_node::{NodeRuntime, NodeSettings};
 use tdp_policy::command::{seam, Sent};
 use tdp_rosbag::QosProfile;
 
-use super::eval_report::{self, EpisodeResult, SubTaskOutcome};
+use super::eval_report::{self, EpisodeResult, PlaceMiss, SubTaskOutcome};
 use super::eval_video::VideoRecorder;
 use super::nodes::{parse_prefix, Nodes};
 
@@ -410,6 +411,44 @@ struct Seen {
     chunk_latency: Vec<(i64, f64)>,
     ready: bool,
     audit: Option<franka_sim::audit::AuditReport>,
+    /// The newest ground truth (`/sim/objects`) stamped before the episode ended.
+    objects: Option<TFMessage>,
+}
+
+/// Where sub-task `goal`'s block is against its target in the ground truth `objects`
+/// (None for a grasp, or when a frame is missing).
+fn place_miss(episode: &Episode, goal: &SubTaskGoal, objects: &TFMessage) -> Option<PlaceMiss> {
+    let at = |i: usize| {
+        let name = &episode.objects.get(i)?.name;
+        let t = objects
+            .transforms
+            .iter()
+            .find(|t| &t.child_frame_id == name)?;
+        let p = &t.transform.translation;
+        Some([p.x, p.y, p.z])
+    };
+    let half = |i: usize| match episode.objects.get(i).map(|o| o.kind) {
+        Some(ObjectKind::Cube { half_size_m }) => half_size_m,
+        _ => 0.0,
+    };
+    let (object, target, rest_z) = match *goal {
+        SubTaskGoal::Grasp { .. } => return None,
+        SubTaskGoal::PlaceOn { object, on, level } => {
+            // Resting on a stack of `level` blocks (block i is the stack's level i).
+            let stack: f64 = (0..level).map(|i| 2.0 * half(i)).sum();
+            (object, at(on)?, stack + half(object))
+        }
+        SubTaskGoal::PlaceIn { object, bowl } => {
+            let b = at(bowl)?;
+            (object, b, b[2] + half(object))
+        }
+    };
+    let p = at(object)?;
+    Some(PlaceMiss {
+        dx_m: p[0] - target[0],
+        dy_m: p[1] - target[1],
+        above_m: p[2] - rest_z,
+    })
 }
 
 /// `/sim/subtask_result`'s JSON: (sub-task, success, sim time [s]).
@@ -545,6 +584,7 @@ fn run_episode(
             rt.subscription::<RosString>("/sim/controller_audit", tdp_node::qos::latched())?;
         let clock = rt.subscription::<Clock>("/clock", QosProfile::sensor_data())?;
         let chunks = rt.subscription::<ActionChunk>("/tdp/action_chunk", reliable)?;
+        let truth = rt.subscription::<TFMessage>("/sim/objects", reliable)?;
         let steps = rt.subscription::<PolicyStep>("/tdp/policy/step", reliable)?;
         let commands = rt.subscription::<JointTrajectory>(
             "/fr3_arm_controller/joint_trajectory",
@@ -569,6 +609,7 @@ fn run_episode(
             let mut audits_s = std::pin::pin!(audits.async_stream());
             let mut clock_s = std::pin::pin!(clock.async_stream());
             let mut chunks_s = std::pin::pin!(chunks.async_stream());
+            let mut truth_s = std::pin::pin!(truth.async_stream());
             let mut steps_s = std::pin::pin!(steps.async_stream());
             let mut commands_s = std::pin::pin!(commands.async_stream());
             // --video's streams (never ready without it).
@@ -623,6 +664,12 @@ fn run_episode(
                     }
                     Some(Ok((m, _))) = chunks_s.next() => {
                         seen.chunk_latency.push((m.header.stamp.to_ns(), m.inference_ms));
+                    }
+                    Some(Ok((m, _))) = truth_s.next() => {
+                        let stamp_s = m.transforms.first().map(|t| t.header.stamp.to_ns() as f64 * 1e-9);
+                        if stamp_s.is_some_and(|t| t <= seen.end_s.unwrap_or(limit_s)) {
+                            seen.objects = Some(m);
+                        }
                     }
                     Some(Ok((m, _))) = steps_s.next() => {
                         // From the frame after the first ready one: what the first
@@ -691,7 +738,7 @@ fn run_episode(
             }
         }
         // Entities before the node, so the DDS teardown finds each one to remove.
-        drop((results, audits, clock, chunks, steps, commands, cameras));
+        drop((results, audits, clock, chunks, truth, steps, commands, cameras));
         rt.close().await;
         Ok((seen, problem))
     });
@@ -769,8 +816,11 @@ fn run_episode(
         })
         .collect();
     let success = all_ok;
+    let first_bad = subtasks.iter().position(|s| !s.success);
+    let miss = first_bad
+        .and_then(|i| place_miss(episode, &episode.subtasks[i].goal, seen.objects.as_ref()?));
     let cause = (!success).then(|| {
-        let first_bad = subtasks.iter().position(|s| !s.success).unwrap_or(0);
+        let first_bad = first_bad.unwrap_or(0);
         let s = &subtasks[first_bad];
         let refused: u64 = refusals
             .iter()
@@ -788,6 +838,10 @@ fn run_episode(
             )
         } else {
             String::new()
+        };
+        let refusal_note = match &miss {
+            Some(m) => format!("; {}{refusal_note}", m.describe()),
+            None => refusal_note,
         };
         if s.judged {
             let what = if s.label.starts_with("Pick") {
@@ -842,6 +896,69 @@ fn run_episode(
         lockstep_timeouts,
         commands_fingerprint: format!("{fingerprint:016x}"),
         controller_audit: seen.audit.take(),
+        place_miss: miss,
         log_dir: dir.display().to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tdp_msgs::geometry_msgs::msg::{Transform, TransformStamped, Vector3};
+
+    fn truth(blocks: &[(&str, [f64; 3])]) -> TFMessage {
+        TFMessage {
+            transforms: blocks
+                .iter()
+                .map(|(name, [x, y, z])| TransformStamped {
+                    child_frame_id: name.to_string(),
+                    transform: Transform {
+                        translation: Vector3 {
+                            x: *x,
+                            y: *y,
+                            z: *z,
+                        },
+                        ..Default::default()
+                    },
+                    ..Default::default()
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_place_miss_is_the_block_against_its_target_in_centimetres_that_add_up() {
+        let episode = Episode::generate(TaskKind::Stack(1), 5, &Variations::default());
+        let place = &episode.subtasks[1].goal;
+        let names: Vec<&str> = episode.objects.iter().map(|o| o.name.as_str()).collect();
+        let SubTaskGoal::PlaceOn { object, on, .. } = *place else {
+            panic!("stack1's second sub-task places: {place:?}")
+        };
+        // 4 cm blocks: resting on the other, the centre is 6 cm above the table.
+        let objects = truth(&[
+            (names[on], [0.5, 0.0, 0.02]),
+            (names[object], [0.53, -0.04, 0.13]),
+        ]);
+        let m = place_miss(&episode, place, &objects).unwrap();
+        assert!(
+            (m.dx_m - 0.03).abs() < 1e-9 && (m.dy_m + 0.04).abs() < 1e-9,
+            "{m:?}"
+        );
+        assert!((m.above_m - 0.07).abs() < 1e-9, "{m:?}");
+        assert!((m.sideways_m() - 0.05).abs() < 1e-9);
+        assert!(
+            m.describe().contains("5.0 cm from its target"),
+            "{}",
+            m.describe()
+        );
+        // A grasp has no place; a frame the twin did not send gives nothing.
+        assert_eq!(
+            place_miss(&episode, &episode.subtasks[0].goal, &objects),
+            None
+        );
+        assert_eq!(
+            place_miss(&episode, place, &truth(&[(names[on], [0.5, 0.0, 0.02])])),
+            None
+        );
+    }
 }
