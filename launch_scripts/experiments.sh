@@ -11,6 +11,8 @@
 #   perturbed     TDP on stack1/stack2 with 1 and 2 cells of waypoint error (not a VLM)
 #   noise         stack1 DP and TDP under camera noise sigma 0.08, 0.16, 0.32, 0.64
 #   variations    stack1 DP and TDP under table colour, block colour, small/large blocks
+#   recovery      stack1 DP and TDP trained on recovery demos (tdp sim record --detour-m
+#                 DETOUR_M, default 0.06, half the sub-tasks), the dp-vs-tdp seeds
 #
 # Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
 # episodes per run, 50), OUT (runs/experiments). Results: OUT/eval/<experiment>/results.md.
@@ -39,20 +41,24 @@ netns="$repo/launch_scripts/isolated.sh"
 
 log() { printf '\n== %s\n' "$*" >&2; }
 
-# The demos of TASK (seeds 0..DEMOS-1), recorded once.
+# The demos of TASK (seeds 0..DEMOS-1), recorded once; SUFFIX and the rest go to
+# `tdp sim record` (e.g. _detour --detour-m 0.06).
 data_of() {
-  local task="$1" data="$out/data/$1_$demos"
+  local task="$1" suffix="${2:-}" data="$out/data/$1_$demos${2:-}"
+  shift $(($# < 2 ? $# : 2))
   if [[ ! -f "$data/summary.yaml" ]]; then
     log "recording $demos $task demos into $data"
-    "$tdp" sim record --task "$task" --episodes "$demos" --seed 0 --out "$data" >&2
+    "$tdp" sim record --task "$task" --episodes "$demos" --seed 0 --out "$data" "$@" >&2
   fi
   echo "$data"
 }
 
-# A trained run of VARIANT on TASK (resumed if interrupted).
+# A trained run of VARIANT on TASK (resumed if interrupted), on the demos of
+# `data_of TASK SUFFIX ARGS...`.
 run_of() {
-  local task="$1" variant="$2" data run="$out/runs/$1_$2"
-  data="$(data_of "$task")"
+  local task="$1" variant="$2" data run="$out/runs/$1_$2${3:-}"
+  shift 2
+  data="$(data_of "$task" "$@")"
   log "training $variant on $task ($steps steps, $config) into $run"
   "$tdp" train --config "$config" --variant "$variant" --data "$data" --out "$run" --steps "$steps" >&2
   echo "$run"
@@ -96,8 +102,12 @@ for experiment in "${@:-dp-vs-tdp}"; do
         eval_of "variations/stack1-$v" --task stack1 --run "$tdp_run" --run "$dp_run" --variation "$v"
       done
       ;;
+    recovery)
+      detour=(_detour --detour-m "${DETOUR_M:-0.06}" --detour-probability 0.5)
+      eval_of "recovery/stack1" --task stack1 --run "$(run_of stack1 tdp "${detour[@]}")" --run "$(run_of stack1 dp "${detour[@]}")"
+      ;;
     *)
-      echo "experiments.sh: unknown experiment '$experiment' (dp-vs-tdp, perturbed, noise, variations)" >&2
+      echo "experiments.sh: unknown experiment '$experiment' (dp-vs-tdp, perturbed, noise, variations, recovery)" >&2
       exit 2
       ;;
   esac
