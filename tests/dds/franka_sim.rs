@@ -415,3 +415,53 @@ fn detour_demonstrations_leave_the_exact_path_and_still_stack() {
         );
     }
 }
+
+/// The stack4 expert builds its tower on seeds where it used to knock it over (seed 12:
+/// the hand's housing, 11 cm along the fingers' axis, swept the three-block tower while
+/// it grasped a block beside it; seed 16 likewise). Checked on the twin's ground truth:
+/// five blocks one above the other, not on the expert's own success test.
+#[test]
+fn the_stack4_expert_builds_a_five_block_tower_beside_which_it_grasps() {
+    let dir = tempfile::tempdir().unwrap();
+    for seed in ["12", "16"] {
+        let out = dir.path().join(seed);
+        let o = Command::new(bin("tdp"))
+            .args([
+                "sim",
+                "record",
+                "--task",
+                "stack4",
+                "--episodes",
+                "1",
+                "--seed",
+                seed,
+            ])
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "tdp sim record: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let truth = out.join("episode_0000.sim.mcap");
+        assert!(
+            truth.exists(),
+            "seed {seed}: the expert failed (not kept): {}",
+            String::from_utf8_lossy(&o.stdout)
+        );
+        let mut blocks = final_blocks(&truth);
+        blocks.sort_by(|a, b| a[2].total_cmp(&b[2]));
+        assert_eq!(blocks.len(), 5, "{blocks:?}");
+        for (level, b) in blocks.iter().enumerate() {
+            let expected_z = 0.02 + 0.04 * level as f64;
+            assert!(
+                (b[2] - expected_z).abs() < 0.01
+                    && (b[0] - blocks[0][0]).hypot(b[1] - blocks[0][1]) < 0.03,
+                "seed {seed}: level {level} block at {b:?}, the base at {:?}",
+                blocks[0]
+            );
+        }
+    }
+}

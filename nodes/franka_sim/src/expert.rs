@@ -105,6 +105,11 @@ const TCP_SPEED_DESCENT_M_S: f64 = 0.04;
 /// Released this far above resting height [m] (a short drop beats pushing on the stack).
 const PLACE_CLEARANCE_M: f64 = 0.012;
 
+/// How far below the TCP the open fingers reach, with margin [m].
+const FINGER_REACH_M: f64 = 0.06;
+/// An object this close sideways to the TCP is between or under the open fingers [m].
+const STRADDLE_RADIUS_M: f64 = 0.06;
+
 /// After a detour, the exact point above the block the expert corrects to before its
 /// grasp descent [m above the block's centre].
 const REAIM_ABOVE_GRASP_M: f64 = 0.05;
@@ -162,6 +167,51 @@ struct Refine {
 fn grasp_yaw(yaw: f64) -> f64 {
     let quarter = std::f64::consts::FRAC_PI_2;
     yaw - (yaw / quarter).round() * quarter
+}
+
+/// The Panda hand seen from above: half its length along the fingers' axis (the TCP's
+/// y), half its width across, and how far its housing's bottom sits above the TCP [m].
+const HAND_HALF_LENGTH_M: f64 = 0.11;
+const HAND_HALF_WIDTH_M: f64 = 0.04;
+const HAND_BOTTOM_ABOVE_TCP_M: f64 = 0.05;
+
+/// Of the two face pairs to grasp a cube by (`face_yaw`, from [`grasp_yaw`], and a
+/// quarter turn from it), the one whose hand housing stays off the objects standing
+/// taller than the housing's bottom will be (a tower beside the block): each candidate is
+/// scored by how deep such objects reach into the housing's footprint.
+fn clear_grasp_yaw(
+    face_yaw: f64,
+    at: Vector3<f64>,
+    hand_bottom_z: f64,
+    obstacles: impl Iterator<Item = (Vector3<f64>, f64, f64)> + Clone,
+) -> f64 {
+    let quarter = std::f64::consts::FRAC_PI_2;
+    let other = if face_yaw > 0.0 {
+        face_yaw - quarter
+    } else {
+        face_yaw + quarter
+    };
+    let finger_axis = ready_tcp_rotation() * Vector3::y();
+    let intrusion = |yaw: f64| -> f64 {
+        let a = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * finger_axis;
+        let along = Vector3::new(a.x, a.y, 0.0).normalize();
+        let across = Vector3::new(-along.y, along.x, 0.0);
+        obstacles
+            .clone()
+            .filter(|(_, top_z, _)| *top_z > hand_bottom_z)
+            .map(|(p, _, radius)| {
+                let d = p - at;
+                let l = HAND_HALF_LENGTH_M + radius - d.dot(&along).abs();
+                let w = HAND_HALF_WIDTH_M + radius - d.dot(&across).abs();
+                l.min(w).max(0.0)
+            })
+            .sum()
+    };
+    if intrusion(other) < intrusion(face_yaw) {
+        other
+    } else {
+        face_yaw
+    }
 }
 
 /// The yaw congruent to `face_yaw` modulo 90 degrees that is closest to `near`.
@@ -239,8 +289,39 @@ impl Expert {
         match *goal {
             SubTaskGoal::Grasp { object } => {
                 let p = objects[object].position_m;
-                let yaw = grasp_yaw(yaw_of(&objects[object].orientation));
-                let up = here.z.max(p.z + APPROACH_HEIGHT_M);
+                // Other objects as (centre, top height, footprint radius).
+                let obstacles = objects
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| *i != object)
+                    .map(|(i, o)| match episode.objects[i].kind {
+                        ObjectKind::Cube { half_size_m } => (
+                            o.position_m,
+                            o.position_m.z + half_size_m,
+                            half_size_m * std::f64::consts::SQRT_2,
+                        ),
+                        ObjectKind::Bowl { radius_m, height_m } => {
+                            (o.position_m, o.position_m.z + height_m, radius_m)
+                        }
+                    });
+                let yaw = clear_grasp_yaw(
+                    grasp_yaw(yaw_of(&objects[object].orientation)),
+                    p,
+                    p.z - 0.005 + HAND_BOTTOM_ABOVE_TCP_M,
+                    obstacles,
+                );
+                // The open fingers still straddle a block just released: rise clear of it
+                // before moving sideways, or a finger sweeps it (and the tower) over.
+                let straddled = objects.iter().any(|o| {
+                    let d = o.position_m - here;
+                    d.xy().norm() < STRADDLE_RADIUS_M && d.z < 0.0 && d.z > -FINGER_REACH_M
+                });
+                let from = if straddled {
+                    here.z + FINGER_REACH_M
+                } else {
+                    here.z
+                };
+                let up = from.max(p.z + APPROACH_HEIGHT_M);
                 actions.push(Action::Reach(top_down_pose(
                     Vector3::new(here.x, here.y, up),
                     yaw,
