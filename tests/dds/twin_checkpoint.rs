@@ -75,6 +75,16 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
             width < 0.05,
             "{name}: the policy's gripper only closes to {width} m (cube 0.04 m)"
         );
+        // The place ends with an open: the demo's release is found where its width rises.
+        let releases = e["releases"].as_array().unwrap();
+        assert_eq!(releases.len(), 1, "{name}: stack1 has one place");
+        let r = &releases[0];
+        assert!(
+            r["demo_sample"].as_u64() > g["demo_sample"].as_u64()
+                && r["demo_max_width_m"].as_f64() > r["threshold_m"].as_f64(),
+            "{name}: the demo's release is not after its grasp: {r}"
+        );
+        eprintln!("{name}: release {r}");
         eprintln!(
             "{name}: joints |err| mean {mean:.4} rad; grasp: demo at sample {}, policy first at {} ({} chunks early), agrees on {:.0} % after",
             g["demo_sample"],

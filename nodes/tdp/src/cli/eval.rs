@@ -28,8 +28,8 @@ pub enum EvalCommand {
     /// Open-loop action error on recorded demonstrations (no DDS, no twin): per episode,
     /// the mean and max |predicted - demonstrated| joint position over the executed rows
     /// of every chunk [rad], the gripper width error [m], and when the predicted gripper
-    /// closes next to when the demonstration's does. Episodes the run trained on are
-    /// marked `train`, held-out ones `val`, others `unseen`.
+    /// closes (and opens) next to when the demonstration's does. Episodes the run
+    /// trained on are marked `train`, held-out ones `val`, others `unseen`.
     Offline(OfflineArgs),
 }
 
@@ -61,6 +61,11 @@ pub struct OfflineArgs {
     /// demonstrated widths.
     #[arg(long)]
     close_below: Option<f64>,
+    /// Gripper width above which a chunk counts as opening [m] (tdp_policy's
+    /// gripper.open_above_m); default: halfway between the sub-task's closed and open
+    /// demonstrated widths.
+    #[arg(long)]
+    open_above: Option<f64>,
     /// Print the result as JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -117,6 +122,49 @@ struct Grasp {
     policy_min_width_m: f64,
 }
 
+/// The release timing of one sub-task that ends with an open: as [`Grasp`], with the
+/// executed target crossing the threshold upwards (a policy that never opens hovers).
+#[derive(Debug, Clone, Serialize)]
+struct Release {
+    subtask: usize,
+    /// Width halfway between the sub-task's closed and open demonstrated widths [m].
+    threshold_m: f64,
+    demo_sample: Option<usize>,
+    policy_sample: Option<usize>,
+    /// Chunks that open before the demonstration's first one does (a drop).
+    policy_early_chunks: usize,
+    policy_agrees_after: f64,
+    /// Widest executed target over the sub-task: demonstrated, predicted [m].
+    demo_max_width_m: f64,
+    policy_max_width_m: f64,
+}
+
+/// When the demonstration's and the policy's executed targets first cross `crossed`,
+/// per observation of `widths` (sample, demonstrated, predicted): (demo sample, policy
+/// sample, policy chunks crossing before the demo, share agreeing once the demo crossed).
+fn crossing(
+    widths: &[(usize, f64, f64)],
+    crossed: impl Fn(f64) -> bool,
+) -> (Option<usize>, Option<usize>, usize, f64) {
+    let demo = widths.iter().find(|w| crossed(w.1)).map(|w| w.0);
+    let policy = widths.iter().find(|w| crossed(w.2)).map(|w| w.0);
+    let early = widths
+        .iter()
+        .filter(|w| crossed(w.2) && demo.is_none_or(|d| w.0 < d))
+        .count();
+    let after: Vec<_> = widths
+        .iter()
+        .filter(|w| demo.is_some_and(|d| w.0 >= d))
+        .collect();
+    let agree = after.iter().filter(|w| crossed(w.2)).count();
+    (
+        demo,
+        policy,
+        early,
+        agree as f64 / after.len().max(1) as f64,
+    )
+}
+
 #[derive(Debug, Clone, Serialize)]
 struct EpisodeResult {
     episode: String,
@@ -131,6 +179,7 @@ struct EpisodeResult {
     gripper_mean_abs_m: f64,
     gripper_max_abs_m: f64,
     grasps: Vec<Grasp>,
+    releases: Vec<Release>,
 }
 
 #[derive(Debug, Default)]
@@ -257,7 +306,7 @@ fn evaluate_episode(
         Acc::default(),
         Acc::default(),
     );
-    let mut grasps = Vec::new();
+    let (mut grasps, mut releases) = (Vec::new(), Vec::new());
     let mut chunks = 0usize;
     for (s, st) in ep.subtasks.iter().enumerate() {
         if st.end <= st.start {
@@ -267,8 +316,9 @@ fn evaluate_episode(
         let len = (st.end - st.start) as i64;
         let at = |rel: i64| st.start + rel.clamp(0, len - 1) as usize;
         // Per observation: (sample, narrowest demonstrated and predicted width of the
-        // executed rows).
+        // executed rows), and the widest.
         let mut widths: Vec<(usize, f64, f64)> = Vec::new();
+        let mut widest: Vec<(usize, f64, f64)> = Vec::new();
         let (mut demo_min, mut policy_min) = (f64::INFINITY, f64::INFINITY);
         for t in (0..len).step_by(stride) {
             let idx: Vec<usize> = (0..to as i64)
@@ -287,6 +337,7 @@ fn evaluate_episode(
             chunks += 1;
             let rows = chunk.first_executed..chunk.first_executed + chunk.n_executed;
             let mut narrowest = (f64::INFINITY, f64::INFINITY);
+            let mut wide = (f64::NEG_INFINITY, f64::NEG_INFINITY);
             for r in rows.clone() {
                 let demo = &ep.states[at(t + r as i64 + 2 - to as i64)];
                 let pred = &chunk.actions[r];
@@ -304,33 +355,39 @@ fn evaluate_episode(
                 demo_min = demo_min.min(demo[joints]);
                 policy_min = policy_min.min(pred[joints]);
                 narrowest = (narrowest.0.min(demo[joints]), narrowest.1.min(pred[joints]));
+                wide = (wide.0.max(demo[joints]), wide.1.max(pred[joints]));
             }
             widths.push((at(t), narrowest.0, narrowest.1));
+            widest.push((at(t), wide.0, wide.1));
         }
+        let (start_width, end_width) = (ep.states[st.start][joints], ep.states[st.end - 1][joints]);
         if st.ends_with == GripperEvent::Close {
-            let open = ep.states[st.start][joints];
-            let closed = ep.states[st.end - 1][joints];
-            let threshold_m = a.close_below.unwrap_or(0.5 * (open + closed));
-            let demo_sample = widths.iter().find(|w| w.1 < threshold_m).map(|w| w.0);
+            let threshold_m = a.close_below.unwrap_or(0.5 * (start_width + end_width));
+            let (demo_sample, policy_sample, early, agrees) =
+                crossing(&widths, |w| w < threshold_m);
             grasps.push(Grasp {
                 subtask: s,
                 threshold_m,
                 demo_sample,
-                policy_sample: widths.iter().find(|w| w.2 < threshold_m).map(|w| w.0),
-                policy_early_chunks: widths
-                    .iter()
-                    .filter(|w| w.2 < threshold_m && demo_sample.is_none_or(|d| w.0 < d))
-                    .count(),
-                policy_agrees_after: {
-                    let after: Vec<_> = widths
-                        .iter()
-                        .filter(|w| demo_sample.is_some_and(|d| w.0 >= d))
-                        .collect();
-                    let agree = after.iter().filter(|w| w.2 < threshold_m).count();
-                    agree as f64 / after.len().max(1) as f64
-                },
+                policy_sample,
+                policy_early_chunks: early,
+                policy_agrees_after: agrees,
                 demo_min_width_m: demo_min,
                 policy_min_width_m: policy_min,
+            });
+        } else if st.ends_with == GripperEvent::Open {
+            let threshold_m = a.open_above.unwrap_or(0.5 * (start_width + end_width));
+            let (demo_sample, policy_sample, early, agrees) =
+                crossing(&widest, |w| w > threshold_m);
+            releases.push(Release {
+                subtask: s,
+                threshold_m,
+                demo_sample,
+                policy_sample,
+                policy_early_chunks: early,
+                policy_agrees_after: agrees,
+                demo_max_width_m: widest.iter().map(|w| w.1).fold(f64::NEG_INFINITY, f64::max),
+                policy_max_width_m: widest.iter().map(|w| w.2).fold(f64::NEG_INFINITY, f64::max),
             });
         }
     }
@@ -345,6 +402,7 @@ fn evaluate_episode(
         gripper_mean_abs_m: grip.mean(),
         gripper_max_abs_m: grip.max,
         grasps,
+        releases,
     })
 }
 
@@ -373,6 +431,19 @@ fn print_episode(r: &EpisodeResult) {
             100.0 * g.policy_agrees_after,
             g.demo_min_width_m,
             g.policy_min_width_m
+        );
+    }
+    for g in &r.releases {
+        println!(
+            "    sub-task {} release (width > {:.3} m): demo at {}, policy at {} ({} chunks early, agrees on {:.0} % after); max width demo {:.4} m, policy {:.4} m",
+            g.subtask,
+            g.threshold_m,
+            at(g.demo_sample),
+            at(g.policy_sample),
+            g.policy_early_chunks,
+            100.0 * g.policy_agrees_after,
+            g.demo_max_width_m,
+            g.policy_max_width_m
         );
     }
 }
