@@ -2,14 +2,11 @@
 //! a JointTrajectory published by another process moves the arm there, and a bad one is
 //! rejected with the arm holding. Runs inside netns-run.
 
-use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-use tdp_msgs::tf2_msgs::msg::TFMessage;
-
 mod common;
-use common::{bin, read_topic, KillOnDrop};
+use common::{bin, KillOnDrop};
 
 const DOMAIN: &str = "61";
 
@@ -164,6 +161,7 @@ fn a_grasp_action_over_dds_holds_a_cube() {
         GraspFeedback, GraspGoal, GraspResult, MoveGoal, MoveResult,
     };
     use tdp_msgs::franka_msgs::msg::GraspEpsilon;
+    use tdp_msgs::tf2_msgs::msg::TFMessage;
     use tdp_msgs::trajectory_msgs::msg::{JointTrajectory, JointTrajectoryPoint};
 
     assert_eq!(
@@ -314,154 +312,4 @@ fn a_grasp_action_over_dds_holds_a_cube() {
         drop((trajectories, objects, grasp, moves));
         rt.close().await;
     });
-}
-
-/// The carried block's ground-truth positions while it is lifted clear of the table
-/// (centre above 8 cm), from a recording's `episode_NNNN.sim.mcap`.
-fn lifted_block_path(truth: &Path) -> Vec<[f64; 3]> {
-    read_topic::<TFMessage>(truth, "/sim/objects")
-        .into_iter()
-        .flat_map(|(_, m)| m.transforms)
-        .map(|t| {
-            let p = t.transform.translation;
-            [p.x, p.y, p.z]
-        })
-        .filter(|p| p[2] > 0.08)
-        .collect()
-}
-
-/// The last position of each block.
-fn final_blocks(truth: &Path) -> Vec<[f64; 3]> {
-    let frames = read_topic::<TFMessage>(truth, "/sim/objects");
-    let (_, last) = frames.last().expect("ground truth has /sim/objects");
-    last.transforms
-        .iter()
-        .map(|t| {
-            let p = &t.transform.translation;
-            [p.x, p.y, p.z]
-        })
-        .collect()
-}
-
-/// Recovery demonstrations: with `--detour-m` the physics shows the carried block leave
-/// the exact demonstration's path by centimetres, and the block still ends stacked on the
-/// other (checked on the twin's ground truth, not on the expert's plan).
-#[test]
-fn detour_demonstrations_leave_the_exact_path_and_still_stack() {
-    let dir = tempfile::tempdir().unwrap();
-    let record = |name: &str, extra: &[&str]| -> PathBuf {
-        let out = dir.path().join(name);
-        let o = Command::new(bin("tdp"))
-            .args([
-                "sim",
-                "record",
-                "--task",
-                "stack1",
-                "--episodes",
-                "2",
-                "--seed",
-                "7",
-            ])
-            .args(extra)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "tdp sim record {extra:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        out
-    };
-    let exact = record("exact", &[]);
-    let detour = record(
-        "detour",
-        &["--detour-m", "0.06", "--detour-probability", "1"],
-    );
-    let summary = std::fs::read_to_string(detour.join("summary.yaml")).unwrap();
-    assert!(summary.contains("detour_m: 0.06"), "{summary}");
-    for e in ["episode_0000", "episode_0001"] {
-        let truth = |d: &Path| d.join(format!("{e}.sim.mcap"));
-        let (a, b) = (
-            lifted_block_path(&truth(&exact)),
-            lifted_block_path(&truth(&detour)),
-        );
-        assert!(!a.is_empty() && !b.is_empty(), "{e}: no block was lifted");
-        // How far the detour's carried block gets from anywhere the exact one went.
-        let apart = b
-            .iter()
-            .map(|p| {
-                a.iter()
-                    .map(|q| (p[0] - q[0]).hypot(p[1] - q[1]))
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .fold(0.0, f64::max);
-        // A miss of 3-6 cm at the carry point; the block follows the hand.
-        assert!(
-            (0.02..0.08).contains(&apart),
-            "{e}: the detour's block came {apart:.3} m from the exact path"
-        );
-        // Stacked: one block's centre a block above the other's, within 2 cm sideways.
-        let blocks = final_blocks(&truth(&detour));
-        let (lo, hi) = if blocks[0][2] < blocks[1][2] {
-            (blocks[0], blocks[1])
-        } else {
-            (blocks[1], blocks[0])
-        };
-        assert!(
-            (hi[0] - lo[0]).hypot(hi[1] - lo[1]) < 0.02 && (hi[2] - lo[2] - 0.04).abs() < 0.01,
-            "{e}: blocks end at {lo:?} and {hi:?}, not stacked"
-        );
-    }
-}
-
-/// The stack4 expert builds its tower on seeds where it used to knock it over (seed 12:
-/// the hand's housing, 11 cm along the fingers' axis, swept the three-block tower while
-/// it grasped a block beside it; seed 16 likewise). Checked on the twin's ground truth:
-/// five blocks one above the other, not on the expert's own success test.
-#[test]
-fn the_stack4_expert_builds_a_five_block_tower_beside_which_it_grasps() {
-    let dir = tempfile::tempdir().unwrap();
-    for seed in ["12", "16"] {
-        let out = dir.path().join(seed);
-        let o = Command::new(bin("tdp"))
-            .args([
-                "sim",
-                "record",
-                "--task",
-                "stack4",
-                "--episodes",
-                "1",
-                "--seed",
-                seed,
-            ])
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "tdp sim record: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        let truth = out.join("episode_0000.sim.mcap");
-        assert!(
-            truth.exists(),
-            "seed {seed}: the expert failed (not kept): {}",
-            String::from_utf8_lossy(&o.stdout)
-        );
-        let mut blocks = final_blocks(&truth);
-        blocks.sort_by(|a, b| a[2].total_cmp(&b[2]));
-        assert_eq!(blocks.len(), 5, "{blocks:?}");
-        for (level, b) in blocks.iter().enumerate() {
-            let expected_z = 0.02 + 0.04 * level as f64;
-            assert!(
-                (b[2] - expected_z).abs() < 0.01
-                    && (b[0] - blocks[0][0]).hypot(b[1] - blocks[0][1]) < 0.03,
-                "seed {seed}: level {level} block at {b:?}, the base at {:?}",
-                blocks[0]
-            );
-        }
-    }
 }

@@ -70,7 +70,7 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
             early <= EARLY_CHUNKS_MAX,
             "{name}: {early} chunks close the gripper before the demo does: {g}"
         );
-        let width = g["policy_min_width_m"].as_f64().unwrap();
+        let width = g["policy_width_m"].as_f64().unwrap();
         assert!(
             width < 0.05,
             "{name}: the policy's gripper only closes to {width} m (cube 0.04 m)"
@@ -81,7 +81,7 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
         let r = &releases[0];
         assert!(
             r["demo_sample"].as_u64() > g["demo_sample"].as_u64()
-                && r["demo_max_width_m"].as_f64() > r["threshold_m"].as_f64(),
+                && r["demo_width_m"].as_f64() > r["threshold_m"].as_f64(),
             "{name}: the demo's release is not after its grasp: {r}"
         );
         eprintln!("{name}: release {r}");

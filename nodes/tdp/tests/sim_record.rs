@@ -4,8 +4,11 @@
 
 mod common;
 
+use std::path::{Path, PathBuf};
+
 use common::*;
 use serde_json::Value;
+use tdp_msgs::tf2_msgs::msg::TFMessage;
 
 #[test]
 fn recorded_demos_look_like_the_real_drivers() {
@@ -229,4 +232,137 @@ fn unknown_tasks_are_refused_with_the_list() {
         err.contains("stack1, stack2, stack4, bowl1, bowl2, bowl3"),
         "{err}"
     );
+}
+
+/// `tdp sim record --task TASK --seed SEED --episodes N ARGS...` into `dir/name`.
+fn record(
+    dir: &Path,
+    name: &str,
+    task: &str,
+    seed: u64,
+    episodes: usize,
+    args: &[&str],
+) -> PathBuf {
+    let out = dir.join(name);
+    let (seed, episodes) = (seed.to_string(), episodes.to_string());
+    let mut all = vec![
+        "sim",
+        "record",
+        "--task",
+        task,
+        "--seed",
+        &seed,
+        "--episodes",
+        &episodes,
+    ];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&["--camera-size", "64x48", "--out", out.to_str().unwrap()]);
+    tdp_ok(&all);
+    out
+}
+
+/// Every block's position in each `/sim/objects` message of a recording's ground truth
+/// (`episode_NNNN.sim.mcap`), read with the bag reader, not the recorder's own state.
+fn block_positions(truth: &Path) -> Vec<Vec<[f64; 3]>> {
+    let reader = tdp_rosbag::BagReader::open(truth).unwrap();
+    reader
+        .messages()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic.name == "/sim/objects")
+        .map(|m| {
+            let tf: TFMessage = tdp_msgs::cdr::decode(&m.data).unwrap();
+            tf.transforms
+                .iter()
+                .map(|t| {
+                    let p = &t.transform.translation;
+                    [p.x, p.y, p.z]
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Recovery demonstrations: with `--detour-m` the carried block leaves the exact
+/// demonstration's path by centimetres, and still ends stacked on the other block
+/// (the twin's ground truth, not the expert's plan).
+#[test]
+fn detour_demonstrations_leave_the_exact_path_and_still_stack() {
+    let dir = tempfile::tempdir().unwrap();
+    let exact = record(dir.path(), "exact", "stack1", 7, 2, &[]);
+    let detour = record(
+        dir.path(),
+        "detour",
+        "stack1",
+        7,
+        2,
+        &["--detour-m", "0.06", "--detour-probability", "1"],
+    );
+    let summary = std::fs::read_to_string(detour.join("summary.yaml")).unwrap();
+    assert!(summary.contains("detour_m: 0.06"), "{summary}");
+    for e in ["episode_0000", "episode_0001"] {
+        let truth = |d: &Path| block_positions(&d.join(format!("{e}.sim.mcap")));
+        // The carried block's positions while it is clear of the table (centre > 8 cm).
+        let lifted = |frames: &[Vec<[f64; 3]>]| -> Vec<[f64; 3]> {
+            frames
+                .iter()
+                .flatten()
+                .copied()
+                .filter(|p| p[2] > 0.08)
+                .collect()
+        };
+        let (frames_exact, frames_detour) = (truth(&exact), truth(&detour));
+        let (a, b) = (lifted(&frames_exact), lifted(&frames_detour));
+        assert!(!a.is_empty() && !b.is_empty(), "{e}: no block was lifted");
+        // How far the detour's carried block gets from anywhere the exact one went.
+        let apart = b
+            .iter()
+            .map(|p| {
+                a.iter()
+                    .map(|q| (p[0] - q[0]).hypot(p[1] - q[1]))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .fold(0.0, f64::max);
+        // A miss of 3-6 cm at the carry point; the block follows the hand.
+        assert!(
+            (0.02..0.08).contains(&apart),
+            "{e}: the detour's block came {apart:.3} m from the exact path"
+        );
+        assert_tower(&frames_detour, e);
+    }
+}
+
+/// The blocks' last positions form one tower of 4 cm blocks: each a block above the
+/// one below, within 3 cm of the base sideways.
+fn assert_tower(frames: &[Vec<[f64; 3]>], what: &str) {
+    let mut blocks = frames
+        .last()
+        .expect("ground truth has /sim/objects")
+        .clone();
+    blocks.sort_by(|a, b| a[2].total_cmp(&b[2]));
+    for (level, b) in blocks.iter().enumerate() {
+        let expected_z = 0.02 + 0.04 * level as f64;
+        assert!(
+            (b[2] - expected_z).abs() < 0.01
+                && (b[0] - blocks[0][0]).hypot(b[1] - blocks[0][1]) < 0.03,
+            "{what}: level {level} block at {b:?}, the base at {:?}",
+            blocks[0]
+        );
+    }
+}
+
+/// The stack4 expert builds its tower on seeds where it used to knock it over (seed 12:
+/// the hand's housing, 11 cm along the fingers' axis, swept the three-block tower while
+/// it grasped a block beside it; seed 16 likewise). Checked on the twin's ground truth:
+/// five blocks one above the other, not on the expert's own success test.
+#[test]
+fn the_stack4_expert_builds_a_five_block_tower_beside_which_it_grasps() {
+    let dir = tempfile::tempdir().unwrap();
+    for seed in [12, 16] {
+        let out = record(dir.path(), &seed.to_string(), "stack4", seed, 1, &[]);
+        let truth = out.join("episode_0000.sim.mcap");
+        assert!(truth.exists(), "seed {seed}: the expert failed (not kept)");
+        let frames = block_positions(&truth);
+        assert_eq!(frames.last().map(Vec::len), Some(5), "seed {seed}");
+        assert_tower(&frames, &format!("stack4 seed {seed}"));
+    }
 }

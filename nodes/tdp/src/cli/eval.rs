@@ -100,43 +100,29 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// The grasp timing of one sub-task that ends with a close.
+/// The gripper timing of one sub-task that ends with a close (a grasp) or an open (a
+/// release): when the executed targets cross a width threshold, demonstrated and
+/// predicted.
 #[derive(Debug, Clone, Serialize)]
-struct Grasp {
+struct GripperTiming {
     subtask: usize,
-    /// Width halfway between the sub-task's open and closed demonstrated widths [m].
+    /// Width halfway between the sub-task's first and last demonstrated widths [m].
     threshold_m: f64,
-    /// First observation (sample index in the episode) with an executed target below
-    /// the threshold (a policy node sends its grasp on such a chunk): in the
-    /// demonstration, and as predicted (None = never).
+    /// First observation (sample index in the episode) with an executed target past the
+    /// threshold (a policy node sends its gripper goal on such a chunk): in the
+    /// demonstration, and as predicted (None = never: a policy that never opens hovers).
     demo_sample: Option<usize>,
     policy_sample: Option<usize>,
-    /// Chunks predicted below the threshold before the demonstration's first one (a
-    /// policy node acting on them would close the gripper too early).
+    /// Chunks predicted past the threshold before the demonstration's first one (a
+    /// policy node acting on them would close too early, or drop the block).
     policy_early_chunks: usize,
-    /// Share of the chunks from the demonstration's first closing one on in which the
-    /// policy closes too (1 = it always agrees once the demonstration closes).
+    /// Share of the chunks from the demonstration's first crossing one on in which the
+    /// policy crosses too (1 = it always agrees once the demonstration acts).
     policy_agrees_after: f64,
-    /// Smallest width over the sub-task's executed targets: demonstrated, predicted [m].
-    demo_min_width_m: f64,
-    policy_min_width_m: f64,
-}
-
-/// The release timing of one sub-task that ends with an open: as [`Grasp`], with the
-/// executed target crossing the threshold upwards (a policy that never opens hovers).
-#[derive(Debug, Clone, Serialize)]
-struct Release {
-    subtask: usize,
-    /// Width halfway between the sub-task's closed and open demonstrated widths [m].
-    threshold_m: f64,
-    demo_sample: Option<usize>,
-    policy_sample: Option<usize>,
-    /// Chunks that open before the demonstration's first one does (a drop).
-    policy_early_chunks: usize,
-    policy_agrees_after: f64,
-    /// Widest executed target over the sub-task: demonstrated, predicted [m].
-    demo_max_width_m: f64,
-    policy_max_width_m: f64,
+    /// Narrowest (grasp) or widest (release) executed target over the sub-task:
+    /// demonstrated, predicted [m].
+    demo_width_m: f64,
+    policy_width_m: f64,
 }
 
 /// When the demonstration's and the policy's executed targets first cross `crossed`,
@@ -178,8 +164,8 @@ struct EpisodeResult {
     joint_last_row_mean_abs_rad: f64,
     gripper_mean_abs_m: f64,
     gripper_max_abs_m: f64,
-    grasps: Vec<Grasp>,
-    releases: Vec<Release>,
+    grasps: Vec<GripperTiming>,
+    releases: Vec<GripperTiming>,
 }
 
 #[derive(Debug, Default)]
@@ -319,7 +305,6 @@ fn evaluate_episode(
         // executed rows), and the widest.
         let mut widths: Vec<(usize, f64, f64)> = Vec::new();
         let mut widest: Vec<(usize, f64, f64)> = Vec::new();
-        let (mut demo_min, mut policy_min) = (f64::INFINITY, f64::INFINITY);
         for t in (0..len).step_by(stride) {
             let idx: Vec<usize> = (0..to as i64)
                 .map(|k| at(t - (to as i64 - 1) + k))
@@ -352,8 +337,6 @@ fn evaluate_episode(
                     }
                 }
                 grip.add((pred[joints] - demo[joints]).abs());
-                demo_min = demo_min.min(demo[joints]);
-                policy_min = policy_min.min(pred[joints]);
                 narrowest = (narrowest.0.min(demo[joints]), narrowest.1.min(pred[joints]));
                 wide = (wide.0.max(demo[joints]), wide.1.max(pred[joints]));
             }
@@ -361,34 +344,42 @@ fn evaluate_episode(
             widest.push((at(t), wide.0, wide.1));
         }
         let (start_width, end_width) = (ep.states[st.start][joints], ep.states[st.end - 1][joints]);
-        if st.ends_with == GripperEvent::Close {
-            let threshold_m = a.close_below.unwrap_or(0.5 * (start_width + end_width));
-            let (demo_sample, policy_sample, early, agrees) =
-                crossing(&widths, |w| w < threshold_m);
-            grasps.push(Grasp {
+        let timing = |widths: &[(usize, f64, f64)], threshold_m: f64, closes: bool| {
+            let past = |w: f64| {
+                if closes {
+                    w < threshold_m
+                } else {
+                    w > threshold_m
+                }
+            };
+            let (demo_sample, policy_sample, early, agrees) = crossing(widths, past);
+            let extreme = |f: fn(&(usize, f64, f64)) -> f64| {
+                let v = widths.iter().map(f);
+                if closes {
+                    v.fold(f64::INFINITY, f64::min)
+                } else {
+                    v.fold(f64::NEG_INFINITY, f64::max)
+                }
+            };
+            GripperTiming {
                 subtask: s,
                 threshold_m,
                 demo_sample,
                 policy_sample,
                 policy_early_chunks: early,
                 policy_agrees_after: agrees,
-                demo_min_width_m: demo_min,
-                policy_min_width_m: policy_min,
-            });
-        } else if st.ends_with == GripperEvent::Open {
-            let threshold_m = a.open_above.unwrap_or(0.5 * (start_width + end_width));
-            let (demo_sample, policy_sample, early, agrees) =
-                crossing(&widest, |w| w > threshold_m);
-            releases.push(Release {
-                subtask: s,
-                threshold_m,
-                demo_sample,
-                policy_sample,
-                policy_early_chunks: early,
-                policy_agrees_after: agrees,
-                demo_max_width_m: widest.iter().map(|w| w.1).fold(f64::NEG_INFINITY, f64::max),
-                policy_max_width_m: widest.iter().map(|w| w.2).fold(f64::NEG_INFINITY, f64::max),
-            });
+                demo_width_m: extreme(|w| w.1),
+                policy_width_m: extreme(|w| w.2),
+            }
+        };
+        let halfway = 0.5 * (start_width + end_width);
+        match st.ends_with {
+            GripperEvent::Close => {
+                grasps.push(timing(&widths, a.close_below.unwrap_or(halfway), true));
+            }
+            GripperEvent::Open => {
+                releases.push(timing(&widest, a.open_above.unwrap_or(halfway), false));
+            }
         }
     }
     Ok(EpisodeResult {
@@ -420,30 +411,22 @@ fn print_episode(r: &EpisodeResult) {
         r.gripper_max_abs_m
     );
     let at = |s: Option<usize>| s.map_or("never".to_string(), |s| format!("sample {s}"));
-    for g in &r.grasps {
+    let events = r
+        .grasps
+        .iter()
+        .map(|g| (g, "grasp", "<", "min"))
+        .chain(r.releases.iter().map(|g| (g, "release", ">", "max")));
+    for (g, event, past, extreme) in events {
         println!(
-            "    sub-task {} grasp (width < {:.3} m): demo at {}, policy at {} ({} chunks early, agrees on {:.0} % after); min width demo {:.4} m, policy {:.4} m",
+            "    sub-task {} {event} (width {past} {:.3} m): demo at {}, policy at {} ({} chunks early, agrees on {:.0} % after); {extreme} width demo {:.4} m, policy {:.4} m",
             g.subtask,
             g.threshold_m,
             at(g.demo_sample),
             at(g.policy_sample),
             g.policy_early_chunks,
             100.0 * g.policy_agrees_after,
-            g.demo_min_width_m,
-            g.policy_min_width_m
-        );
-    }
-    for g in &r.releases {
-        println!(
-            "    sub-task {} release (width > {:.3} m): demo at {}, policy at {} ({} chunks early, agrees on {:.0} % after); max width demo {:.4} m, policy {:.4} m",
-            g.subtask,
-            g.threshold_m,
-            at(g.demo_sample),
-            at(g.policy_sample),
-            g.policy_early_chunks,
-            100.0 * g.policy_agrees_after,
-            g.demo_max_width_m,
-            g.policy_max_width_m
+            g.demo_width_m,
+            g.policy_width_m
         );
     }
 }
