@@ -44,7 +44,7 @@ log() { printf '\n== %s\n' "$*" >&2; }
 # The demos of TASK (seeds 0..DEMOS-1), recorded once; SUFFIX and the rest go to
 # `tdp sim record` (e.g. _detour --detour-m 0.06).
 data_of() {
-  local task="$1" suffix="${2:-}" data="$out/data/$1_$demos${2:-}"
+  local task="$1" data="$out/data/$1_$demos${2:-}"
   shift $(($# < 2 ? $# : 2))
   if [[ ! -f "$data/summary.yaml" ]]; then
     log "recording $demos $task demos into $data"

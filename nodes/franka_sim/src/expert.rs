@@ -105,6 +105,8 @@ const TCP_SPEED_DESCENT_M_S: f64 = 0.04;
 /// Released this far above resting height [m] (a short drop beats pushing on the stack).
 const PLACE_CLEARANCE_M: f64 = 0.012;
 
+/// The grasp closes with the TCP this far below the block's centre [m].
+const GRASP_BELOW_CENTRE_M: f64 = 0.005;
 /// How far below the TCP the open fingers reach, with margin [m].
 const FINGER_REACH_M: f64 = 0.06;
 /// An object this close sideways to the TCP is between or under the open fingers [m].
@@ -307,7 +309,7 @@ impl Expert {
                 let yaw = clear_grasp_yaw(
                     grasp_yaw(yaw_of(&objects[object].orientation)),
                     p,
-                    p.z - 0.005 + HAND_BOTTOM_ABOVE_TCP_M,
+                    p.z - GRASP_BELOW_CENTRE_M + HAND_BOTTOM_ABOVE_TCP_M,
                     obstacles,
                 );
                 // The open fingers still straddle a block just released: rise clear of it
@@ -337,7 +339,7 @@ impl Expert {
                     actions.push(Action::Reach(top_down_pose(above, yaw)));
                 }
                 actions.push(Action::Reach(top_down_pose(
-                    Vector3::new(p.x, p.y, p.z - 0.005),
+                    Vector3::new(p.x, p.y, p.z - GRASP_BELOW_CENTRE_M),
                     yaw,
                 )));
                 actions.push(Action::Gripper(GripperGoal::Grasp {

@@ -345,8 +345,7 @@ pub fn subtask_succeeded(
             let p = objects[object].position_m;
             let base = objects[on].position_m;
             let size = cube_size(episode, object);
-            let expected_z: f64 =
-                (0..=level).map(|i| cube_size(episode, i)).sum::<f64>() - size / 2.0;
+            let expected_z = stacked_centre_z(episode, object, level);
             held != Some(object)
                 && ((p.x - base.x).powi(2) + (p.y - base.y).powi(2)).sqrt() < 0.6 * size
                 && (p.z - expected_z).abs() < 0.01
@@ -375,7 +374,14 @@ pub fn episode_succeeded(episode: &Episode, objects: &[ObjectState], held: Optio
         .all(|s| subtask_succeeded(episode, &s.goal, objects, held))
 }
 
-fn cube_size(episode: &Episode, object: usize) -> f64 {
+/// The height of `object`'s centre once it rests on a stack of `level` blocks (block i
+/// of the episode is the stack's level i) [m].
+pub fn stacked_centre_z(episode: &Episode, object: usize, level: usize) -> f64 {
+    (0..level).map(|i| cube_size(episode, i)).sum::<f64>() + cube_size(episode, object) / 2.0
+}
+
+/// A cube's edge length; 0 for a bowl [m].
+pub fn cube_size(episode: &Episode, object: usize) -> f64 {
     match episode.objects[object].kind {
         ObjectKind::Cube { half_size_m } => 2.0 * half_size_m,
         ObjectKind::Bowl { .. } => 0.0,

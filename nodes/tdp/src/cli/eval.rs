@@ -125,30 +125,48 @@ struct GripperTiming {
     policy_width_m: f64,
 }
 
-/// When the demonstration's and the policy's executed targets first cross `crossed`,
-/// per observation of `widths` (sample, demonstrated, predicted): (demo sample, policy
-/// sample, policy chunks crossing before the demo, share agreeing once the demo crossed).
-fn crossing(
+/// Sub-task `subtask`'s gripper timing from its per-observation widths (sample,
+/// demonstrated, predicted): when each first goes past `threshold_m`, downwards for a
+/// grasp (`closes`), upwards for a release.
+fn gripper_timing(
+    subtask: usize,
     widths: &[(usize, f64, f64)],
-    crossed: impl Fn(f64) -> bool,
-) -> (Option<usize>, Option<usize>, usize, f64) {
-    let demo = widths.iter().find(|w| crossed(w.1)).map(|w| w.0);
-    let policy = widths.iter().find(|w| crossed(w.2)).map(|w| w.0);
-    let early = widths
-        .iter()
-        .filter(|w| crossed(w.2) && demo.is_none_or(|d| w.0 < d))
-        .count();
+    threshold_m: f64,
+    closes: bool,
+) -> GripperTiming {
+    let past = |w: f64| {
+        if closes {
+            w < threshold_m
+        } else {
+            w > threshold_m
+        }
+    };
+    let demo_sample = widths.iter().find(|w| past(w.1)).map(|w| w.0);
     let after: Vec<_> = widths
         .iter()
-        .filter(|w| demo.is_some_and(|d| w.0 >= d))
+        .filter(|w| demo_sample.is_some_and(|d| w.0 >= d))
         .collect();
-    let agree = after.iter().filter(|w| crossed(w.2)).count();
-    (
-        demo,
-        policy,
-        early,
-        agree as f64 / after.len().max(1) as f64,
-    )
+    let extreme = |v: &mut dyn Iterator<Item = f64>| {
+        if closes {
+            v.fold(f64::INFINITY, f64::min)
+        } else {
+            v.fold(f64::NEG_INFINITY, f64::max)
+        }
+    };
+    GripperTiming {
+        subtask,
+        threshold_m,
+        demo_sample,
+        policy_sample: widths.iter().find(|w| past(w.2)).map(|w| w.0),
+        policy_early_chunks: widths
+            .iter()
+            .filter(|w| past(w.2) && demo_sample.is_none_or(|d| w.0 < d))
+            .count(),
+        policy_agrees_after: after.iter().filter(|w| past(w.2)).count() as f64
+            / after.len().max(1) as f64,
+        demo_width_m: extreme(&mut widths.iter().map(|w| w.1)),
+        policy_width_m: extreme(&mut widths.iter().map(|w| w.2)),
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -344,41 +362,23 @@ fn evaluate_episode(
             widest.push((at(t), wide.0, wide.1));
         }
         let (start_width, end_width) = (ep.states[st.start][joints], ep.states[st.end - 1][joints]);
-        let timing = |widths: &[(usize, f64, f64)], threshold_m: f64, closes: bool| {
-            let past = |w: f64| {
-                if closes {
-                    w < threshold_m
-                } else {
-                    w > threshold_m
-                }
-            };
-            let (demo_sample, policy_sample, early, agrees) = crossing(widths, past);
-            let extreme = |f: fn(&(usize, f64, f64)) -> f64| {
-                let v = widths.iter().map(f);
-                if closes {
-                    v.fold(f64::INFINITY, f64::min)
-                } else {
-                    v.fold(f64::NEG_INFINITY, f64::max)
-                }
-            };
-            GripperTiming {
-                subtask: s,
-                threshold_m,
-                demo_sample,
-                policy_sample,
-                policy_early_chunks: early,
-                policy_agrees_after: agrees,
-                demo_width_m: extreme(|w| w.1),
-                policy_width_m: extreme(|w| w.2),
-            }
-        };
         let halfway = 0.5 * (start_width + end_width);
         match st.ends_with {
             GripperEvent::Close => {
-                grasps.push(timing(&widths, a.close_below.unwrap_or(halfway), true));
+                grasps.push(gripper_timing(
+                    s,
+                    &widths,
+                    a.close_below.unwrap_or(halfway),
+                    true,
+                ));
             }
             GripperEvent::Open => {
-                releases.push(timing(&widest, a.open_above.unwrap_or(halfway), false));
+                releases.push(gripper_timing(
+                    s,
+                    &widest,
+                    a.open_above.unwrap_or(halfway),
+                    false,
+                ));
             }
         }
     }

@@ -20,7 +20,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use franka_sim::tasks::{Episode, GripperEvent, ObjectKind, SubTaskGoal, TaskKind, Variations};
+use franka_sim::tasks::{
+    cube_size, stacked_centre_z, Episode, GripperEvent, SubTaskGoal, TaskKind, Variations,
+};
 use futures::StreamExt;
 use serde::{Deserialize, Serialize};
 use tdp_model::checkpoint::{load_json, RunDir, RunInfo};
@@ -427,20 +429,14 @@ fn place_miss(episode: &Episode, goal: &SubTaskGoal, objects: &TFMessage) -> Opt
         let p = &t.transform.translation;
         Some([p.x, p.y, p.z])
     };
-    let half = |i: usize| match episode.objects.get(i).map(|o| o.kind) {
-        Some(ObjectKind::Cube { half_size_m }) => half_size_m,
-        _ => 0.0,
-    };
     let (object, target, rest_z) = match *goal {
         SubTaskGoal::Grasp { .. } => return None,
         SubTaskGoal::PlaceOn { object, on, level } => {
-            // Resting on a stack of `level` blocks (block i is the stack's level i).
-            let stack: f64 = (0..level).map(|i| 2.0 * half(i)).sum();
-            (object, at(on)?, stack + half(object))
+            (object, at(on)?, stacked_centre_z(episode, object, level))
         }
         SubTaskGoal::PlaceIn { object, bowl } => {
             let b = at(bowl)?;
-            (object, b, b[2] + half(object))
+            (object, b, b[2] + cube_size(episode, object) / 2.0)
         }
     };
     let p = at(object)?;
