@@ -15,7 +15,9 @@
 #                 DETOUR_M, default 0.06, half the sub-tasks), the dp-vs-tdp seeds
 #
 # Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
-# episodes per run, 50), OUT (runs/experiments). Results: OUT/eval/<experiment>/results.md.
+# episodes per run, 50), OUT (runs/experiments). Results: OUT/eval/<experiment>/results.md;
+# noise and variations also draw the robustness curve (Pick relative to clean, TDP beside
+# DP: `tdp eval compare`) into OUT/eval/<experiment>/robustness.png and .md.
 # Wall time on a 2-core CPU: ~2 min recording, ~45 min per training, ~4 s of wall time
 # per sim second evaluated (see README "Results" for the measured numbers).
 set -euo pipefail
@@ -75,6 +77,15 @@ eval_of() {
   "$netns" "$tdp" eval --episodes "$episodes" --out "$out/eval/$name" "$@"
 }
 
+# Pick success relative to the first condition, TDP beside DP, on the seeds all share:
+# OUT/eval/NAME/robustness.md and .png.
+robustness_curve() {
+  local name="$1" tdp_run="$2" dp_run="$3"
+  shift 3
+  "$tdp" eval compare --metric "Pick 1st" --name "$(basename "$tdp_run")=TDP" --name "$(basename "$dp_run")=DP" \
+    --plot "$out/eval/$name/robustness.png" "$@" | tee "$out/eval/$name/robustness.md"
+}
+
 for experiment in "${@:-dp-vs-tdp}"; do
   case "$experiment" in
     dp-vs-tdp)
@@ -92,15 +103,23 @@ for experiment in "${@:-dp-vs-tdp}"; do
       ;;
     noise)
       tdp_run="$(run_of stack1 tdp)" dp_run="$(run_of stack1 dp)"
+      eval_of "dp-vs-tdp/stack1" --task stack1 --run "$tdp_run" --run "$dp_run"
+      curve=("clean=$out/eval/dp-vs-tdp/stack1")
       for sigma in 0.08 0.16 0.32 0.64; do
         eval_of "noise/stack1-$sigma" --task stack1 --run "$tdp_run" --run "$dp_run" --noise "$sigma"
+        curve+=("sigma $sigma=$out/eval/noise/stack1-$sigma")
       done
+      robustness_curve noise "$tdp_run" "$dp_run" "${curve[@]}"
       ;;
     variations)
       tdp_run="$(run_of stack1 tdp)" dp_run="$(run_of stack1 dp)"
+      eval_of "dp-vs-tdp/stack1" --task stack1 --run "$tdp_run" --run "$dp_run"
+      curve=("none=$out/eval/dp-vs-tdp/stack1")
       for v in table-colour block-colour small-blocks large-blocks; do
         eval_of "variations/stack1-$v" --task stack1 --run "$tdp_run" --run "$dp_run" --variation "$v"
+        curve+=("$v=$out/eval/variations/stack1-$v")
       done
+      robustness_curve variations "$tdp_run" "$dp_run" "${curve[@]}"
       ;;
     recovery)
       detour=(_detour --detour-m "${DETOUR_M:-0.06}" --detour-probability 0.5)

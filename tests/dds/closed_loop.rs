@@ -301,4 +301,28 @@ fn the_same_evaluation_twice_gives_the_same_outcomes_and_commands() {
     let (oa, ob) = (outcome(&a), outcome(&b));
     assert!(oa.iter().all(|o| o.4 > 0), "no commands at all: {oa:?}");
     assert_eq!(oa, ob, "two evaluations of the same seeds differ");
+
+    // `tdp eval compare` reads real results.json: equal evaluations, relative 1 (or n/a
+    // when nothing was picked), the k/N this test counts itself.
+    let png = tmp.path().join("compare.png");
+    let out = std::process::Command::new(common::bin("tdp"))
+        .args(["eval", "compare", "--metric", "Pick 1st", "--plot"])
+        .arg(&png)
+        .arg(format!("first={}", tmp.path().join("a").display()))
+        .arg(format!("again={}", tmp.path().join("b").display()))
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{table}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let picked = oa.iter().filter(|o| o.2[0]).count();
+    let cell = format!("{picked}/{} = ", oa.len());
+    let again_row = table.lines().find(|l| l.starts_with("| again |")).unwrap();
+    assert!(again_row.contains(&cell), "{table}");
+    let relative = if picked > 0 { "| 1.00 |" } else { "| n/a |" };
+    assert!(again_row.contains(relative), "{table}");
+    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
 }

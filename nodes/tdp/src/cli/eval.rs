@@ -31,6 +31,12 @@ pub enum EvalCommand {
     /// closes (and opens) next to when the demonstration's does. Episodes the run
     /// trained on are marked `train`, held-out ones `val`, others `unseen`.
     Offline(OfflineArgs),
+    /// One outcome across several evaluations of the same runs, relative to the first:
+    /// the robustness curve (clean, camera noise, variations), counted again on the seeds
+    /// every evaluation has; a markdown table on stdout and, with --plot, bars with
+    /// intervals and k/N, e.g.
+    /// `tdp eval compare clean=runs/eval/a "sigma 0.32"=runs/eval/b --plot noise.png`.
+    Compare(super::eval_compare::CompareArgs),
 }
 
 #[derive(Debug, Args)]
@@ -96,6 +102,7 @@ pub struct EvalArgs {
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     match a.command {
         Some(EvalCommand::Offline(o)) => offline(o),
+        Some(EvalCommand::Compare(c)) => super::eval_compare::run(c).map(|()| ExitCode::SUCCESS),
         None => super::eval_twin::run(a.twin),
     }
 }

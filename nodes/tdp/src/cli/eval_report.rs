@@ -365,8 +365,6 @@ impl Report {
 
     /// Bars per sub-task and "Complete", one colour per run, with the Wilson intervals.
     fn plot(&self) -> RgbImage {
-        const PALETTE: [[u8; 3]; 4] =
-            [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]];
         let groups: Vec<String> = self
             .runs
             .first()
@@ -378,74 +376,139 @@ impl Report {
                     .collect()
             })
             .unwrap_or_default();
-        let (w, h) = (120 + 110 * groups.len() as u32, 360u32);
-        let (left, bottom, top) = (50u32, 300u32, 40u32);
-        let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
-        let y_of = |r: f64| bottom as f64 - r * (bottom - top) as f64;
-        for tick in 0..=4 {
-            let y = y_of(tick as f64 / 4.0) as u32;
-            for x in left..w - 10 {
-                img.put_pixel(x, y, Rgb([220, 220, 220]));
-            }
-            text(
-                &mut img,
-                8,
-                y.saturating_sub(4),
-                &format!("{:.2}", tick as f64 / 4.0),
-                Rgb([80, 80, 80]),
-            );
-        }
-        let n_runs = self.runs.len().max(1) as u32;
-        let bar_w = (90 / n_runs).max(6);
-        for (g, label) in groups.iter().enumerate() {
-            let x0 = left + 15 + g as u32 * 110;
-            for (r, run) in self.runs.iter().enumerate() {
-                let rate = if g < run.subtasks.len() {
-                    run.subtasks[g].1
-                } else {
-                    run.complete
-                };
-                let c = Rgb(PALETTE[r % PALETTE.len()]);
-                let xa = x0 + r as u32 * bar_w;
-                let y = y_of(rate.rate) as u32;
-                for x in xa..xa + bar_w - 2 {
-                    for yy in y..bottom {
-                        img.put_pixel(x, yy, c);
-                    }
-                }
-                // The interval: a black whisker.
-                let xm = xa + (bar_w - 2) / 2;
-                let (ylo, yhi) = (y_of(rate.low) as u32, y_of(rate.high) as u32);
-                for yy in yhi..=ylo.min(h - 1) {
-                    img.put_pixel(xm, yy, Rgb([0, 0, 0]));
-                }
-                for x in xm.saturating_sub(3)..=xm + 3 {
-                    img.put_pixel(x, yhi, Rgb([0, 0, 0]));
-                    img.put_pixel(x, ylo.min(h - 1), Rgb([0, 0, 0]));
-                }
-            }
-            text(&mut img, x0, bottom + 8, label, Rgb([0, 0, 0]));
-        }
-        for (r, run) in self.runs.iter().enumerate() {
-            let c = Rgb(PALETTE[r % PALETTE.len()]);
-            let y = bottom + 30 + 12 * r as u32;
-            if y + 8 < h {
-                for x in left..left + 10 {
-                    for yy in y..y + 8 {
-                        img.put_pixel(x, yy, c);
-                    }
-                }
-                text(&mut img, left + 16, y, &run.run, Rgb([0, 0, 0]));
-            }
-        }
+        let series: Vec<(String, Vec<Option<Bar>>)> = self
+            .runs
+            .iter()
+            .map(|run| {
+                let bars = run
+                    .subtasks
+                    .iter()
+                    .map(|(_, r)| r)
+                    .chain([&run.complete])
+                    .map(|r| Some(Bar::of_rate(r)))
+                    .collect();
+                (run.run.clone(), bars)
+            })
+            .collect();
         let title = format!(
             "{}: success (95% Wilson intervals), {} episodes",
             self.protocol.task,
             self.protocol.seeds.len()
         );
-        text(&mut img, left, 12, &title, Rgb([0, 0, 0]));
-        img
+        bar_chart(&title, &groups, &series, 1.0)
     }
+}
+
+/// One bar of [`bar_chart`]: its height, its whisker and an optional label above it.
+#[derive(Debug, Clone)]
+pub struct Bar {
+    pub value: f64,
+    pub low: f64,
+    pub high: f64,
+    pub label: Option<String>,
+}
+
+impl Bar {
+    pub fn of_rate(r: &Rate) -> Self {
+        Self {
+            value: r.rate,
+            low: r.low,
+            high: r.high,
+            label: None,
+        }
+    }
+}
+
+/// Grouped bars with whiskers: one group per `groups` entry, one colour per series (its
+/// legend below), y from 0 to `y_max` (values above are clipped). A `None` bar is left
+/// out (shown as "n/a").
+pub fn bar_chart(
+    title: &str,
+    groups: &[String],
+    series: &[(String, Vec<Option<Bar>>)],
+    y_max: f64,
+) -> RgbImage {
+    const PALETTE: [[u8; 3]; 4] = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]];
+    let group_w = 130u32;
+    let (left, bottom, top) = (50u32, 300u32, 40u32);
+    let legend_h = 12 * series.len() as u32;
+    let longest_legend = series.iter().map(|(n, _)| n.len()).max().unwrap_or(0) as u32;
+    let w = (120 + group_w * groups.len() as u32)
+        .max(left + 40 + 8 * longest_legend)
+        .max(left + 20 + 8 * title.len() as u32);
+    let h = bottom + 34 + legend_h;
+    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    let y_of = |v: f64| {
+        let f = (v / y_max).clamp(0.0, 1.0);
+        (bottom as f64 - f * (bottom - top) as f64) as u32
+    };
+    // Grid lines every quarter (every half above 1.5).
+    let step = if y_max > 1.5 { 0.5 } else { 0.25 };
+    for tick in 0..=(y_max / step).round() as u32 {
+        let v = step * f64::from(tick);
+        let y = y_of(v);
+        for x in left..w - 10 {
+            img.put_pixel(x, y, Rgb([220, 220, 220]));
+        }
+        text(
+            &mut img,
+            8,
+            y.saturating_sub(4),
+            &format!("{v:.2}"),
+            Rgb([80, 80, 80]),
+        );
+    }
+    let n_series = series.len().max(1) as u32;
+    let bar_w = ((group_w - 20) / n_series).max(6);
+    for (g, label) in groups.iter().enumerate() {
+        let x0 = left + 15 + g as u32 * group_w;
+        for (s, (_, bars)) in series.iter().enumerate() {
+            let xa = x0 + s as u32 * bar_w;
+            let Some(bar) = bars.get(g).and_then(Option::as_ref) else {
+                text(&mut img, xa, bottom - 10, "n/a", Rgb([120, 120, 120]));
+                continue;
+            };
+            let c = Rgb(PALETTE[s % PALETTE.len()]);
+            let y = y_of(bar.value);
+            for x in xa..xa + bar_w - 2 {
+                for yy in y..bottom {
+                    img.put_pixel(x, yy, c);
+                }
+            }
+            // The interval: a black whisker.
+            let xm = xa + (bar_w - 2) / 2;
+            let (ylo, yhi) = (y_of(bar.low), y_of(bar.high));
+            for yy in yhi..=ylo {
+                img.put_pixel(xm, yy, Rgb([0, 0, 0]));
+            }
+            for x in xm.saturating_sub(3)..=xm + 3 {
+                img.put_pixel(x, yhi, Rgb([0, 0, 0]));
+                img.put_pixel(x, ylo, Rgb([0, 0, 0]));
+            }
+            if let Some(l) = &bar.label {
+                text(
+                    &mut img,
+                    xa,
+                    yhi.saturating_sub(11).max(top - 12),
+                    l,
+                    Rgb([0, 0, 0]),
+                );
+            }
+        }
+        text(&mut img, x0, bottom + 8, label, Rgb([0, 0, 0]));
+    }
+    for (s, (name, _)) in series.iter().enumerate() {
+        let c = Rgb(PALETTE[s % PALETTE.len()]);
+        let y = bottom + 26 + 12 * s as u32;
+        for x in left..left + 10 {
+            for yy in y..y + 8 {
+                img.put_pixel(x, yy, c);
+            }
+        }
+        text(&mut img, left + 16, y, name, Rgb([0, 0, 0]));
+    }
+    text(&mut img, left, 12, title, Rgb([0, 0, 0]));
+    img
 }
 
 fn text(img: &mut RgbImage, x: u32, y: u32, s: &str, c: Rgb<u8>) {

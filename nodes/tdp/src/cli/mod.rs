@@ -13,6 +13,7 @@ mod bench_policy_node;
 mod bench_sim;
 mod dataset;
 mod eval;
+mod eval_compare;
 mod eval_report;
 mod eval_twin;
 mod eval_video;

@@ -1,0 +1,440 @@
+//! `tdp eval compare`: one sub-task's success across several evaluations of the same
+//! runs (a robustness curve: clean, noise levels, variations), relative to the first.
+//!
+//! It reads each evaluation's per-episode outcomes from its results.json and counts them
+//! again on the seeds every evaluation has, so that a 50-seed clean run and a 30-seed
+//! noise run compare on the same 30 scenes.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use clap::Args;
+use serde::Deserialize;
+
+use super::eval_report::{bar_chart, Bar, Rate};
+
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// Evaluations as LABEL=DIR (a `tdp eval --out` folder with results.json), the
+    /// reference first: e.g. clean=runs/eval/a "sigma 0.32"=runs/eval/b.
+    #[arg(required = true, num_args = 2.., value_name = "LABEL=DIR")]
+    conditions: Vec<String>,
+    /// The outcome compared: a sub-task label of results.md ("Pick 1st", "Place 1st",
+    /// ...) or "Complete".
+    #[arg(long, default_value = "Pick 1st")]
+    metric: String,
+    /// Show a run under another name: RUN=NAME, RUN as results.md names it (the run
+    /// folder's name), e.g. stack1_tdp=TDP. Repeatable.
+    #[arg(long = "name", value_name = "RUN=NAME")]
+    names: Vec<String>,
+    /// Write the bar chart here (PNG): per condition and run, the rate relative to the
+    /// reference, the whisker its Wilson interval scaled likewise, k/N above each bar.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+/// What compare needs of a results.json (`eval_report::Report`).
+#[derive(Debug, Deserialize)]
+struct Results {
+    protocol: ResultsProtocol,
+    episodes: Vec<ResultsEpisode>,
+}
+
+#[derive(Debug, Deserialize)]
+struct ResultsProtocol {
+    task: String,
+}
+
+#[derive(Debug, Deserialize)]
+struct ResultsEpisode {
+    run: String,
+    seed: u64,
+    subtasks: Vec<ResultsSubTask>,
+    success: bool,
+}
+
+#[derive(Debug, Deserialize)]
+struct ResultsSubTask {
+    label: String,
+    success: bool,
+}
+
+impl ResultsEpisode {
+    fn succeeded(&self, metric: &str) -> Option<bool> {
+        if metric == "Complete" {
+            return Some(self.success);
+        }
+        self.subtasks
+            .iter()
+            .find(|s| s.label == metric)
+            .map(|s| s.success)
+    }
+}
+
+/// One condition's evaluation.
+struct Condition {
+    label: String,
+    dir: PathBuf,
+    results: Results,
+}
+
+/// The comparison: per run (in order of first appearance), per condition, its rate on
+/// the common seeds (None: the run was not evaluated under that condition).
+#[derive(Debug)]
+pub struct Comparison {
+    pub task: String,
+    pub metric: String,
+    pub seeds: Vec<u64>,
+    pub conditions: Vec<String>,
+    pub runs: Vec<(String, Vec<Option<Rate>>)>,
+}
+
+impl Comparison {
+    /// `rate / reference rate` of run `r` under condition `c` (None when either is
+    /// missing or the reference is 0).
+    pub fn relative(&self, r: usize, c: usize) -> Option<f64> {
+        let rates = &self.runs[r].1;
+        let reference = rates.first().copied().flatten()?;
+        let rate = rates.get(c).copied().flatten()?;
+        (reference.rate > 0.0).then(|| rate.rate / reference.rate)
+    }
+
+    pub fn markdown(&self) -> String {
+        let mut s = format!(
+            "{}: {} on the {} seeds every evaluation has ({}..={}); relative to {}\n\n",
+            self.task,
+            self.metric,
+            self.seeds.len(),
+            self.seeds.first().copied().unwrap_or(0),
+            self.seeds.last().copied().unwrap_or(0),
+            self.conditions.first().map_or("", String::as_str),
+        );
+        s.push_str("| condition |");
+        for (run, _) in &self.runs {
+            s.push_str(&format!(" {run} | relative |"));
+        }
+        s.push_str("\n|---|");
+        s.push_str(&"---|---|".repeat(self.runs.len()));
+        s.push('\n');
+        for (c, label) in self.conditions.iter().enumerate() {
+            s.push_str(&format!("| {label} |"));
+            for (r, (_, rates)) in self.runs.iter().enumerate() {
+                match rates[c] {
+                    Some(rate) => s.push_str(&format!(
+                        " {}/{} = {:.2} [{:.2}, {:.2}] | {} |",
+                        rate.k,
+                        rate.n,
+                        rate.rate,
+                        rate.low,
+                        rate.high,
+                        self.relative(r, c)
+                            .map_or("n/a".to_string(), |x| format!("{x:.2}"))
+                    )),
+                    None => s.push_str(" not evaluated | |"),
+                }
+            }
+            s.push('\n');
+        }
+        s
+    }
+
+    /// Bars of the relative rate per condition, one colour per run.
+    pub fn plot(&self) -> image::RgbImage {
+        let series: Vec<(String, Vec<Option<Bar>>)> = self
+            .runs
+            .iter()
+            .enumerate()
+            .map(|(r, (name, rates))| {
+                let reference = rates.first().copied().flatten().map(|x| x.rate);
+                let bars = rates
+                    .iter()
+                    .enumerate()
+                    .map(|(c, rate)| {
+                        let rate = (*rate)?;
+                        let scale = reference.filter(|&x| x > 0.0)?;
+                        Some(Bar {
+                            value: self.relative(r, c)?,
+                            low: rate.low / scale,
+                            high: rate.high / scale,
+                            label: Some(format!("{}/{}", rate.k, rate.n)),
+                        })
+                    })
+                    .collect();
+                (name.clone(), bars)
+            })
+            .collect();
+        let y_max = series
+            .iter()
+            .flat_map(|(_, bars)| bars.iter().flatten().map(|b| b.high))
+            .fold(1.0, f64::max)
+            .min(2.0);
+        // The axis ends at the next quarter above the highest whisker.
+        let y_max = (y_max * 4.0).ceil() / 4.0;
+        let title = format!(
+            "{}: {} relative to {} ({} seeds; whiskers: 95% Wilson / reference rate)",
+            self.task,
+            self.metric,
+            self.conditions.first().map_or("", String::as_str),
+            self.seeds.len()
+        );
+        bar_chart(&title, &self.conditions, &series, y_max)
+    }
+}
+
+fn load(spec: &str) -> anyhow::Result<Condition> {
+    let (label, dir) = spec.split_once('=').with_context(|| {
+        format!("'{spec}': give each evaluation as LABEL=DIR, e.g. clean=runs/eval/stack1")
+    })?;
+    let dir = PathBuf::from(dir);
+    let path = dir.join("results.json");
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "{}: no results.json (is {} a finished `tdp eval --out` folder?)",
+            path.display(),
+            dir.display()
+        )
+    })?;
+    let results: Results = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not tdp eval's results", path.display()))?;
+    Ok(Condition {
+        label: label.to_string(),
+        dir,
+        results,
+    })
+}
+
+/// Counts `metric` per run and condition on the seeds that every condition evaluated.
+fn compare(
+    conditions: &[Condition],
+    metric: &str,
+    names: &[(String, String)],
+) -> anyhow::Result<Comparison> {
+    let Some(first) = conditions.first() else {
+        bail!("nothing to compare");
+    };
+    let task = &first.results.protocol.task;
+    for c in conditions {
+        if &c.results.protocol.task != task {
+            bail!(
+                "{} evaluated {}, {} evaluated {task}: compare evaluations of one task",
+                c.dir.display(),
+                c.results.protocol.task,
+                first.dir.display()
+            );
+        }
+        if let Some(e) = c
+            .results
+            .episodes
+            .iter()
+            .find(|e| e.succeeded(metric).is_none())
+        {
+            let labels: Vec<&str> = e.subtasks.iter().map(|s| s.label.as_str()).collect();
+            bail!(
+                "{}: no outcome '{metric}' (it has {}, Complete)",
+                c.dir.display(),
+                labels.join(", ")
+            );
+        }
+    }
+    let seeds_of =
+        |c: &Condition| -> BTreeSet<u64> { c.results.episodes.iter().map(|e| e.seed).collect() };
+    let common = conditions.iter().skip(1).fold(seeds_of(first), |acc, c| {
+        acc.intersection(&seeds_of(c)).copied().collect()
+    });
+    if common.is_empty() {
+        bail!(
+            "these evaluations share no seed: evaluate them on the same seeds (--seed, --episodes)"
+        );
+    }
+    let mut run_names: Vec<String> = Vec::new();
+    for c in conditions {
+        for e in &c.results.episodes {
+            if !run_names.contains(&e.run) {
+                run_names.push(e.run.clone());
+            }
+        }
+    }
+    let runs = run_names
+        .iter()
+        .map(|run| {
+            let rates = conditions
+                .iter()
+                .map(|c| {
+                    let mine: Vec<&ResultsEpisode> = c
+                        .results
+                        .episodes
+                        .iter()
+                        .filter(|e| &e.run == run && common.contains(&e.seed))
+                        .collect();
+                    (!mine.is_empty()).then(|| {
+                        let k = mine
+                            .iter()
+                            .filter(|e| e.succeeded(metric) == Some(true))
+                            .count();
+                        Rate::new(k, mine.len())
+                    })
+                })
+                .collect();
+            let shown = names
+                .iter()
+                .find(|(r, _)| r == run)
+                .map_or(run.clone(), |(_, n)| n.clone());
+            (shown, rates)
+        })
+        .collect();
+    Ok(Comparison {
+        task: task.clone(),
+        metric: metric.to_string(),
+        seeds: common.into_iter().collect(),
+        conditions: conditions.iter().map(|c| c.label.clone()).collect(),
+        runs,
+    })
+}
+
+pub fn run(a: CompareArgs) -> anyhow::Result<()> {
+    let conditions = a
+        .conditions
+        .iter()
+        .map(|s| load(s))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let names = a
+        .names
+        .iter()
+        .map(|s| {
+            s.split_once('=')
+                .map(|(r, n)| (r.to_string(), n.to_string()))
+                .with_context(|| format!("--name '{s}': give RUN=NAME, e.g. stack1_tdp=TDP"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let comparison = compare(&conditions, &a.metric, &names)?;
+    print!("{}", comparison.markdown());
+    if let Some(path) = &a.plot {
+        write_png(&comparison, path)?;
+        println!("\nplot: {}", path.display());
+    }
+    Ok(())
+}
+
+fn write_png(c: &Comparison, path: &Path) -> anyhow::Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    c.plot()
+        .save(path)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(run: &str, seed: u64, pick: bool, complete: bool) -> ResultsEpisode {
+        ResultsEpisode {
+            run: run.into(),
+            seed,
+            subtasks: vec![
+                ResultsSubTask {
+                    label: "Pick 1st".into(),
+                    success: pick,
+                },
+                ResultsSubTask {
+                    label: "Place 1st".into(),
+                    success: complete,
+                },
+            ],
+            success: complete,
+        }
+    }
+
+    fn condition(label: &str, episodes: Vec<ResultsEpisode>) -> Condition {
+        Condition {
+            label: label.into(),
+            dir: PathBuf::from(label),
+            results: Results {
+                protocol: ResultsProtocol {
+                    task: "stack1".into(),
+                },
+                episodes,
+            },
+        }
+    }
+
+    #[test]
+    fn rates_are_counted_on_the_seeds_every_evaluation_has() {
+        // Clean: 4 seeds, the last one only here; noise: seeds 0-2.
+        let clean = condition(
+            "clean",
+            vec![
+                episode("tdp", 0, true, true),
+                episode("tdp", 1, true, false),
+                episode("tdp", 2, false, false),
+                episode("tdp", 3, true, false),
+                episode("dp", 0, true, false),
+                episode("dp", 1, true, false),
+                episode("dp", 2, true, false),
+            ],
+        );
+        let noise = condition(
+            "noise",
+            vec![
+                episode("tdp", 0, true, false),
+                episode("tdp", 1, false, false),
+                episode("tdp", 2, false, false),
+                episode("dp", 0, true, false),
+                episode("dp", 1, true, false),
+                episode("dp", 2, false, false),
+            ],
+        );
+        let names = [("tdp".to_string(), "TDP".to_string())];
+        let c = compare(&[clean, noise], "Pick 1st", &names).unwrap();
+        assert_eq!(c.seeds, vec![0, 1, 2]);
+        assert_eq!(c.runs[0].0, "TDP");
+        assert_eq!(c.runs[1].0, "dp");
+        let k = |r: usize, i: usize| c.runs[r].1[i].map(|x| (x.k, x.n));
+        // Seed 3 of the clean run does not count.
+        assert_eq!(k(0, 0), Some((2, 3)));
+        assert_eq!(k(0, 1), Some((1, 3)));
+        assert_eq!(k(1, 0), Some((3, 3)));
+        assert_eq!(k(1, 1), Some((2, 3)));
+        assert!((c.relative(0, 1).unwrap() - 0.5).abs() < 1e-12);
+        assert!((c.relative(1, 1).unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        let md = c.markdown();
+        assert!(md.contains("| noise | 1/3 = 0.33"), "{md}");
+        let img = c.plot();
+        assert!(img.width() > 200 && img.height() > 300);
+        let complete = compare(
+            &[
+                condition("a", vec![episode("tdp", 0, true, true)]),
+                condition("b", vec![episode("tdp", 0, true, false)]),
+            ],
+            "Complete",
+            &[],
+        )
+        .unwrap();
+        assert_eq!(complete.relative(0, 1), Some(0.0));
+    }
+
+    #[test]
+    fn a_missing_outcome_or_disjoint_seeds_say_what_to_fix() {
+        let a = condition("a", vec![episode("tdp", 0, true, true)]);
+        let b = condition("b", vec![episode("tdp", 5, true, true)]);
+        let e = compare(&[a, b], "Pick 1st", &[]).unwrap_err().to_string();
+        assert!(e.contains("share no seed"), "{e}");
+        let a = condition("a", vec![episode("tdp", 0, true, true)]);
+        let b = condition("b", vec![episode("tdp", 0, true, true)]);
+        let e = compare(&[a, b], "Pick 2nd", &[]).unwrap_err().to_string();
+        assert!(
+            e.contains("no outcome 'Pick 2nd'") && e.contains("Pick 1st, Place 1st"),
+            "{e}"
+        );
+        let mut other = condition("c", vec![episode("tdp", 0, true, true)]);
+        other.results.protocol.task = "bowl1".into();
+        let a = condition("a", vec![episode("tdp", 0, true, true)]);
+        let e = compare(&[a, other], "Pick 1st", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("one task"), "{e}");
+    }
+}
