@@ -495,6 +495,18 @@ fn run_episode(
     for v in variation_params {
         sim_args.extend(p(v));
     }
+    if a.record {
+        // The recorder first: it subscribes to each topic only once it has discovered
+        // it, and a command published before then would be missing from the bag.
+        let bag = dir.join("episode");
+        let _ = std::fs::remove_dir_all(&bag);
+        nodes.spawn_recorder(
+            "recorder",
+            &[bag.display().to_string(), "--all".into()],
+            dir,
+            a.domain,
+        )?;
+    }
     nodes.spawn("franka_sim", &sim_args, dir, a.domain)?;
     // The policy images as the run was trained on them (size and front region).
     let ingest_args = vec![
@@ -547,16 +559,6 @@ fn run_episode(
         policy_args.extend(p(param));
     }
     nodes.spawn("tdp_policy", &policy_args, dir, a.domain)?;
-    if a.record {
-        let bag = dir.join("episode");
-        let _ = std::fs::remove_dir_all(&bag);
-        nodes.spawn_recorder(
-            "recorder",
-            &[bag.display().to_string(), "--all".into()],
-            dir,
-            a.domain,
-        )?;
-    }
 
     let n_subtasks = episode.subtasks.len();
     let limit_s = protocol.time_limit_s;
