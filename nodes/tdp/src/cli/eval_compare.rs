@@ -144,17 +144,15 @@ impl Comparison {
         let series: Vec<(String, Vec<Option<Bar>>)> = self
             .runs
             .iter()
-            .enumerate()
-            .map(|(r, (name, rates))| {
+            .map(|(name, rates)| {
                 let reference = rates.first().copied().flatten().map(|x| x.rate);
                 let bars = rates
                     .iter()
-                    .enumerate()
-                    .map(|(c, rate)| {
+                    .map(|rate| {
                         let rate = (*rate)?;
                         let scale = reference.filter(|&x| x > 0.0)?;
                         Some(Bar {
-                            value: self.relative(r, c)?,
+                            value: rate.rate / scale,
                             low: rate.low / scale,
                             high: rate.high / scale,
                             label: Some(format!("{}/{}", rate.k, rate.n)),
