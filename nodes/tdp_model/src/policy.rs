@@ -9,6 +9,8 @@
 //!   ([`crate::net::Unet::prepare_obs`]); the step part of every denoising timestep was
 //!   computed at load. The loop then runs the U-Net convolutions and the sampler update
 //!   in place, without new condition tensors.
+//! - On the CPU the DDIM loop runs [`CpuUnet`] (plain f32, no libtorch dispatch per op;
+//!   [`Denoiser`]), the same network to 1e-4.
 
 use std::path::Path;
 
@@ -19,7 +21,7 @@ use tdp_geometry::{Cell, VoxelGrid};
 use crate::checkpoint::{load_weights, CheckpointError, RunDir};
 use crate::config::{Sampler, TdpConfig};
 use crate::dataset::trajectory_grid;
-use crate::net::{Prepared, TdpNet};
+use crate::net::{CpuUnet, Films, Prepared, TdpNet};
 use crate::normalizer::Normalizer;
 use crate::schedule::NoiseSchedule;
 
@@ -78,6 +80,23 @@ pub struct Chunk {
     pub n_executed: usize,
 }
 
+/// What runs the U-Net while sampling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Denoiser {
+    /// libtorch's ops: any device, either sampler.
+    Libtorch,
+    /// [`CpuUnet`]: the default on the CPU with DDIM.
+    Cpu,
+}
+
+/// The CPU denoiser with the step parts of FiLM for every timestep and its buffers.
+struct CpuDenoiser {
+    unet: CpuUnet,
+    step_films: Vec<Films>,
+    x: Vec<f32>,
+    eps: Vec<f32>,
+}
+
 pub struct Policy {
     pub cfg: TdpConfig,
     vs: VarStore,
@@ -90,6 +109,8 @@ pub struct Policy {
     step_films: Vec<Prepared>,
     trajectory: Option<Tensor>,
     scratch: Vec<Tensor>,
+    cpu: Option<CpuDenoiser>,
+    denoiser: Denoiser,
 }
 
 impl Policy {
@@ -130,12 +151,25 @@ impl Policy {
             Sampler::Ddim => schedule.ddim_timesteps(cfg.diffusion.inference_steps),
             Sampler::Ddpm => (0..schedule.train_steps() as i64).rev().collect(),
         };
-        let step_films = tch::no_grad(|| {
+        let step_films: Vec<Prepared> = tch::no_grad(|| {
             timesteps
                 .iter()
                 .map(|t| net.unet.prepare_step(*t))
                 .collect()
         });
+        let cpu = (device == Device::Cpu && cfg.diffusion.sampler == Sampler::Ddim).then(|| {
+            CpuDenoiser {
+                unet: CpuUnet::of(&net.unet),
+                step_films: step_films.iter().map(CpuUnet::films_step).collect(),
+                x: Vec::new(),
+                eps: Vec::new(),
+            }
+        });
+        let denoiser = if cpu.is_some() {
+            Denoiser::Cpu
+        } else {
+            Denoiser::Libtorch
+        };
         Ok(Self {
             cfg,
             vs,
@@ -148,7 +182,26 @@ impl Policy {
             step_films,
             trajectory: None,
             scratch: Vec::new(),
+            cpu,
+            denoiser,
         })
+    }
+
+    pub fn denoiser(&self) -> Denoiser {
+        self.denoiser
+    }
+
+    /// Chooses what runs the U-Net (benchmarks and tests compare the two); the CPU
+    /// denoiser needs the CPU and DDIM.
+    pub fn set_denoiser(&mut self, denoiser: Denoiser) -> Result<(), PolicyError> {
+        if denoiser == Denoiser::Cpu && self.cpu.is_none() {
+            return Err(PolicyError::Config(format!(
+                "the CPU denoiser needs the CPU and the ddim sampler (device {:?}, sampler {:?})",
+                self.device, self.cfg.diffusion.sampler
+            )));
+        }
+        self.denoiser = denoiser;
+        Ok(())
     }
 
     pub fn device(&self) -> Device {
@@ -270,10 +323,25 @@ impl Policy {
     /// Denoises `noise` (1, T, A) under `cond`; returns the normalised x0. DDPM draws
     /// its per-step noise from libtorch's generator.
     pub fn denoise(&mut self, cond: &Tensor, noise: &Tensor) -> Tensor {
+        let ratio = (self.schedule.train_steps() / self.cfg.diffusion.inference_steps) as i64;
+        if let (Denoiser::Cpu, Some(cpu)) = (self.denoiser, &mut self.cpu) {
+            let values = |t: &Tensor| {
+                Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1))
+                    .expect("a float tensor on the CPU")
+            };
+            let obs = cpu.unet.films_obs(&values(cond));
+            cpu.x = values(noise);
+            for (i, t) in self.timesteps.iter().enumerate() {
+                cpu.unet
+                    .forward(&cpu.x, &obs, &cpu.step_films[i], &mut cpu.eps);
+                self.schedule
+                    .ddim_step_values(&mut cpu.x, &cpu.eps, *t, t - ratio);
+            }
+            return Tensor::from_slice(&cpu.x).reshape(noise.size());
+        }
         tch::no_grad(|| {
             let obs = self.net.unet.prepare_obs(cond);
             let mut x = noise.to_device(self.device).copy();
-            let ratio = (self.schedule.train_steps() / self.cfg.diffusion.inference_steps) as i64;
             for (i, t) in self.timesteps.iter().enumerate() {
                 let eps = self.net.unet.forward_prepared(
                     &x,

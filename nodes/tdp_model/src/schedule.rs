@@ -4,6 +4,14 @@
 
 use tch::Tensor;
 
+/// The factors of one DDIM step (see [`NoiseSchedule::ddim_step`]).
+struct Ddim {
+    eps_in_x: f64,
+    x0_of_x: f64,
+    x0_in_x: f64,
+    eps_in_prev: f64,
+}
+
 /// The schedule of `n` training steps.
 #[derive(Debug, Clone)]
 pub struct NoiseSchedule {
@@ -65,16 +73,37 @@ impl NoiseSchedule {
         }
     }
 
+    /// DDIM (eta 0) from `t` to `prev`: x0 = (x - sqrt(1 - ab_t) eps) / sqrt(ab_t), clipped
+    /// to [-1, 1]; x = sqrt(ab_p) x0 + sqrt(1 - ab_p) eps. Returns the four square roots.
+    fn ddim_coefficients(&self, t: i64, prev: i64) -> Ddim {
+        let (ab_t, ab_p) = (self.ab(t), self.ab(prev));
+        Ddim {
+            eps_in_x: (1.0 - ab_t).sqrt(),
+            x0_of_x: 1.0 / ab_t.sqrt(),
+            x0_in_x: ab_p.sqrt(),
+            eps_in_prev: (1.0 - ab_p).sqrt(),
+        }
+    }
+
     /// One DDIM (eta 0) step from `t` to `prev` in place on `x`; x0 clipped to [-1, 1].
     pub fn ddim_step(&self, x: &mut Tensor, eps: &Tensor, t: i64, prev: i64) {
-        let (ab_t, ab_p) = (self.ab(t), self.ab(prev));
-        // x0 = (x - sqrt(1 - ab_t) eps) / sqrt(ab_t), clipped; x = sqrt(ab_p) x0 + sqrt(1 - ab_p) eps
-        let mut x0 = &*x - eps * (1.0 - ab_t).sqrt();
-        let _ = x0.g_mul_scalar_(1.0 / ab_t.sqrt());
+        let c = self.ddim_coefficients(t, prev);
+        let mut x0 = &*x - eps * c.eps_in_x;
+        let _ = x0.g_mul_scalar_(c.x0_of_x);
         let _ = x0.clamp_(-1.0, 1.0);
-        let _ = x0.g_mul_scalar_(ab_p.sqrt());
-        let _ = x0.g_add_(&(eps * (1.0 - ab_p).sqrt()));
+        let _ = x0.g_mul_scalar_(c.x0_in_x);
+        let _ = x0.g_add_(&(eps * c.eps_in_prev));
         x.copy_(&x0);
+    }
+
+    /// [`Self::ddim_step`] on plain values (the CPU denoiser).
+    pub fn ddim_step_values(&self, x: &mut [f32], eps: &[f32], t: i64, prev: i64) {
+        let c = self.ddim_coefficients(t, prev);
+        for (x, &e) in x.iter_mut().zip(eps) {
+            let e = f64::from(e);
+            let x0 = ((f64::from(*x) - e * c.eps_in_x) * c.x0_of_x).clamp(-1.0, 1.0);
+            *x = (x0 * c.x0_in_x + e * c.eps_in_prev) as f32;
+        }
     }
 
     /// One DDPM step at `t` in place on `x`; `z` is standard noise (unused at t = 0).
@@ -124,6 +153,19 @@ mod tests {
         // One DDIM step straight to the end with the true noise gives x0 exactly.
         s.ddim_step(&mut x, &eps, 50, -1);
         assert!(x.allclose(&x0, 1e-5, 1e-5, false), "{x}");
+        // The same step on plain values, from t 80 to 60: with the true noise (x0 inside
+        // the clip) and with none predicted (x0 far outside it).
+        for guess in [eps.shallow_clone(), eps.zeros_like()] {
+            let mut xt = s.add_noise(&x0, &eps, &Tensor::from_slice(&[80i64]));
+            let mut values = Vec::<f32>::try_from(xt.flatten(0, -1)).unwrap();
+            let guess_values = Vec::<f32>::try_from(guess.flatten(0, -1)).unwrap();
+            s.ddim_step(&mut xt, &guess, 80, 60);
+            s.ddim_step_values(&mut values, &guess_values, 80, 60);
+            let want = Vec::<f32>::try_from(xt.flatten(0, -1)).unwrap();
+            for (v, w) in values.iter().zip(&want) {
+                assert!((v - w).abs() < 1e-6, "{values:?} vs {want:?}");
+            }
+        }
         // DDPM's last step (t = 0) is the x0 estimate itself, without noise.
         let mut x = s.add_noise(&x0, &eps, &Tensor::from_slice(&[0i64]));
         let z = Tensor::ones_like(&x) * 100.0;

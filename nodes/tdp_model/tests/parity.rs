@@ -1,7 +1,8 @@
 //! Parity with the PyTorch implementation in `tests/peers/tdp_torch.py`: the same
 //! safetensors weights load strictly into it (same names and shapes), and for fixed
 //! inputs and noise the noise prediction, a full DDIM chunk and the loss before and
-//! after one AdamW step agree to 1e-4. Tiny config, both variants, a few seconds.
+//! after one AdamW step agree to 1e-4 (the chunk from the CPU denoiser, which must also
+//! match libtorch's U-Net). Tiny config, both variants, a few seconds.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -13,7 +14,7 @@ use tdp_model::checkpoint::{load_weights, save_json, save_tensors, save_weights}
 use tdp_model::dataset::{trajectory_grid, Batch};
 use tdp_model::net::TdpNet;
 use tdp_model::normalizer::{MinMax, Normalizer};
-use tdp_model::policy::{Camera, ObsFeatures, Policy};
+use tdp_model::policy::{Camera, Denoiser, ObsFeatures, Policy};
 use tdp_model::schedule::NoiseSchedule;
 use tdp_model::train::{diffusion_loss, AdamW};
 use tdp_model::{TdpConfig, Variant};
@@ -125,8 +126,20 @@ fn parity(variant: Variant) {
         })
         .collect();
     let refs: Vec<&[f64]> = states.iter().map(Vec::as_slice).collect();
+    assert_eq!(policy.denoiser(), Denoiser::Cpu, "the default on the CPU");
     let chunk = policy.sample(&obs, &refs, &noise).unwrap();
     assert_eq!(chunk.actions.len(), cfg.model.horizon);
+    // libtorch's U-Net gives the same chunk (PyTorch checks the CPU one below).
+    policy.set_denoiser(Denoiser::Libtorch).unwrap();
+    let libtorch = policy.sample(&obs, &refs, &noise).unwrap();
+    for (r, (c, l)) in chunk.actions.iter().zip(&libtorch.actions).enumerate() {
+        for (j, (c, l)) in c.iter().zip(l).enumerate() {
+            assert!(
+                (c - l).abs() < 1e-4,
+                "row {r} column {j}: CPU {c}, libtorch {l}"
+            );
+        }
+    }
     let flat: Vec<f64> = chunk.actions.concat();
     let ddim_actions = Tensor::from_slice(&flat).reshape([1, t_h, a]);
 

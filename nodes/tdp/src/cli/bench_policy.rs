@@ -1,7 +1,8 @@
 //! `tdp bench policy`: the policy's latency per chunk (the newest frame of each camera
 //! encoded, the voxel trajectory encoded, DDIM sampling) and training samples/s, for
-//! tch (ours) and the PyTorch implementation of the same network
-//! (`tests/peers/tdp_torch.py`) with the same weights, CPU and thread count.
+//! tch (ours: on the CPU with its CPU U-Net, then again with libtorch's) and the PyTorch
+//! implementation of the same network (`tests/peers/tdp_torch.py`) with the same
+//! weights, CPU and thread count.
 
 use super::bench_all::{Figure, FiguresOut};
 use super::stats::percentile;
@@ -18,7 +19,7 @@ use tdp_model::checkpoint::{save_json, save_weights};
 use tdp_model::dataset::Batch;
 use tdp_model::net::{parameter_count, TdpNet};
 use tdp_model::normalizer::{MinMax, Normalizer};
-use tdp_model::policy::{Camera, ObsFeatures, Policy};
+use tdp_model::policy::{Camera, Denoiser, ObsFeatures, Policy};
 use tdp_model::schedule::NoiseSchedule;
 use tdp_model::train::{diffusion_loss, AdamW};
 use tdp_model::TdpConfig;
@@ -106,7 +107,7 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
         cfg.train.threads,
         a.train_batch
     );
-    let ours = bench_tch(&cfg, vs, net, normalizer, &a)?;
+    let (ours, libtorch_unet) = bench_tch(&cfg, vs, net, normalizer, &a)?;
     let theirs = if a.no_python {
         None
     } else {
@@ -127,19 +128,40 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
         "per chunk", "p50 ms", "p99 ms", "mean ms", "train samples/s"
     );
     let row = |name: &str, n: &Numbers| {
+        let train = if n.train_samples_per_s.is_nan() {
+            "-".to_string()
+        } else {
+            format!("{:.1}", n.train_samples_per_s)
+        };
         println!(
-            "{:<28} {:>9.1} {:>9.1} {:>9.1} {:>17.1}",
-            name, n.p50_ms, n.p99_ms, n.mean_ms, n.train_samples_per_s
+            "{:<28} {:>9.1} {:>9.1} {:>9.1} {:>17}",
+            name, n.p50_ms, n.p99_ms, n.mean_ms, train
         )
     };
     row("tch (tdp_model)", &ours);
+    if let Some(l) = &libtorch_unet {
+        row("  with libtorch's U-Net", l);
+    }
     let which = a
         .config
         .as_deref()
         .map_or("config/tdp.yaml".to_string(), |p| p.display().to_string());
     let torch = "PyTorch eager, same network and weights";
     let figures = theirs.as_ref().map_or_else(Vec::new, |t| {
-        vec![
+        let mut figures: Vec<Figure> = libtorch_unet
+            .iter()
+            .map(|l| {
+                Figure::against(
+                    format!("policy chunk p50, libtorch's U-Net [{which}]"),
+                    "ms",
+                    l.p50_ms,
+                    t.p50_ms,
+                    torch,
+                    true,
+                )
+            })
+            .collect();
+        figures.extend([
             Figure::against(
                 format!("policy chunk p50 [{which}]"),
                 "ms",
@@ -164,7 +186,8 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
                 torch,
                 false,
             ),
-        ]
+        ]);
+        figures
     });
     a.out.write(&figures)?;
     if let Some(t) = &theirs {
@@ -178,15 +201,21 @@ pub fn run(a: PolicyBenchArgs) -> anyhow::Result<ExitCode> {
             ours.train_samples_per_s / t.train_samples_per_s
         );
     }
-    if let Some((enc, sample)) = ours.parts_ms {
-        println!(
-            "tch parts (medians): encoders + trajectory {enc:.1} ms, {} {} steps {sample:.1} ms",
-            cfg.diffusion.inference_steps,
-            match cfg.diffusion.sampler {
-                tdp_model::config::Sampler::Ddim => "DDIM",
-                tdp_model::config::Sampler::Ddpm => "DDPM",
-            }
-        );
+    let sampler = match cfg.diffusion.sampler {
+        tdp_model::config::Sampler::Ddim => "DDIM",
+        tdp_model::config::Sampler::Ddpm => "DDPM",
+    };
+    let parts = |name: &str, n: &Numbers| {
+        if let Some((enc, sample)) = n.parts_ms {
+            println!(
+                "{name} parts (medians): encoders + trajectory {enc:.1} ms, {} {sampler} steps {sample:.1} ms",
+                cfg.diffusion.inference_steps,
+            );
+        }
+    };
+    parts("tch", &ours);
+    if let Some(l) = &libtorch_unet {
+        parts("tch with libtorch's U-Net", l);
     }
     println!(
         "\nbudget: p50 <= 100 ms {}, p99 <= 200 ms {}",
@@ -217,16 +246,20 @@ fn random_image(len: usize, seed: u64) -> Vec<u8> {
         .collect()
 }
 
-fn bench_tch(
+/// Chunk times (ms, sorted): whole chunk, encoders + trajectory, sampling.
+struct ChunkTimes {
+    total: Vec<f64>,
+    encoders: Vec<f64>,
+    sampling: Vec<f64>,
+}
+
+fn time_chunks(
+    policy: &mut Policy,
     cfg: &TdpConfig,
-    vs: VarStore,
-    net: TdpNet,
-    normalizer: Normalizer,
     a: &PolicyBenchArgs,
-) -> anyhow::Result<Numbers> {
+) -> anyhow::Result<ChunkTimes> {
     let img = cfg.dataset.policy_image;
     let (w, h) = (img.width_px, img.height_px);
-    let mut policy = Policy::new(cfg.clone(), vs, net, normalizer)?;
     let path: Vec<Cell> = (0..6)
         .map(|k| Cell {
             i: 2,
@@ -237,8 +270,11 @@ fn bench_tch(
     let state = vec![0.0; cfg.action_dim() as usize];
     let n = (w * h * 3) as usize;
     let mut previous: Option<ObsFeatures> = None;
-    let mut times = Vec::with_capacity(a.iterations);
-    let (mut enc_times, mut sample_times) = (Vec::new(), Vec::new());
+    let mut t = ChunkTimes {
+        total: Vec::with_capacity(a.iterations),
+        encoders: Vec::with_capacity(a.iterations),
+        sampling: Vec::with_capacity(a.iterations),
+    };
     for i in 0..a.warmup + a.iterations {
         let (front, wrist) = (
             random_image(n, 2 * i as u64),
@@ -264,14 +300,40 @@ fn bench_tch(
         let [_, newest] = obs;
         previous = Some(newest);
         if i >= a.warmup {
-            times.push(elapsed);
-            enc_times.push(encoded);
-            sample_times.push(elapsed - encoded);
+            t.total.push(elapsed);
+            t.encoders.push(encoded);
+            t.sampling.push(elapsed - encoded);
         }
     }
-    times.sort_by(f64::total_cmp);
-    enc_times.sort_by(f64::total_cmp);
-    sample_times.sort_by(f64::total_cmp);
+    for v in [&mut t.total, &mut t.encoders, &mut t.sampling] {
+        v.sort_by(f64::total_cmp);
+    }
+    Ok(t)
+}
+
+fn bench_tch(
+    cfg: &TdpConfig,
+    vs: VarStore,
+    net: TdpNet,
+    normalizer: Normalizer,
+    a: &PolicyBenchArgs,
+) -> anyhow::Result<(Numbers, Option<Numbers>)> {
+    let mut policy = Policy::new(cfg.clone(), vs, net, normalizer)?;
+    let chunks = time_chunks(&mut policy, cfg, a)?;
+    // The same weights with libtorch's U-Net, where the CPU denoiser ran first.
+    let libtorch = if policy.denoiser() == Denoiser::Cpu {
+        policy.set_denoiser(Denoiser::Libtorch)?;
+        let t = time_chunks(&mut policy, cfg, a)?;
+        Some(Numbers {
+            parts_ms: Some((percentile(&t.encoders, 0.5), percentile(&t.sampling, 0.5))),
+            p50_ms: percentile(&t.total, 0.5),
+            p99_ms: percentile(&t.total, 0.99),
+            mean_ms: t.total.iter().sum::<f64>() / t.total.len() as f64,
+            train_samples_per_s: f64::NAN,
+        })
+    } else {
+        None
+    };
 
     // Training: random batches of the configured shapes, AdamW, forward + backward.
     tch::set_num_threads(cfg.train.threads as i32);
@@ -311,13 +373,18 @@ fn bench_tch(
             step_s += t0.elapsed().as_secs_f64();
         }
     }
-    Ok(Numbers {
-        parts_ms: Some((percentile(&enc_times, 0.5), percentile(&sample_times, 0.5))),
-        p50_ms: percentile(&times, 0.5),
-        p99_ms: percentile(&times, 0.99),
+    let times = &chunks.total;
+    let ours = Numbers {
+        parts_ms: Some((
+            percentile(&chunks.encoders, 0.5),
+            percentile(&chunks.sampling, 0.5),
+        )),
+        p50_ms: percentile(times, 0.5),
+        p99_ms: percentile(times, 0.99),
         mean_ms: times.iter().sum::<f64>() / times.len() as f64,
         train_samples_per_s: (b as f64 * a.train_steps as f64) / step_s.max(1e-9),
-    })
+    };
+    Ok((ours, libtorch))
 }
 
 fn bench_torch(a: &PolicyBenchArgs, dir: &std::path::Path) -> anyhow::Result<Numbers> {

@@ -11,7 +11,7 @@ mod unet;
 
 pub use resnet::ImageEncoder;
 pub use traj::TrajectoryEncoder;
-pub use unet::{Prepared, Unet};
+pub use unet::{CpuUnet, Films, Prepared, Unet};
 
 use tch::{nn, Tensor};
 

@@ -12,6 +12,9 @@ use tch::{Kind, Tensor};
 
 use crate::config::UnetConfig;
 
+mod cpu;
+pub use cpu::{CpuUnet, Films};
+
 /// A stride-1 Conv1d as one matrix product, for inference at batch 1. On short
 /// sequences (T = 12, 6, 3) libtorch's conv1d runs a thin GEMM in its slow orientation
 /// (~145 µs for 128→128, k 5, T 6 on the 2-core CPU); im2col rows times the weight as a
