@@ -1,7 +1,7 @@
 //! `tdp bench policy-node`: the deployed `tdp_policy` process over loopback DDS, fed by
-//! this process as camera_ingest and the robot would feed it (96x96 images from both
-//! cameras at 30 Hz, joint states at 1 kHz, gripper at 15 Hz, all stamped at publish).
-//! The simulated arm follows the trajectories it gets (it reports the commanded spline
+//! this process as camera_ingest and the robot would feed it (images of the checkpoint's
+//! policy image size from both cameras at 30 Hz, joint states at 1 kHz, gripper at
+//! 15 Hz, all stamped at publish). The simulated arm follows the trajectories it gets (it reports the commanded spline
 //! as its state), so chunks hand over as on a robot that tracks well.
 //!
 //! Reported: observation stamp → JointTrajectory received (p50/p99), the node's own
@@ -129,7 +129,17 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
         path.plan_id = "bench".into();
         path.source = "bench".into();
         voxels.publish(path).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let mut robot = SyntheticRobot::new(96);
+        // Images at the size the checkpoint was trained on (camera_ingest's output).
+        let image = trained.dataset.policy_image;
+        if image.width_px != image.height_px {
+            bail!(
+                "{}: policy images are {}x{}; the synthetic cameras send square ones",
+                checkpoint.display(),
+                image.width_px,
+                image.height_px
+            );
+        }
+        let mut robot = SyntheticRobot::new(image.width_px);
         let mut current: Option<Sent> = None;
         let mut latencies = Vec::new();
         let mut inference = Vec::new();
