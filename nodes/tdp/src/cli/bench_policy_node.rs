@@ -1,8 +1,9 @@
 //! `tdp bench policy-node`: the deployed `tdp_policy` process over loopback DDS, fed by
 //! this process as camera_ingest and the robot would feed it (images of the checkpoint's
 //! policy image size from both cameras at 30 Hz, joint states at 1 kHz, gripper at
-//! 15 Hz, all stamped at publish). The simulated arm follows the trajectories it gets (it reports the commanded spline
-//! as its state), so chunks hand over as on a robot that tracks well.
+//! 15 Hz, all stamped at publish). The simulated arm follows the trajectories it gets
+//! (it reports the commanded spline as its state), so chunks hand over as on a robot
+//! that tracks well.
 //!
 //! Reported: observation stamp → JointTrajectory received (p50/p99), the node's own
 //! newest-frame-arrival → chunk-ready time (ActionChunk.inference_ms), the rest (DDS +
