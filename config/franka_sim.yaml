@@ -93,6 +93,12 @@ expert:
   # 0 = off (exact demos) [m].
   detour_m: 0.0
   detour_probability: 0.5
+  # Off-centre grasps: each grasp is off the block's centre along the fingers' free axis
+  # (they centre it only across their closing axis) by up to this much, uniformly, and at
+  # most 35 % of the block's edge; the place then puts the block, not the hand, on its
+  # target, as it always does. A policy's grasp lands a centimetre or two off there; exact
+  # demos never show what to do about it. 0 = every grasp centred [m].
+  grasp_offset_m: 0.0
 
 # Prefix of the FR3 joint names (e.g. "left_" for left_fr3_joint1).
 joint_prefix: ""

@@ -11,6 +11,8 @@ use crate::tasks::{Episode, TaskKind, Variations};
 
 /// A detour beyond a block's width or two would leave the workspace the demos cover [m].
 const MAX_DETOUR_M: f64 = 0.1;
+/// Beyond this the fingers would hold a 4 cm block by its edge [m].
+const MAX_GRASP_OFFSET_M: f64 = 0.02;
 
 /// The embedded defaults (the file in `config/`).
 pub const DEFAULT_YAML: &str = include_str!("../../../config/franka_sim.yaml");
@@ -102,6 +104,9 @@ pub struct ExpertConfig {
     pub detour_m: f64,
     /// The chance that a sub-task's approach takes a detour.
     pub detour_probability: f64,
+    /// Off-centre grasps: the largest offset along the fingers' free axis [m]; 0 = every
+    /// grasp centred.
+    pub grasp_offset_m: f64,
 }
 
 /// `fr3_arm_controller`'s settings that change what the arm does.
@@ -209,6 +214,15 @@ impl SimConfig {
                 format!("{} is outside [0, 1]", e.detour_probability),
             ));
         }
+        if !(0.0..=MAX_GRASP_OFFSET_M).contains(&e.grasp_offset_m) {
+            return Err(invalid(
+                "expert.grasp_offset_m",
+                format!(
+                    "{} m is outside [0, {MAX_GRASP_OFFSET_M}]",
+                    e.grasp_offset_m
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -276,6 +290,8 @@ mod tests {
                 "expert.detour_probability",
                 "expert.detour_probability:=1.5",
             ),
+            ("expert.grasp_offset_m", "expert.grasp_offset_m:=0.05"),
+            ("expert.grasp_offset_m", "expert.grasp_offset_m:=-0.001"),
         ] {
             let e = SimConfig::layered(None, &[layer.into()])
                 .unwrap_err()

@@ -45,7 +45,7 @@ pub fn trajectory_to(
     }
 }
 
-/// Runs the expert at `control_dt_s` (taking the detours `config` asks for) until the
+/// Runs the expert at `control_dt_s` (taking the detours and off-centre grasps `config` asks for) until the
 /// episode ends (or fails), calling `after_step` after every physics step with the
 /// step's events.
 pub fn run_expert_episode(
@@ -54,7 +54,7 @@ pub fn run_expert_episode(
     config: ExpertConfig,
     mut after_step: impl FnMut(&mut Cell, &[CellEvent], Option<&Expert>) -> anyhow::Result<()>,
 ) -> anyhow::Result<ExpertOutcome> {
-    let mut expert = Expert::new(control_dt_s).with_detours(config, cell.episode.seed);
+    let mut expert = Expert::new(control_dt_s).with_variations(config, cell.episode.seed);
     let mut planned = usize::MAX;
     let mut next_tick_s = cell.time_s();
     let mut subtask_started_s = cell.time_s();

@@ -137,6 +137,29 @@ impl Detours {
     }
 }
 
+/// Off-centre grasps (`expert.grasp_offset_m`): the fingers centre a block across their
+/// closing axis but not along the free one, so a policy's grasp ends a centimetre or two
+/// off there and, placing the hand where the exact demos put it, drops the block beside
+/// the stack. Demos that grasp off-centre on purpose (and place the block, not the hand,
+/// as the expert always does) show what to do about it.
+#[derive(Debug, Clone)]
+struct GraspOffsets {
+    max_m: f64,
+    rng: ChaCha8Rng,
+}
+
+impl GraspOffsets {
+    /// The grasp's offset along the free axis [m]: uniform in ±max_m, and never more than
+    /// `MAX_GRASP_OFFSET_OF_SIZE` of the block's edge, so the fingers still hold it.
+    fn draw(&mut self, block_size_m: f64) -> f64 {
+        let max = self.max_m.min(MAX_GRASP_OFFSET_OF_SIZE * block_size_m);
+        self.rng.gen_range(-max..=max)
+    }
+}
+
+/// The largest off-centre grasp as a share of the block's edge (a 4 cm block: 1.4 cm).
+const MAX_GRASP_OFFSET_OF_SIZE: f64 = 0.35;
+
 /// The scripted expert's state.
 #[derive(Debug, Clone)]
 pub struct Expert {
@@ -152,6 +175,8 @@ pub struct Expert {
     refine: Vec<Refine>,
     /// None: exact demonstrations.
     detours: Option<Detours>,
+    /// None: every grasp centred.
+    grasp_offsets: Option<GraspOffsets>,
 }
 
 /// A place pose re-aimed by [`Expert::observe`] when the expert is about to move to it.
@@ -254,18 +279,23 @@ impl Expert {
             waiting_for_gripper: false,
             refine: Vec::new(),
             detours: None,
+            grasp_offsets: None,
         }
     }
 
-    /// The same expert taking recovery detours as `config` says, drawn from `seed` (the
-    /// episode's: the same seed, the same detours).
-    pub fn with_detours(mut self, config: ExpertConfig, seed: u64) -> Self {
+    /// The same expert taking the recovery detours and off-centre grasps `config` asks
+    /// for, drawn from `seed` (the episode's: the same seed, the same demonstration).
+    pub fn with_variations(mut self, config: ExpertConfig, seed: u64) -> Self {
         self.detours =
             (config.detour_m > 0.0 && config.detour_probability > 0.0).then(|| Detours {
                 max_m: config.detour_m,
                 probability: config.detour_probability,
                 rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6465_746f_7572),
             });
+        self.grasp_offsets = (config.grasp_offset_m > 0.0).then(|| GraspOffsets {
+            max_m: config.grasp_offset_m,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6772_6173_705f_6f66),
+        });
         self
     }
 
@@ -328,6 +358,13 @@ impl Expert {
                     Vector3::new(here.x, here.y, up),
                     yaw,
                 )));
+                // Off-centre along the fingers' free axis (the TCP's x; they close along
+                // its y), when the config asks for it.
+                let offset = match self.grasp_offsets.as_mut() {
+                    Some(g) => g.draw(size_of(object)),
+                    None => 0.0,
+                };
+                let p = p + top_down_pose(Vector3::zeros(), yaw).rotation * Vector3::x() * offset;
                 let above = Vector3::new(p.x, p.y, p.z + APPROACH_HEIGHT_M);
                 if let Some(miss) = self.draw_detour() {
                     actions.push(Action::Reach(top_down_pose(above + miss, yaw)));

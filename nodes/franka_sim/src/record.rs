@@ -50,7 +50,7 @@ pub struct RecordSummary {
     pub kept: usize,
     pub expert_success_rate: f64,
     pub camera_px: [u32; 4],
-    /// The expert's recovery detours (none when detour_m is 0).
+    /// The expert's recovery detours and off-centre grasps (none when 0).
     pub expert: crate::config::ExpertConfig,
     pub wall_duration_s: f64,
     pub results: Vec<EpisodeSummary>,

@@ -331,6 +331,98 @@ fn detour_demonstrations_leave_the_exact_path_and_still_stack() {
     }
 }
 
+/// Off-centre grasps: with `--grasp-offset-m` the lifted block sits off the TCP along the
+/// fingers' free axis (the TCP's x) by up to 35 % of its edge and stays centred across
+/// their closing axis (the TCP's y), and the expert still stacks it. Checked on the twin's
+/// ground truth against the hand's pose from the recorded joint states, not on the
+/// expert's plan.
+#[test]
+fn off_centre_grasps_hold_the_block_off_centre_and_still_stack() {
+    let dir = tempfile::tempdir().unwrap();
+    let exact = record(dir.path(), "exact", "stack1", 20, 3, &[]);
+    let offset = record(
+        dir.path(),
+        "offset",
+        "stack1",
+        20,
+        3,
+        &["--grasp-offset-m", "0.015"],
+    );
+    let summary = std::fs::read_to_string(offset.join("summary.yaml")).unwrap();
+    assert!(summary.contains("grasp_offset_m: 0.015"), "{summary}");
+    let mut largest_m: f64 = 0.0;
+    for e in ["episode_0000", "episode_0001", "episode_0002"] {
+        let [free, across] = in_hand_offset_m(&exact, e);
+        assert!(
+            free.abs() < 0.004 && across.abs() < 0.003,
+            "{e}: exact demos grasp centred, got {free:.4} m along, {across:.4} m across"
+        );
+        let [free, across] = in_hand_offset_m(&offset, e);
+        assert!(
+            free.abs() <= 0.35 * 0.04 + 0.003,
+            "{e}: the grasp is {free:.4} m off-centre, more than 35 % of the 4 cm edge"
+        );
+        assert!(
+            across.abs() < 0.003,
+            "{e}: the fingers centre the block across their closing axis, got {across:.4} m"
+        );
+        largest_m = largest_m.max(free.abs());
+        assert_tower(&block_positions(&offset.join(format!("{e}.sim.mcap"))), e);
+    }
+    assert!(
+        largest_m > 0.005,
+        "no grasp of the three was more than 5 mm off-centre ({largest_m:.4} m)"
+    );
+}
+
+/// The carried block's median offset from the TCP while lifted (centre > 8 cm), in the
+/// TCP frame: [along the fingers' free axis (x), across it (y)] [m]. The TCP comes from
+/// the bag's /franka/joint_states through the FR3's kinematics, the block from the
+/// ground truth at the nearest time.
+fn in_hand_offset_m(recording: &Path, episode: &str) -> [f64; 2] {
+    use tdp_msgs::sensor_msgs::msg::JointState;
+    let reader = tdp_rosbag::BagReader::open(recording.join(episode)).unwrap();
+    let arm: Vec<(u64, [f64; 7])> = reader
+        .messages()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic.name == "/franka/joint_states")
+        .map(|m| {
+            let js: JointState = tdp_msgs::cdr::decode(&m.data).unwrap();
+            (m.log_time_ns, std::array::from_fn(|j| js.position[j]))
+        })
+        .collect();
+    let truth = tdp_rosbag::BagReader::open(recording.join(format!("{episode}.sim.mcap"))).unwrap();
+    let mut free = Vec::new();
+    let mut across = Vec::new();
+    for m in truth.messages().map(|m| m.unwrap()) {
+        if m.topic.name != "/sim/objects" {
+            continue;
+        }
+        let tf: TFMessage = tdp_msgs::cdr::decode(&m.data).unwrap();
+        let Some(block) = tf.transforms.iter().find(|t| t.child_frame_id == "block1") else {
+            continue;
+        };
+        let p = &block.transform.translation;
+        if p.z < 0.08 {
+            continue;
+        }
+        let k = arm
+            .partition_point(|(t, _)| *t < m.log_time_ns)
+            .min(arm.len() - 1);
+        let tcp = tdp_geometry::fr3::base_from_tcp(&arm[k].1);
+        let d = tcp.rotation.inverse()
+            * (nalgebra::Vector3::new(p.x, p.y, p.z) - tcp.translation.vector);
+        free.push(d.x);
+        across.push(d.y);
+    }
+    assert!(!free.is_empty(), "{episode}: the block was never lifted");
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    [median(&mut free), median(&mut across)]
+}
+
 /// The blocks' last positions form one tower of 4 cm blocks: each a block above the
 /// one below, within 3 cm of the base sideways.
 fn assert_tower(frames: &[Vec<[f64; 3]>], what: &str) {

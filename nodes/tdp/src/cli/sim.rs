@@ -50,6 +50,12 @@ pub struct RecordArgs {
     /// The chance that a sub-task takes such a detour (config: expert.detour_probability).
     #[arg(long)]
     detour_probability: Option<f64>,
+    /// Off-centre grasps: grasp each block up to this far from its centre along the
+    /// fingers' free axis (at most 35 % of its edge), then place the block, not the hand,
+    /// on the target, so that demos show how to place what a policy grasped off-centre
+    /// (config: expert.grasp_offset_m; 0 = centred).
+    #[arg(long)]
+    grasp_offset_m: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -91,6 +97,9 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(p) = a.detour_probability {
         overrides.push(format!("expert.detour_probability:={p}"));
+    }
+    if let Some(m) = a.grasp_offset_m {
+        overrides.push(format!("expert.grasp_offset_m:={m}"));
     }
     // Layered like a node's parameters, so the config's checks apply to the flags too.
     let mut config = SimConfig::layered(a.config.as_deref(), &overrides)?;
