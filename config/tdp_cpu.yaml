@@ -66,8 +66,9 @@ model:
   n_action_steps: 8
   # absolute: each action row is the joint targets + gripper width | relative: their
   # offsets from the current measured state, so a chunk starts where the arm is (the
-  # chunk published is absolute either way).
-  actions: relative # (config/tdp.yaml: absolute)
+  # chunk published is absolute either way). Absolute grasps far more often: 49/50
+  # against 35/50 on 200 stack1 demos, the same completions (README "Results").
+  actions: absolute
   # Crop of the 96x96 policy image: random while training, centre at inference [px].
   crop_px: [58, 58] # (config/tdp.yaml: [84, 84])
   # ResNet-18 per camera (GroupNorm with channels/16 groups); 64 = the standard widths.

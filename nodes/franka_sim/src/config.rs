@@ -53,6 +53,7 @@ pub struct WristCamera {
     pub width_px: u32,
     pub height_px: u32,
     pub fovy_deg: f64,
+    pub mount: crate::model::WristMount,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -250,6 +251,7 @@ impl SimConfig {
                 height_px: self.cameras.wrist.height_px,
                 fovy_deg: self.cameras.wrist.fovy_deg,
             },
+            wrist_mount: self.cameras.wrist.mount,
             table_rgba: episode.table_rgba,
             objects: episode.objects.clone(),
         }

@@ -122,14 +122,18 @@ fn transform(parent: &str, child: &str, pose: &Isometry3<f64>, t_ns: u64) -> Tra
 }
 
 /// `/tf_static`: both cameras' optical frames (front in the base, wrist in the hand).
-pub fn static_transforms(base_from_front: &Isometry3<f64>, t_ns: u64) -> TFMessage {
+pub fn static_transforms(
+    base_from_front: &Isometry3<f64>,
+    wrist_mount: crate::model::WristMount,
+    t_ns: u64,
+) -> TFMessage {
     TFMessage {
         transforms: vec![
             transform(BASE_FRAME, FRONT_OPTICAL_FRAME, base_from_front, t_ns),
             transform(
                 HAND_FRAME,
                 WRIST_OPTICAL_FRAME,
-                &crate::model::hand_from_wrist_optical(),
+                &crate::model::hand_from_wrist_optical(wrist_mount),
                 t_ns,
             ),
         ],

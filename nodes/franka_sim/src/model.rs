@@ -15,6 +15,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Point3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
 
 use crate::tasks::{ObjectKind, SceneObject};
 
@@ -70,6 +71,7 @@ pub struct SceneSpec {
     /// Pose of the front camera's optical frame (ROS: z forward, y down) in the base frame.
     pub base_from_front_optical: Isometry3<f64>,
     pub wrist: CameraSpec,
+    pub wrist_mount: WristMount,
     pub table_rgba: [f32; 4],
     pub objects: Vec<SceneObject>,
 }
@@ -82,24 +84,36 @@ pub fn default_panda_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.deps/robosuite-1.5.2")
 }
 
-/// The wrist camera in robosuite's gripper body frame: 6 cm off the approach axis,
-/// looking at the space between the fingertips, image up away from the hand.
-fn wrist_camera_in_gripper_body() -> (Point3<f64>, Rotation3<f64>) {
-    let eye = Point3::new(0.06, 0.0, 0.02);
-    (
-        eye,
-        optical_look_at(
-            eye,
-            Point3::new(0.0, 0.0, 0.13),
-            Vector3::new(1.0, 0.0, 0.0),
-        ),
-    )
+/// Where the wrist camera sits on the hand: 6 cm off the approach axis, on one of the
+/// two axes across it, looking at the space between the fingertips.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WristMount {
+    /// On the fingers' closing axis, behind one finger, which fills the middle of the
+    /// view: the held block and what is under it show only past the finger's edges.
+    #[default]
+    BehindFinger,
+    /// On the fingers' free axis, looking between them at the held block and the space
+    /// below it.
+    BetweenFingers,
+}
+
+/// The wrist camera in robosuite's gripper body frame (its fingers slide along the
+/// body's x): the eye, and the optical frame looking at the fingertips with the image's
+/// up away from the hand.
+fn wrist_camera_in_gripper_body(mount: WristMount) -> (Point3<f64>, Rotation3<f64>) {
+    let side = match mount {
+        WristMount::BehindFinger => Vector3::x(),
+        WristMount::BetweenFingers => Vector3::y(),
+    };
+    let eye = Point3::from(0.06 * side + Vector3::new(0.0, 0.0, 0.02));
+    (eye, optical_look_at(eye, Point3::new(0.0, 0.0, 0.13), side))
 }
 
 /// The wrist camera's optical frame in `fr3_hand` (robosuite's gripper body is turned
 /// −90° about z from the hand frame).
-pub fn hand_from_wrist_optical() -> Isometry3<f64> {
-    let (eye, r) = wrist_camera_in_gripper_body();
+pub fn hand_from_wrist_optical(mount: WristMount) -> Isometry3<f64> {
+    let (eye, r) = wrist_camera_in_gripper_body(mount);
     let hand_from_body =
         nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -std::f64::consts::FRAC_PI_2);
     Isometry3::from_parts(nalgebra::Translation3::identity(), hand_from_body)
@@ -397,7 +411,7 @@ pub fn scene_xml(spec: &SceneSpec) -> Result<String, ModelError> {
 
     adapt_bodies(&mut arm, spec.visual_meshes);
     adapt_bodies(&mut hand, spec.visual_meshes);
-    let (eye, r) = wrist_camera_in_gripper_body();
+    let (eye, r) = wrist_camera_in_gripper_body(spec.wrist_mount);
     hand.children.push(element(
         "camera",
         &[

@@ -491,7 +491,11 @@ pub async fn run(
         .to_isometry()
         .map_err(anyhow::Error::msg)?;
     pub_tf_static
-        .async_publish(driver::static_transforms(&base_from_front, 0))
+        .async_publish(driver::static_transforms(
+            &base_from_front,
+            config.cameras.wrist.mount,
+            0,
+        ))
         .await
         .map_err(|e| anyhow::anyhow!("publishing /tf_static: {e:?}"))?;
 

@@ -50,6 +50,9 @@ pub struct RecordSummary {
     pub kept: usize,
     pub expert_success_rate: f64,
     pub camera_px: [u32; 4],
+    /// Where the wrist camera sat on the hand (a policy sees the same mount or nothing
+    /// it learnt).
+    pub wrist_mount: crate::model::WristMount,
     /// The expert's recovery detours and off-centre grasps (none when 0).
     pub expert: crate::config::ExpertConfig,
     pub wall_duration_s: f64,
@@ -124,7 +127,7 @@ fn record_episode(
     bag.write_message(
         topics.tf_static,
         ns(start_s),
-        &driver::static_transforms(&base_from_front, ns(start_s)),
+        &driver::static_transforms(&base_from_front, config.cameras.wrist.mount, ns(start_s)),
     )?;
     let mut announced = usize::MAX;
     let plan_id = format!("sim-{}-{}", cell.episode.task, cell.episode.seed);
@@ -308,6 +311,7 @@ pub fn record(
             config.cameras.wrist.width_px,
             config.cameras.wrist.height_px,
         ],
+        wrist_mount: config.cameras.wrist.mount,
         expert: config.expert,
         wall_duration_s: started.elapsed().as_secs_f64(),
         results,

@@ -423,6 +423,71 @@ fn in_hand_offset_m(recording: &Path, episode: &str) -> [f64; 2] {
     [median(&mut free), median(&mut across)]
 }
 
+/// The wrist camera's mount: behind a finger (the default), that finger's light-grey side
+/// fills a fifth of the first wrist frame (the hand at the ready pose, fingers open);
+/// between the fingers, only their dark tips show at the edges. Checked on the rendered
+/// images and on the camera's pose in `/tf_static`: 6 cm off the approach axis, on the
+/// hand's y (the fingers' closing axis) or on its x.
+#[test]
+fn the_wrist_camera_sees_between_the_fingers_when_mounted_there() {
+    use tdp_msgs::sensor_msgs::msg::Image;
+    let dir = tempfile::tempdir().unwrap();
+    for (mount, finger_in_view, axis) in [("behind_finger", true, 1), ("between_fingers", false, 0)]
+    {
+        let out = record(dir.path(), mount, "stack1", 3, 1, &["--wrist-mount", mount]);
+        let summary = std::fs::read_to_string(out.join("summary.yaml")).unwrap();
+        assert!(
+            summary.contains(&format!("wrist_mount: {mount}")),
+            "{summary}"
+        );
+        let reader = tdp_rosbag::BagReader::open(out.join("episode_0000")).unwrap();
+        let mut first: Option<Image> = None;
+        let mut tf: Option<TFMessage> = None;
+        for m in reader.messages().map(|m| m.unwrap()) {
+            match m.topic.name.as_str() {
+                "/wrist_camera/wrist_camera/color/image_raw" if first.is_none() => {
+                    first = Some(tdp_msgs::cdr::decode(&m.data).unwrap())
+                }
+                "/tf_static" => tf = Some(tdp_msgs::cdr::decode(&m.data).unwrap()),
+                _ => {}
+            }
+        }
+        let img = first.expect("a wrist frame");
+        // The share of light, neutral grey pixels (the finger's side; the table is tan,
+        // the blocks coloured, the fingertips and the housing dark grey).
+        let grey = img
+            .data
+            .chunks_exact(3)
+            .filter(|p| {
+                let [r, g, b] = [p[0], p[1], p[2]].map(i32::from);
+                (r - g).abs() < 12 && (g - b).abs() < 12 && r + g + b > 3 * 130
+            })
+            .count();
+        let share = grey as f64 / (img.width * img.height) as f64;
+        assert!(
+            if finger_in_view {
+                share > 0.1
+            } else {
+                share < 0.02
+            },
+            "{mount}: {share:.3} of the wrist view is the finger's light grey"
+        );
+        let tf = tf.expect("/tf_static");
+        let wrist = tf
+            .transforms
+            .iter()
+            .find(|t| t.child_frame_id == "wrist_camera_color_optical_frame")
+            .expect("the wrist camera's frame");
+        let p = &wrist.transform.translation;
+        let xy = [p.x, p.y];
+        assert!(
+            (xy[axis].abs() - 0.06).abs() < 1e-6 && xy[1 - axis].abs() < 1e-6,
+            "{mount}: the wrist camera at {xy:?} in {}",
+            wrist.header.frame_id
+        );
+    }
+}
+
 /// The blocks' last positions form one tower of 4 cm blocks: each a block above the
 /// one below, within 3 cm of the base sideways.
 fn assert_tower(frames: &[Vec<[f64; 3]>], what: &str) {

@@ -325,12 +325,8 @@ impl Policy {
     pub fn denoise(&mut self, cond: &Tensor, noise: &Tensor) -> Tensor {
         let ratio = (self.schedule.train_steps() / self.cfg.diffusion.inference_steps) as i64;
         if let (Denoiser::Cpu, Some(cpu)) = (self.denoiser, &mut self.cpu) {
-            let values = |t: &Tensor| {
-                Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1))
-                    .expect("a float tensor on the CPU")
-            };
-            let obs = cpu.unet.films_obs(&values(cond));
-            cpu.x = values(noise);
+            let obs = cpu.unet.films_obs(&crate::net::floats(cond));
+            cpu.x = crate::net::floats(noise);
             for (i, t) in self.timesteps.iter().enumerate() {
                 cpu.unet
                     .forward(&cpu.x, &obs, &cpu.step_films[i], &mut cpu.eps);

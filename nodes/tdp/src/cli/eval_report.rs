@@ -274,6 +274,11 @@ impl Report {
                     .policy_params
                     .iter()
                     .map(|x| format!(", tdp_policy {x}"))
+                    .collect::<String>()
+                + &p
+                    .sim_params
+                    .iter()
+                    .map(|x| format!(", franka_sim {x}"))
                     .collect::<String>(),
             self.wall_s
         ));

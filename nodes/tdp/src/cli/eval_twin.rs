@@ -131,6 +131,11 @@ pub struct TwinArgs {
     /// e.g. `--policy-param safety.ddq_max_rad_s2:=[8,8,8,8,8,8,8]`.
     #[arg(long = "policy-param", value_name = "KEY:=VALUE")]
     policy_params: Vec<String>,
+    /// A franka_sim parameter for every episode (repeatable), e.g. `--sim-param
+    /// cameras.wrist.mount:=between_fingers` for a run whose demos were recorded so
+    /// (`tdp sim record --wrist-mount`; the mount is in the demos' summary.yaml).
+    #[arg(long = "sim-param", value_name = "KEY:=VALUE")]
+    sim_params: Vec<String>,
     /// Keep each episode's rosbag2 recording (every topic) in its folder.
     #[arg(long)]
     record: bool,
@@ -171,6 +176,8 @@ pub struct Protocol {
     pub noise_scale: Option<f64>,
     /// tdp_policy parameters set for the evaluation (--policy-param).
     pub policy_params: Vec<String>,
+    /// franka_sim parameters set for the evaluation (--sim-param).
+    pub sim_params: Vec<String>,
 }
 
 /// One evaluated run.
@@ -315,6 +322,7 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
         variations: a.variation.iter().map(|v| format!("{v:?}")).collect(),
         noise_scale: a.noise_scale,
         policy_params: a.policy_params.clone(),
+        sim_params: a.sim_params.clone(),
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     eprintln!(
@@ -492,7 +500,7 @@ fn run_episode(
         )));
     }
     sim_args.extend(p(&format!("cameras.noise_sigma:={}", protocol.noise_sigma)));
-    for v in variation_params {
+    for v in variation_params.iter().chain(&protocol.sim_params) {
         sim_args.extend(p(v));
     }
     if a.record {

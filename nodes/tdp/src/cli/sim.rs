@@ -56,6 +56,12 @@ pub struct RecordArgs {
     /// (config: expert.grasp_offset_m; 0 = centred).
     #[arg(long)]
     grasp_offset_m: Option<f64>,
+    /// Where the wrist camera sits on the hand: behind_finger (one finger fills the middle
+    /// of the view) or between_fingers (it sees the held block and what is below it).
+    /// Evaluate with the same: `tdp eval --sim-param cameras.wrist.mount:=MOUNT`
+    /// (config: cameras.wrist.mount).
+    #[arg(long)]
+    wrist_mount: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -100,6 +106,9 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(m) = a.grasp_offset_m {
         overrides.push(format!("expert.grasp_offset_m:={m}"));
+    }
+    if let Some(m) = &a.wrist_mount {
+        overrides.push(format!("cameras.wrist.mount:={m}"));
     }
     // Layered like a node's parameters, so the config's checks apply to the flags too.
     let mut config = SimConfig::layered(a.config.as_deref(), &overrides)?;

@@ -11,6 +11,7 @@ mod unet;
 
 pub use resnet::ImageEncoder;
 pub use traj::TrajectoryEncoder;
+pub(crate) use unet::floats;
 pub use unet::{CpuUnet, Films, Prepared, Unet};
 
 use tch::{nn, Tensor};

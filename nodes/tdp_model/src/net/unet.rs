@@ -13,6 +13,7 @@ use tch::{Kind, Tensor};
 use crate::config::UnetConfig;
 
 mod cpu;
+pub(crate) use cpu::floats;
 pub use cpu::{CpuUnet, Films};
 
 /// A stride-1 Conv1d as one matrix product, for inference at batch 1. On short

@@ -17,7 +17,7 @@ use super::{Conv1dBlock, Prepared, ResBlock, Unet};
 const GROUP_NORM_EPS: f64 = 1e-5;
 
 /// A tensor's values as f32, row-major.
-fn floats(t: &Tensor) -> Vec<f32> {
+pub(crate) fn floats(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(
         t.detach()
             .to_device(Device::Cpu)
