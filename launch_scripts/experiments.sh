@@ -13,6 +13,10 @@
 #   variations    stack1 DP and TDP under table colour, block colour, small/large blocks
 #   recovery      stack1 DP and TDP trained on recovery demos (tdp sim record --detour-m
 #                 DETOUR_M, default 0.06, half the sub-tasks), the dp-vs-tdp seeds
+#   grasp-offset  stack1 DP and TDP trained on off-centre grasp demos (tdp sim record
+#                 --grasp-offset-m GRASP_OFFSET_M, default 0.015), and the same with the
+#                 wrist camera between the fingers (--wrist-mount between_fingers,
+#                 evaluated with that mount), the dp-vs-tdp seeds
 #
 # Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
 # episodes per run, 50), OUT (runs/experiments). Results: OUT/eval/<experiment>/results.md;
@@ -125,8 +129,15 @@ for experiment in "${@:-dp-vs-tdp}"; do
       detour=(_detour --detour-m "${DETOUR_M:-0.06}" --detour-probability 0.5)
       eval_of "recovery/stack1" --task stack1 --run "$(run_of stack1 tdp "${detour[@]}")" --run "$(run_of stack1 dp "${detour[@]}")"
       ;;
+    grasp-offset)
+      offset=(_go --grasp-offset-m "${GRASP_OFFSET_M:-0.015}")
+      eval_of "grasp-offset/stack1" --task stack1 --run "$(run_of stack1 tdp "${offset[@]}")" --run "$(run_of stack1 dp "${offset[@]}")"
+      between=(_go_between --grasp-offset-m "${GRASP_OFFSET_M:-0.015}" --wrist-mount between_fingers)
+      eval_of "grasp-offset/stack1-between" --task stack1 --sim-param cameras.wrist.mount:=between_fingers \
+        --run "$(run_of stack1 tdp "${between[@]}")" --run "$(run_of stack1 dp "${between[@]}")"
+      ;;
     *)
-      echo "experiments.sh: unknown experiment '$experiment' (dp-vs-tdp, perturbed, noise, variations, recovery)" >&2
+      echo "experiments.sh: unknown experiment '$experiment' (dp-vs-tdp, perturbed, noise, variations, recovery, grasp-offset)" >&2
       exit 2
       ;;
   esac

@@ -13,6 +13,11 @@ modified-DH kinematics written out here. Per episode it prints, in cm:
 - at release (the first /sim/objects frame after the fingers open 5 mm past their
   closed width): TCP - target and block - target in the base frame (x, y), the target
   being the block below (stack tasks: block0 for block1).
+
+Then the medians, and how the hand answers the grasp's offset: the slope of TCP - target
+(x) against the in-hand offset (x) over the episodes over the releases within 8 cm of the
+target (-1: the hand moves so that the block, not the hand, lands on the target; 0: the
+hand ignores where the block sits).
 """
 
 import bisect
@@ -143,6 +148,15 @@ def main():
             print(f"{what}: median |x| {100 * np.median(abs(v[:, 0])):.1f} cm, "
                   f"median |y| {100 * np.median(abs(v[:, 1])):.1f} cm, "
                   f"mean x {100 * v[:, 0].mean():+.1f} cm ({len(v)} episodes)")
+    # Releases over the target only (within 8 cm): one near the pick says nothing about it.
+    both = [r for r in rows if "in_hand" in r and "tcp_target" in r
+            and np.hypot(*r["tcp_target"]) < 0.08]
+    if len(both) >= 3:
+        x = np.array([r["in_hand"][0] for r in both])
+        t = np.array([r["tcp_target"][0] for r in both])
+        slope = np.polyfit(x, t, 1)[0]
+        print(f"the hand against the grasp's offset: TCP - target (x) = {slope:+.2f} x in-hand "
+              f"offset (x) + c, correlation {np.corrcoef(x, t)[0, 1]:+.2f} ({len(both)} episodes)")
 
 
 if __name__ == "__main__":
