@@ -78,8 +78,9 @@ def read(paths, topics):
     return out
 
 
-def nearest(series, t):
-    i = bisect.bisect_left([s[0] for s in series], t)
+def nearest(series, times, t):
+    """The value of `series` (time-sorted, its times in `times`) at or just after t."""
+    i = bisect.bisect_left(times, t)
     return series[min(i, len(series) - 1)][1]
 
 
@@ -95,10 +96,12 @@ def episode(folder, moved="block1", below="block0"):
                                          x.transform.translation.z]) for x in tf.transforms})
         for t, tf in m["/sim/objects"]
     ]
+    arm_t = [t for t, _ in arm]
+    objects_t = [t for t, _ in objects]
     in_hand = []
     for t, o in objects:
         if o[moved][2] > 0.08:
-            tcp = base_from_tcp(nearest(arm, t))
+            tcp = base_from_tcp(nearest(arm, arm_t, t))
             in_hand.append(tcp[:3, :3].T @ (o[moved] - tcp[:3, 3]))
     release = None
     closed = None
@@ -114,9 +117,8 @@ def episode(folder, moved="block1", below="block0"):
     if in_hand:
         row["in_hand"] = np.median(np.array(in_hand), axis=0)[:2]
     if release is not None:
-        i = bisect.bisect_left([o[0] for o in objects], release)
-        o = objects[min(i, len(objects) - 1)][1]
-        tcp = base_from_tcp(nearest(arm, release))[:3, 3]
+        o = nearest(objects, objects_t, release)
+        tcp = base_from_tcp(nearest(arm, arm_t, release))[:3, 3]
         row["tcp_target"] = (tcp - o[below])[:2]
         row["block_target"] = (o[moved] - o[below])[:2]
     return row
