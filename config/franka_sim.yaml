@@ -70,10 +70,11 @@ cameras:
     height_px: 128
     # Vertical field of view [deg].
     fovy_deg: 70.0
-    # Where it sits on the hand, 6 cm off the approach axis: behind_finger (on the
-    # fingers' closing axis: one finger fills the middle of the view) | between_fingers
-    # (on their free axis: it sees the held block and what is below it).
-    mount: behind_finger
+    # Where it sits on the hand, 6 cm off the approach axis: between_fingers (on the
+    # fingers' free axis: it sees the held block and what is below it; policies place
+    # twice as well with it, README "Results") | behind_finger (on their closing axis:
+    # one finger fills the middle of the view; every dataset before session 17).
+    mount: between_fingers
   # Gaussian noise on the published colour images (sigma on [0, 1]); 0 = off.
   noise_sigma: 0.0
   # Seed of the image noise.

@@ -15,11 +15,12 @@
 #                 DETOUR_M, default 0.06, half the sub-tasks), the dp-vs-tdp seeds
 #   grasp-offset  stack1 DP and TDP trained on off-centre grasp demos (tdp sim record
 #                 --grasp-offset-m GRASP_OFFSET_M, default 0.015), and the same with the
-#                 wrist camera between the fingers (--wrist-mount between_fingers,
-#                 evaluated with that mount), the dp-vs-tdp seeds
+#                 wrist camera behind a finger and between the fingers (each run
+#                 evaluated with its demos' mount), the dp-vs-tdp seeds
 #
 # Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
-# episodes per run, 50), OUT (runs/experiments). Results: OUT/eval/<experiment>/results.md;
+# episodes per run, 50), WRIST_MOUNT (between_fingers; behind_finger for the tables from
+# before session 17), OUT (runs/experiments). Results: OUT/eval/<experiment>/results.md;
 # noise and variations also draw the robustness curve (Pick relative to clean, TDP beside
 # DP: `tdp eval compare`) into OUT/eval/<experiment>/robustness.png and .md.
 # Wall time on a 2-core CPU: ~2 min recording, ~45 min per training, ~4 s of wall time
@@ -38,6 +39,8 @@ demos="${DEMOS:-40}"
 steps="${STEPS:-4000}"
 episodes="${EPISODES:-50}"
 out="${OUT:-runs/experiments}"
+# The twin's default; behind_finger reproduces the tables from before session 17.
+wrist_mount="${WRIST_MOUNT:-between_fingers}"
 config=config/tdp_cpu.yaml
 tdp="$repo/target/release/tdp"
 # The twin publishes the real drivers' topic names: evaluations run in a private
@@ -48,13 +51,31 @@ netns="$repo/launch_scripts/isolated.sh"
 log() { printf '\n== %s\n' "$*" >&2; }
 
 # The demos of TASK (seeds 0..DEMOS-1), recorded once; SUFFIX and the rest go to
-# `tdp sim record` (e.g. _detour --detour-m 0.06).
+# `tdp sim record` (e.g. _detour --detour-m 0.06), with the wrist camera at WRIST_MOUNT
+# unless they name a --wrist-mount. Runs keep their demos' mount and `tdp eval` uses it.
 data_of() {
-  local task="$1" data="$out/data/$1_$demos${2:-}"
+  local task="$1" data="$out/data/$1_$demos${2:-}" mount="$wrist_mount" recorded
   shift $(($# < 2 ? $# : 2))
+  local rest=()
+  while (($#)); do
+    if [[ "$1" == --wrist-mount && $# -ge 2 ]]; then
+      mount="$2"
+      shift 2
+    else
+      rest+=("$1")
+      shift
+    fi
+  done
   if [[ ! -f "$data/summary.yaml" ]]; then
-    log "recording $demos $task demos into $data"
-    "$tdp" sim record --task "$task" --episodes "$demos" --seed 0 --out "$data" "$@" >&2
+    log "recording $demos $task demos into $data (wrist camera $mount)"
+    "$tdp" sim record --task "$task" --episodes "$demos" --seed 0 --out "$data" \
+      --wrist-mount "$mount" "${rest[@]}" >&2
+  fi
+  # Summaries from before session 17 name no mount: theirs was behind_finger.
+  recorded="$(sed -n 's/^wrist_mount: //p' "$data/summary.yaml")"
+  if [[ "${recorded:-behind_finger}" != "$mount" ]]; then
+    echo "experiments.sh: $data was recorded with the wrist camera ${recorded:-behind_finger}, not $mount: delete it, or set WRIST_MOUNT=${recorded:-behind_finger}" >&2
+    exit 2
   fi
   echo "$data"
 }
@@ -130,10 +151,10 @@ for experiment in "${@:-dp-vs-tdp}"; do
       eval_of "recovery/stack1" --task stack1 --run "$(run_of stack1 tdp "${detour[@]}")" --run "$(run_of stack1 dp "${detour[@]}")"
       ;;
     grasp-offset)
-      offset=(_go --grasp-offset-m "${GRASP_OFFSET_M:-0.015}")
+      offset=(_go --grasp-offset-m "${GRASP_OFFSET_M:-0.015}" --wrist-mount behind_finger)
       eval_of "grasp-offset/stack1" --task stack1 --run "$(run_of stack1 tdp "${offset[@]}")" --run "$(run_of stack1 dp "${offset[@]}")"
       between=(_go_between --grasp-offset-m "${GRASP_OFFSET_M:-0.015}" --wrist-mount between_fingers)
-      eval_of "grasp-offset/stack1-between" --task stack1 --sim-param cameras.wrist.mount:=between_fingers \
+      eval_of "grasp-offset/stack1-between" --task stack1 \
         --run "$(run_of stack1 tdp "${between[@]}")" --run "$(run_of stack1 dp "${between[@]}")"
       ;;
     *)

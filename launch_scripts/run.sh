@@ -35,7 +35,7 @@ if [[ -z "${TDP_MODEL:-}" && ! -f "$model/ema.safetensors" ]]; then
   [[ -f "$model/config.yaml" ]] || git checkout -- "$model/config.yaml"
   data="data/stack1_100"
   [[ -f "$data/summary.yaml" ]] ||
-    target/release/tdp sim record --task stack1 --episodes 100 --seed 0 --out "$data"
+    target/release/tdp sim record --task stack1 --episodes 100 --seed 0 --wrist-mount behind_finger --out "$data"
   target/release/tdp train --config "$model/config.yaml" --data "$data" --out runs/stack1_tdp_small --steps 4000
   target/release/tdp export runs/stack1_tdp_small --out "$model"
 fi

@@ -2,7 +2,7 @@
 # float16): the CPU recipe config/tdp_cpu.yaml with a narrower network -- ResNet width 8,
 # a 32/64/128 U-Net with kernel 3, step embedding 64 -- trained on 100 twin demos with
 # 1 thread (30 min beside another training on 2 cores). Reproduce it:
-#   tdp sim record --task stack1 --episodes 100 --seed 0 --out data/stack1_100
+#   tdp sim record --task stack1 --episodes 100 --seed 0 --wrist-mount behind_finger --out data/stack1_100
 #   tdp train --config models/stack1_tdp_cpu/config.yaml --data data/stack1_100 --out runs/stack1_tdp_small --steps 4000
 #   tdp export runs/stack1_tdp_small --out models/stack1_tdp_cpu
 # What it reaches on held-out scenes: README "Results".

@@ -9,6 +9,7 @@
 //!    every physics step (the twin's audit, `/sim/controller_audit`).
 //! 2. Determinism: two evaluations of the same seeds give the same outcomes and the same
 //!    commanded trajectories (run while the other test loads the machine).
+//! 3. The twin's wrist camera is mounted where the run's demos had it.
 //!
 //! The checkpoint memorises its few demos, so the episodes use seeds it was trained on
 //! (`--allow-training-seeds`) with deterministic DDIM (`--noise-scale 0`): this tests the
@@ -21,6 +22,7 @@ use std::path::Path;
 use common::read_topic_at;
 use nalgebra::Point3;
 use tdp_msgs::sensor_msgs::msg::JointState;
+use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
 
 /// FR3 conservative limits (shared/reference/franka_realsense.md), restated here on
@@ -325,4 +327,71 @@ fn the_same_evaluation_twice_gives_the_same_outcomes_and_commands() {
     let relative = if picked > 0 { "| 1.00 |" } else { "| n/a |" };
     assert!(again_row.contains(relative), "{table}");
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+}
+
+/// A run keeps where its demos' wrist camera sat (run.json's `demo_wrist_mount`, from
+/// their summary.yaml) and `tdp eval` mounts the twin's camera there. Checked on the
+/// camera's pose in each evaluation's own `/tf_static` (6 cm off the approach axis: on
+/// the hand's x between the fingers, on its y behind one), for the checkpoint (recorded
+/// with the twin's default, between the fingers) and for a copy of it whose run.json
+/// says its demos had the camera behind a finger.
+#[test]
+fn tdp_eval_mounts_the_wrist_camera_where_the_runs_demos_had_it() {
+    assert_eq!(std::env::var("TDP_NETNS").as_deref(), Ok("1"));
+    let ckpt = common::twin_checkpoint::twin_checkpoint();
+    let tmp = tempfile::tempdir().unwrap();
+    let behind = tmp.path().join("behind");
+    std::fs::create_dir(&behind).unwrap();
+    for entry in std::fs::read_dir(&ckpt.run).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_file() {
+            std::fs::copy(&path, behind.join(path.file_name().unwrap())).unwrap();
+        }
+    }
+    let mut info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(behind.join("run.json")).unwrap()).unwrap();
+    assert_eq!(
+        info["demo_wrist_mount"], "between_fingers",
+        "the fixture's demos"
+    );
+    info["demo_wrist_mount"] = "behind_finger".into();
+    std::fs::write(behind.join("run.json"), info.to_string()).unwrap();
+
+    let seed = ckpt.seeds[0].to_string();
+    let args = [
+        "--episodes",
+        "1",
+        "--seed",
+        &seed,
+        "--time-limit-s",
+        "1",
+        "--record",
+    ];
+    for (run, mount, axis) in [
+        (ckpt.run.as_path(), "between_fingers", 0),
+        (&behind, "behind_finger", 1),
+    ] {
+        let results = common::twin_checkpoint::eval_run(run, &args, &tmp.path().join(mount), 67);
+        let name = run.file_name().unwrap().to_str().unwrap();
+        assert_eq!(
+            results["protocol"]["run_sim_params"][name],
+            serde_json::json!([format!("cameras.wrist.mount:={mount}")]),
+            "{}",
+            results["protocol"]
+        );
+        let bag = Path::new(results["episodes"][0]["log_dir"].as_str().unwrap()).join("episode");
+        let tf: Vec<(u64, TFMessage)> = read_topic_at(&bag, "/tf_static", |m| m.log_time_ns);
+        let wrist = tf
+            .iter()
+            .flat_map(|(_, m)| &m.transforms)
+            .find(|t| t.child_frame_id == "wrist_camera_color_optical_frame")
+            .expect("the wrist camera's frame in /tf_static");
+        let p = &wrist.transform.translation;
+        let xy = [p.x, p.y];
+        assert!(
+            (xy[axis].abs() - 0.06).abs() < 1e-6 && xy[1 - axis].abs() < 1e-6,
+            "{mount}: the evaluated twin's wrist camera at {xy:?} in {}",
+            wrist.header.frame_id
+        );
+    }
 }

@@ -91,10 +91,10 @@ pub fn default_panda_dir() -> PathBuf {
 pub enum WristMount {
     /// On the fingers' closing axis, behind one finger, which fills the middle of the
     /// view: the held block and what is under it show only past the finger's edges.
-    #[default]
     BehindFinger,
     /// On the fingers' free axis, looking between them at the held block and the space
     /// below it.
+    #[default]
     BetweenFingers,
 }
 

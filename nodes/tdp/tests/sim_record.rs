@@ -423,11 +423,12 @@ fn in_hand_offset_m(recording: &Path, episode: &str) -> [f64; 2] {
     [median(&mut free), median(&mut across)]
 }
 
-/// The wrist camera's mount: behind a finger (the default), that finger's light-grey side
-/// fills a fifth of the first wrist frame (the hand at the ready pose, fingers open);
-/// between the fingers, only their dark tips show at the edges. Checked on the rendered
-/// images and on the camera's pose in `/tf_static`: 6 cm off the approach axis, on the
-/// hand's y (the fingers' closing axis) or on its x.
+/// The wrist camera's mount: behind a finger (every dataset before session 17), that
+/// finger's light-grey side fills a fifth of the first wrist frame (the hand at the ready
+/// pose, fingers open); between the fingers (the default now), only their dark tips show
+/// at the edges. Checked on the rendered images and on the camera's pose in
+/// `/tf_static`: 6 cm off the approach axis, on the hand's y (the fingers' closing axis)
+/// or on its x.
 #[test]
 fn the_wrist_camera_sees_between_the_fingers_when_mounted_there() {
     use tdp_msgs::sensor_msgs::msg::Image;

@@ -76,6 +76,11 @@ pub struct RunInfo {
     /// summary.yaml), so evaluations can refuse them; empty when unknown.
     #[serde(default)]
     pub demo_seeds: Vec<u64>,
+    /// Where the twin's wrist camera sat in the demos (their summary.yaml's
+    /// `wrist_mount`): `tdp eval` mounts the twin's camera there too. None for recordings
+    /// the twin did not make, and for runs from before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub demo_wrist_mount: Option<String>,
     /// [`crate::dataset::EpisodeData::content_id`] of the episodes trained on / held
     /// out; empty in runs from before they were recorded.
     #[serde(default)]
@@ -84,9 +89,22 @@ pub struct RunInfo {
     pub val_content: Vec<String>,
 }
 
-/// The seeds of the kept episodes in `dir/summary.yaml` (written by `tdp sim record`);
-/// empty when there is none (other recordings).
-pub fn recorded_seeds(dir: &Path) -> Vec<u64> {
+/// What `tdp sim record`'s `summary.yaml` says about a twin dataset.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RecordedDemos {
+    /// The seeds of the kept episodes.
+    pub seeds: Vec<u64>,
+    /// Where the twin's wrist camera sat (`cameras.wrist.mount`).
+    pub wrist_mount: Option<String>,
+}
+
+/// The twin's wrist mount of recordings from before `summary.yaml` named it: the only
+/// one there was.
+const WRIST_MOUNT_BEFORE_IT_WAS_RECORDED: &str = "behind_finger";
+
+/// `dir/summary.yaml` (written by `tdp sim record`); empty when there is none (other
+/// recordings).
+pub fn recorded_demos(dir: &Path) -> RecordedDemos {
     #[derive(serde::Deserialize)]
     struct Line {
         seed: u64,
@@ -96,17 +114,23 @@ pub fn recorded_seeds(dir: &Path) -> Vec<u64> {
     #[derive(serde::Deserialize)]
     struct Summary {
         results: Vec<Line>,
+        wrist_mount: Option<String>,
     }
     let Ok(text) = std::fs::read_to_string(dir.join("summary.yaml")) else {
-        return Vec::new();
+        return RecordedDemos::default();
     };
     tdp_config::parse_yaml::<Summary>(&text, "summary.yaml")
-        .map(|s| {
-            s.results
+        .map(|s| RecordedDemos {
+            seeds: s
+                .results
                 .iter()
                 .filter(|l| l.kept)
                 .map(|l| l.seed)
-                .collect()
+                .collect(),
+            wrist_mount: Some(
+                s.wrist_mount
+                    .unwrap_or_else(|| WRIST_MOUNT_BEFORE_IT_WAS_RECORDED.into()),
+            ),
         })
         .unwrap_or_default()
 }
@@ -423,6 +447,7 @@ pub fn write_hold_run(
             history: History::default(),
             train_episodes: Vec::new(),
             demo_seeds: Vec::new(),
+            demo_wrist_mount: None,
             val_episodes: Vec::new(),
             train_content: Vec::new(),
             val_content: Vec::new(),
@@ -435,6 +460,32 @@ mod tests {
     use tch::{nn, Device, Kind};
 
     use super::*;
+
+    /// summary.yaml names the wrist mount since session 16; the older ones had the only
+    /// mount there was; recordings without a summary (a robot's) say nothing.
+    #[test]
+    fn the_demos_wrist_mount_is_read_from_their_summary() {
+        let dir = tempfile::tempdir().unwrap();
+        let lines = "results:\n- seed: 3\n  kept: true\n- seed: 4\n  kept: false\n";
+        assert_eq!(recorded_demos(dir.path()), RecordedDemos::default());
+        std::fs::write(dir.path().join("summary.yaml"), lines).unwrap();
+        assert_eq!(
+            recorded_demos(dir.path()),
+            RecordedDemos {
+                seeds: vec![3],
+                wrist_mount: Some("behind_finger".into())
+            }
+        );
+        std::fs::write(
+            dir.path().join("summary.yaml"),
+            format!("wrist_mount: between_fingers\n{lines}"),
+        )
+        .unwrap();
+        assert_eq!(
+            recorded_demos(dir.path()).wrist_mount.as_deref(),
+            Some("between_fingers")
+        );
+    }
 
     /// Two trainings on one dataset write the same cache files at once (measured: the
     /// second `tdp train` of a side-by-side pair died with "index.json: No such file"

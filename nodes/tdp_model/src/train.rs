@@ -318,6 +318,7 @@ pub fn train(
             path: run.config(),
             source,
         })?;
+        let recorded = crate::checkpoint::recorded_demos(&ds.dir);
         let info = RunInfo {
             variant: cfg.model.variant,
             architecture: cfg.architecture().into_iter().collect(),
@@ -326,7 +327,8 @@ pub fn train(
             history: History::default(),
             train_episodes: names(&train_eps),
             val_episodes: names(&val_eps),
-            demo_seeds: crate::checkpoint::recorded_seeds(&ds.dir),
+            demo_seeds: recorded.seeds,
+            demo_wrist_mount: recorded.wrist_mount,
             train_content: contents(&train_eps),
             val_content: contents(&val_eps),
         };

@@ -275,10 +275,14 @@ pub fn twin_checkpoint() -> TwinCheckpoint {
 /// `tdp eval` of the checkpoint on its training seeds, deterministic (oracle planner,
 /// `--noise-scale 0`), with `args` added; returns results.json.
 pub fn eval(args: &[&str], out: &Path, domain: u16) -> serde_json::Value {
-    let ckpt = twin_checkpoint();
+    eval_run(&twin_checkpoint().run, args, out, domain)
+}
+
+/// [`eval`] of another run directory (a copy of the checkpoint's, say).
+pub fn eval_run(run: &Path, args: &[&str], out: &Path, domain: u16) -> serde_json::Value {
     let status = Command::new(super::bin("tdp"))
-        .args(["eval", "--task", ckpt.task, "--run"])
-        .arg(&ckpt.run)
+        .args(["eval", "--task", TASK, "--run"])
+        .arg(run)
         .args([
             "--planner",
             "oracle",

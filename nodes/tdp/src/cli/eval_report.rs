@@ -276,6 +276,11 @@ impl Report {
                     .map(|x| format!(", tdp_policy {x}"))
                     .collect::<String>()
                 + &p
+                    .run_sim_params
+                    .iter()
+                    .flat_map(|(run, xs)| xs.iter().map(move |x| format!(", {run}: franka_sim {x} (its demos')")))
+                    .collect::<String>()
+                + &p
                     .sim_params
                     .iter()
                     .map(|x| format!(", franka_sim {x}"))

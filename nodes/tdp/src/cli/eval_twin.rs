@@ -132,8 +132,9 @@ pub struct TwinArgs {
     #[arg(long = "policy-param", value_name = "KEY:=VALUE")]
     policy_params: Vec<String>,
     /// A franka_sim parameter for every episode (repeatable), e.g. `--sim-param
-    /// cameras.wrist.mount:=between_fingers` for a run whose demos were recorded so
-    /// (`tdp sim record --wrist-mount`; the mount is in the demos' summary.yaml).
+    /// variations.table_color_jitter:=0.2`. The wrist camera is mounted where each run's
+    /// demos had it (run.json's `demo_wrist_mount`); `--sim-param
+    /// cameras.wrist.mount:=MOUNT` mounts it elsewhere for every run.
     #[arg(long = "sim-param", value_name = "KEY:=VALUE")]
     sim_params: Vec<String>,
     /// Keep each episode's rosbag2 recording (every topic) in its folder.
@@ -178,6 +179,9 @@ pub struct Protocol {
     pub policy_params: Vec<String>,
     /// franka_sim parameters set for the evaluation (--sim-param).
     pub sim_params: Vec<String>,
+    /// franka_sim parameters of each run, from its demos (the wrist camera's mount),
+    /// applied before --sim-param.
+    pub run_sim_params: BTreeMap<String, Vec<String>>,
 }
 
 /// One evaluated run.
@@ -186,6 +190,57 @@ struct RunSpec {
     name: String,
     demo_seeds: Vec<u64>,
     grid: tdp_geometry::VoxelGrid,
+    /// franka_sim parameters that set the twin up as the run's demos were recorded.
+    sim_params: Vec<String>,
+}
+
+const WRIST_MOUNT_PARAM: &str = "cameras.wrist.mount";
+
+/// The franka_sim parameters that mount the twin's wrist camera where run `name`'s
+/// demos had it (`demo_wrist_mount`, from their summary.yaml): a policy sees the world
+/// through the camera it was trained with. An explicit `--sim-param
+/// cameras.wrist.mount:=...` wins, with a warning when it differs.
+fn demo_camera_params(
+    name: &str,
+    demo_wrist_mount: Option<&str>,
+    sim_params: &[String],
+) -> anyhow::Result<Vec<String>> {
+    let explicit = sim_params.iter().rev().find_map(|p| {
+        let (key, value) = p.split_once(":=")?;
+        (key.trim() == WRIST_MOUNT_PARAM).then(|| value.trim().to_string())
+    });
+    match (demo_wrist_mount, explicit) {
+        (Some(demo), None) => {
+            let param = format!("{WRIST_MOUNT_PARAM}:={demo}");
+            franka_sim::config::SimConfig::layered(None, std::slice::from_ref(&param))
+                .with_context(|| format!("{name}'s run.json: demo_wrist_mount {demo:?}"))?;
+            Ok(vec![param])
+        }
+        (Some(demo), Some(explicit)) => {
+            if demo != explicit {
+                eprintln!(
+                    "warning: {name}'s demos had the wrist camera {demo}; evaluating it with \
+                     {explicit} (--sim-param), a camera it was not trained with"
+                );
+            }
+            Ok(Vec::new())
+        }
+        (None, None) => {
+            let default = franka_sim::config::SimConfig::layered(None, &[])?
+                .cameras
+                .wrist
+                .mount;
+            eprintln!(
+                "note: {name}'s run.json does not say where its demos' wrist camera sat \
+                 (demos not from `tdp sim record`, or a run from before it was kept): the \
+                 twin's default ({}) is used; pass --sim-param {WRIST_MOUNT_PARAM}:=MOUNT if \
+                 its demos had another",
+                serde_json::to_value(default)?.as_str().unwrap_or("?")
+            );
+            Ok(Vec::new())
+        }
+        (None, Some(_)) => Ok(Vec::new()),
+    }
 }
 
 fn variation_overrides(vars: &[VariationArg]) -> (Variations, Vec<String>) {
@@ -300,9 +355,12 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
                  held-out seeds cannot be checked"
             );
         }
+        let sim_params =
+            demo_camera_params(&name, info.demo_wrist_mount.as_deref(), &a.sim_params)?;
         runs.push(RunSpec {
             dir: dir.clone(),
             name,
+            sim_params,
             demo_seeds: info.demo_seeds.clone(),
             grid: cfg
                 .dataset
@@ -323,6 +381,11 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
         noise_scale: a.noise_scale,
         policy_params: a.policy_params.clone(),
         sim_params: a.sim_params.clone(),
+        run_sim_params: runs
+            .iter()
+            .filter(|r| !r.sim_params.is_empty())
+            .map(|r| (r.name.clone(), r.sim_params.clone()))
+            .collect(),
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     eprintln!(
@@ -500,7 +563,11 @@ fn run_episode(
         )));
     }
     sim_args.extend(p(&format!("cameras.noise_sigma:={}", protocol.noise_sigma)));
-    for v in variation_params.iter().chain(&protocol.sim_params) {
+    for v in variation_params
+        .iter()
+        .chain(&run.sim_params)
+        .chain(&protocol.sim_params)
+    {
         sim_args.extend(p(v));
     }
     if a.record {
@@ -911,6 +978,27 @@ fn run_episode(
 mod tests {
     use super::*;
     use tdp_msgs::geometry_msgs::msg::{Transform, TransformStamped, Vector3};
+
+    #[test]
+    fn the_twin_gets_the_runs_wrist_mount_unless_the_command_line_names_one() {
+        let mount = |demo: Option<&str>, cli: &[&str]| {
+            let cli: Vec<String> = cli.iter().map(|s| s.to_string()).collect();
+            demo_camera_params("run", demo, &cli)
+        };
+        assert_eq!(
+            mount(Some("behind_finger"), &["physics.timestep_s:=0.002"]).unwrap(),
+            ["cameras.wrist.mount:=behind_finger"]
+        );
+        assert!(mount(
+            Some("behind_finger"),
+            &[" cameras.wrist.mount := between_fingers"]
+        )
+        .unwrap()
+        .is_empty());
+        assert!(mount(None, &[]).unwrap().is_empty());
+        let err = mount(Some("on_the_elbow"), &[]).unwrap_err();
+        assert!(format!("{err:#}").contains("demo_wrist_mount"), "{err:#}");
+    }
 
     fn truth(blocks: &[(&str, [f64; 3])]) -> TFMessage {
         TFMessage {

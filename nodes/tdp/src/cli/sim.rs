@@ -56,10 +56,10 @@ pub struct RecordArgs {
     /// (config: expert.grasp_offset_m; 0 = centred).
     #[arg(long)]
     grasp_offset_m: Option<f64>,
-    /// Where the wrist camera sits on the hand: behind_finger (one finger fills the middle
-    /// of the view) or between_fingers (it sees the held block and what is below it).
-    /// Evaluate with the same: `tdp eval --sim-param cameras.wrist.mount:=MOUNT`
-    /// (config: cameras.wrist.mount).
+    /// Where the wrist camera sits on the hand: between_fingers (the default: it sees the
+    /// held block and what is below it) or behind_finger (one finger fills the middle of
+    /// the view). summary.yaml records it; a run trained on the demos keeps it and `tdp
+    /// eval` mounts the twin's camera the same way (config: cameras.wrist.mount).
     #[arg(long)]
     wrist_mount: Option<String>,
 }
