@@ -506,16 +506,19 @@ impl Engine {
         out
     }
 
-    /// The chunk of the waiting front frame once its wrist frame (within tolerance) and an
-    /// arm state at or after it are here. On a robot the 1 kHz arm state is always ahead
-    /// of a camera frame; in the twin both carry the same stamp and race.
+    /// The chunk of the waiting front frame once its wrist frame (the nearest, within
+    /// tolerance, and no later one can be nearer) and an arm state at or after it are
+    /// here. On a robot the 1 kHz arm state is always ahead of a camera frame; in the
+    /// twin all three carry the same stamp and race, and an observation that depended on
+    /// which came first would make lockstep evaluations depend on the machine's load.
     fn chunk_if_complete(&mut self) -> Vec<Output> {
         let Some(t_ns) = self.waiting else {
             return Vec::new();
         };
         let wrist = self.frames[1]
             .nearest(t_ns, self.image_tolerance_ns())
-            .is_some();
+            .is_some()
+            && self.frames[1].nearest_is_settled(t_ns);
         let arm = self.arm.newest().is_some_and(|(s, _)| *s >= t_ns);
         if !(wrist && arm) {
             return Vec::new();

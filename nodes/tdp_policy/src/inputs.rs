@@ -119,17 +119,18 @@ impl<T> History<T> {
             .filter(|(s, _)| (s - stamp_ns).abs() <= tolerance_ns)
     }
 
-    /// Like [`Self::nearest`], among the values for which `pred` holds.
-    pub fn nearest_where(
-        &self,
-        stamp_ns: i64,
-        tolerance_ns: i64,
-        pred: impl Fn(&T) -> bool,
-    ) -> Option<&(i64, T)> {
-        self.items
-            .iter()
-            .filter(|(s, v)| (s - stamp_ns).abs() <= tolerance_ns && pred(v))
-            .min_by_key(|(s, _)| (s - stamp_ns).abs())
+    /// Whether the value nearest `stamp_ns` is known for good, whatever arrives later (a
+    /// stream arrives in stamp order): one stamped at or after it is here, or the newest
+    /// is nearer to it than half the stream's last period, so the next one will be
+    /// farther. Two streams stamped alike (the twin's cameras) then pair the same way
+    /// whichever arrives first.
+    pub fn nearest_is_settled(&self, stamp_ns: i64) -> bool {
+        let mut newest = self.items.iter().rev().map(|(s, _)| *s);
+        match (newest.next(), newest.next()) {
+            (Some(last), _) if last >= stamp_ns => true,
+            (Some(last), Some(before)) => 2 * (stamp_ns - last) < last - before,
+            _ => false,
+        }
     }
 
     pub fn get_mut(&mut self, stamp_ns: i64) -> Option<&mut T> {
@@ -227,9 +228,10 @@ mod tests {
         }
         assert_eq!(h.nearest(240, 20).map(|x| x.1), Some(250));
         assert_eq!(h.nearest(160, 20), None);
-        assert_eq!(
-            h.nearest_where(240, 100, |v| *v < 250).map(|x| x.1),
-            Some(200)
+        assert!(h.nearest_is_settled(300) && h.nearest_is_settled(310));
+        assert!(
+            !h.nearest_is_settled(360),
+            "the next value, at ~350, may be nearer"
         );
         assert_eq!(h.newest().map(|x| x.0), Some(300));
         h.push(2_000, 2_000);

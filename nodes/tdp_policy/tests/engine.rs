@@ -40,10 +40,38 @@ fn policy(variant: Variant) -> Policy {
 /// [`policy`] with the predicted gripper width inside `widths_m` [m] (equal ends: always
 /// that width).
 fn policy_with_widths(variant: Variant, widths_m: [f64; 2]) -> Policy {
-    let cfg = tiny(variant);
+    policy_from(tiny(variant), widths_m, false)
+}
+
+/// [`policy`] whose chunks depend on its images (at the tiny config's 28 px crop the
+/// ResNet's last feature map is 1x1, and its keypoints are the same for every image),
+/// with weights that do not come from libtorch's global generator, which the tests
+/// running beside it draw from too. Its images' size [px].
+fn policy_that_sees() -> (Policy, u32) {
+    let mut cfg = tiny(Variant::Dp);
+    cfg.dataset.policy_image.width_px = 96;
+    cfg.dataset.policy_image.height_px = 96;
+    cfg.model.crop_px = [84, 84];
+    (policy_from(cfg, [0.0, 0.08], true), 96)
+}
+
+fn policy_from(cfg: TdpConfig, widths_m: [f64; 2], own_weights: bool) -> Policy {
     tch::manual_seed(3);
     let vs = VarStore::new(Device::Cpu);
     let net = TdpNet::new(&vs.root(), &cfg);
+    if own_weights {
+        let mut named: Vec<(String, tch::Tensor)> = vs.variables().into_iter().collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        tch::no_grad(|| {
+            for (k, (_, mut w)) in named.into_iter().enumerate() {
+                let n = w.numel();
+                let values: Vec<f32> = (0..n)
+                    .map(|i| (0.3 * ((i * 7919 + k * 104_729) as f32 * 0.618).sin()))
+                    .collect();
+                w.copy_(&tch::Tensor::from_slice(&values).reshape(w.size()));
+            }
+        });
+    }
     let rows: Vec<Vec<f64>> = [(-0.01, widths_m[0]), (0.01, widths_m[1])]
         .iter()
         .map(|(d, width_m)| {
@@ -761,4 +789,79 @@ fn a_refused_chunk_cancels_the_gripper_goal_an_earlier_chunk_scheduled() {
             .any(|o| matches!(o, Output::Trajectory(_))),
         "the grasp follows a chunk that was sent"
     );
+}
+
+/// The twin stamps both cameras and the arm alike, and which of them reaches the policy
+/// first (and whether it was encoded before the next came) depends on the machine's
+/// load. The chunks must not: each observation pairs the front frame with the wrist
+/// frame of its instant, as the dataset does, however the frames arrive.
+#[test]
+fn the_chunks_do_not_depend_on_which_camera_frame_arrives_first() {
+    #[derive(Clone, Copy, Debug)]
+    enum Order {
+        WristThenFront,
+        WristEncodedThenFront,
+        FrontEncodedThenWrist,
+    }
+    let chunks = |order: Order| -> Vec<Vec<f64>> {
+        let (policy, image_px) = policy_that_sees();
+        // Deterministic DDIM: the noise would come from the global generator too.
+        let mut rig = Rig::with_policy(
+            policy,
+            &["enable.at_start:=true", "sampling.noise_scale:=0.0"],
+        );
+        rig.robot = SyntheticRobot::new(image_px);
+        for t_ms in 0..1_600 {
+            let t = t_ms * MS;
+            rig.clock.store(t, Ordering::Relaxed);
+            if t_ms % 66 == 0 {
+                let m = rig.robot.gripper_state(t);
+                rig.feed(Input::GripperState(m));
+            }
+            // The arm state of each instant first, as on a robot (1 kHz).
+            if t_ms % 10 == 0 || t_ms % 33 == 0 {
+                let m = arm(&rig.robot, t, READY_POSE_RAD);
+                rig.feed(Input::ArmState(m));
+            }
+            if t_ms % 33 == 0 {
+                let (w, f) = (rig.robot.image(t), rig.robot.image(t));
+                let (w, f) = (
+                    Input::Image(Camera::Wrist, w, Instant::now()),
+                    Input::Image(Camera::Front, f, Instant::now()),
+                );
+                match order {
+                    Order::WristThenFront => {
+                        rig.feed(w);
+                        rig.feed(f);
+                    }
+                    Order::WristEncodedThenFront => {
+                        rig.feed(w);
+                        rig.settle();
+                        rig.feed(f);
+                    }
+                    Order::FrontEncodedThenWrist => {
+                        rig.feed(f);
+                        rig.settle();
+                        rig.feed(w);
+                    }
+                }
+            }
+            rig.settle();
+        }
+        rig.out
+            .iter()
+            .filter_map(|o| match o {
+                Output::Chunk(c) => Some(c.positions.clone()),
+                _ => None,
+            })
+            .collect()
+    };
+    let reference = chunks(Order::WristThenFront);
+    assert_eq!(reference.len(), 3, "chunks at ~0.13, ~0.83 and ~1.55 s");
+    for order in [Order::WristEncodedThenFront, Order::FrontEncodedThenWrist] {
+        assert!(
+            chunks(order) == reference,
+            "{order:?}: other chunks than with the wrist frame first"
+        );
+    }
 }

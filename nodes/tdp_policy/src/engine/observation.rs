@@ -99,12 +99,11 @@ impl Engine {
                 let front = self.frames[0]
                     .nearest(at, tol(obs.image_tolerance_ms))
                     .ok_or(missing("front image"))?;
-                // The wrist frame of the same instant often arrives with the front one;
-                // one already encoded, still within tolerance, keeps it off the
-                // critical path (the dataset pairs frames with the same tolerance).
+                // The wrist frame nearest in time, as the dataset pairs them, even when
+                // an older one is already encoded: which frames happen to be encoded
+                // depends on the machine's load, and the observation must not.
                 let wrist = self.frames[1]
-                    .nearest_where(at, tol(obs.image_tolerance_ms), |f| f.features.is_some())
-                    .or_else(|| self.frames[1].nearest(at, tol(obs.image_tolerance_ms)))
+                    .nearest(at, tol(obs.image_tolerance_ms))
                     .ok_or(missing("wrist image"))?;
                 let arm = self
                     .arm
