@@ -66,7 +66,7 @@ fn policy_from(cfg: TdpConfig, widths_m: [f64; 2], own_weights: bool) -> Policy 
             for (k, (_, mut w)) in named.into_iter().enumerate() {
                 let n = w.numel();
                 let values: Vec<f32> = (0..n)
-                    .map(|i| (0.3 * ((i * 7919 + k * 104_729) as f32 * 0.618).sin()))
+                    .map(|i| 0.3 * ((i * 7919 + k * 104_729) as f32 * 0.618).sin())
                     .collect();
                 w.copy_(&tch::Tensor::from_slice(&values).reshape(w.size()));
             }
