@@ -395,3 +395,57 @@ fn tdp_eval_mounts_the_wrist_camera_where_the_runs_demos_had_it() {
         );
     }
 }
+
+/// `tdp eval --noise SIGMA` puts Gaussian noise on the twin's camera images (until
+/// session 17 the live twin ignored it: only `tdp sim record` added it). Checked on the
+/// front frames two evaluations recorded, clean and with sigma 0.3: at the same instant
+/// (lockstep) the noisy frame differs from the clean one by the noise's mean absolute
+/// value, 0.8 sigma (a little less where it clips at black or white).
+#[test]
+fn tdp_eval_noise_reaches_the_twins_cameras() {
+    use tdp_msgs::sensor_msgs::msg::Image;
+    assert_eq!(std::env::var("TDP_NETNS").as_deref(), Ok("1"));
+    let ckpt = common::twin_checkpoint::twin_checkpoint();
+    let tmp = tempfile::tempdir().unwrap();
+    let seed = ckpt.seeds[0].to_string();
+    let first_front = |sigma: &str| -> Image {
+        let args = [
+            "--episodes",
+            "1",
+            "--seed",
+            &seed,
+            "--time-limit-s",
+            "1",
+            "--record",
+            "--noise",
+            sigma,
+        ];
+        let results = eval(&args, &tmp.path().join(sigma), 68);
+        assert_eq!(
+            results["protocol"]["noise_sigma"].as_f64(),
+            sigma.parse().ok()
+        );
+        let bag = Path::new(results["episodes"][0]["log_dir"].as_str().unwrap()).join("episode");
+        let frames: Vec<(u64, Image)> =
+            read_topic_at(&bag, "/camera/camera/color/image_raw", |m| m.log_time_ns);
+        frames
+            .into_iter()
+            .map(|(_, f)| f)
+            .min_by_key(|f| f.header.stamp.to_ns())
+            .expect("front frames in the bag")
+    };
+    let (clean, noisy) = (first_front("0"), first_front("0.3"));
+    assert_eq!(clean.header.stamp, noisy.header.stamp);
+    assert_eq!(clean.data.len(), noisy.data.len());
+    let mean_abs = clean
+        .data
+        .iter()
+        .zip(&noisy.data)
+        .map(|(a, b)| (f64::from(*a) - f64::from(*b)).abs() / 255.0)
+        .sum::<f64>()
+        / clean.data.len() as f64;
+    assert!(
+        (0.15..0.3).contains(&mean_abs),
+        "mean |noisy - clean| = {mean_abs:.3} of full scale, sigma 0.3"
+    );
+}

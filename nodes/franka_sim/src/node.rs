@@ -145,6 +145,10 @@ fn sim_thread(
         Period::new(config.rates.ground_truth_hz),
     );
     let mut clock = Period::new(config.rates.joint_states_hz.min(250.0));
+    // The cameras' sensor noise, as `tdp sim record` adds it (front, then wrist).
+    let mut noise = (config.cameras.noise_sigma > 0.0).then(|| {
+        tdp_vision::GaussianNoise::new(config.cameras.noise_sigma, config.cameras.noise_seed)
+    });
     let mut announced = usize::MAX;
     let mut waiting: Vec<(u64, oneshot::Sender<GripperOutcome>)> = Vec::new();
     let plan_id = format!("sim-{}-{}", cell.episode.task, cell.episode.seed);
@@ -287,7 +291,12 @@ fn sim_thread(
             }));
         }
         if cameras.due(now) {
-            let f = cell.sim.render_front()?;
+            let mut f = cell.sim.render_front()?;
+            let mut w = cell.sim.render_wrist()?;
+            if let Some(noise) = noise.as_mut() {
+                noise.apply(&mut f.rgb);
+                noise.apply(&mut w.rgb);
+            }
             let (color, depth) = driver::images(&f, FRONT_OPTICAL_FRAME, t_ns);
             let info = driver::camera_info(
                 front.width_px,
@@ -297,7 +306,6 @@ fn sim_thread(
                 t_ns,
             );
             let front_msg = Outgoing::Front(color, depth, info);
-            let w = cell.sim.render_wrist()?;
             let (color, _) = driver::images(&w, WRIST_OPTICAL_FRAME, t_ns);
             let info = driver::camera_info(
                 wrist.width_px,
