@@ -408,7 +408,7 @@ fn tdp_eval_noise_reaches_the_twins_cameras() {
     let ckpt = common::twin_checkpoint::twin_checkpoint();
     let tmp = tempfile::tempdir().unwrap();
     let seed = ckpt.seeds[0].to_string();
-    let first_front = |sigma: &str| -> Image {
+    let fronts = |sigma: &str| -> std::collections::BTreeMap<i64, Image> {
         let args = [
             "--episodes",
             "1",
@@ -430,12 +430,16 @@ fn tdp_eval_noise_reaches_the_twins_cameras() {
             read_topic_at(&bag, "/camera/camera/color/image_raw", |m| m.log_time_ns);
         frames
             .into_iter()
-            .map(|(_, f)| f)
-            .min_by_key(|f| f.header.stamp.to_ns())
-            .expect("front frames in the bag")
+            .map(|(_, f)| (f.header.stamp.to_ns(), f))
+            .collect()
     };
-    let (clean, noisy) = (first_front("0"), first_front("0.3"));
-    assert_eq!(clean.header.stamp, noisy.header.stamp);
+    // The first instant both recorders caught (each subscribes once it has discovered
+    // the topic, at a moment that depends on the machine's load).
+    let (clean, noisy) = (fronts("0"), fronts("0.3"));
+    let (clean, noisy) = clean
+        .iter()
+        .find_map(|(t, c)| Some((c, noisy.get(t)?)))
+        .expect("a front frame of the same instant in both bags");
     assert_eq!(clean.data.len(), noisy.data.len());
     let mean_abs = clean
         .data
