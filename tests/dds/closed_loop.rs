@@ -329,6 +329,28 @@ fn the_same_evaluation_twice_gives_the_same_outcomes_and_commands() {
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
 }
 
+/// `tdp eval` of `run`: the first sim second of one episode on `seed`, recorded, with
+/// `extra` arguments; returns results.json.
+fn first_second_recorded(
+    run: &Path,
+    seed: &str,
+    extra: &[&str],
+    out: &Path,
+    domain: u16,
+) -> serde_json::Value {
+    let mut args = vec![
+        "--episodes",
+        "1",
+        "--seed",
+        seed,
+        "--time-limit-s",
+        "1",
+        "--record",
+    ];
+    args.extend_from_slice(extra);
+    common::twin_checkpoint::eval_run(run, &args, out, domain)
+}
+
 /// A run keeps where its demos' wrist camera sat (run.json's `demo_wrist_mount`, from
 /// their summary.yaml) and `tdp eval` mounts the twin's camera there. Checked on the
 /// camera's pose in each evaluation's own `/tf_static` (6 cm off the approach axis: on
@@ -358,20 +380,11 @@ fn tdp_eval_mounts_the_wrist_camera_where_the_runs_demos_had_it() {
     std::fs::write(behind.join("run.json"), info.to_string()).unwrap();
 
     let seed = ckpt.seeds[0].to_string();
-    let args = [
-        "--episodes",
-        "1",
-        "--seed",
-        &seed,
-        "--time-limit-s",
-        "1",
-        "--record",
-    ];
     for (run, mount, axis) in [
         (ckpt.run.as_path(), "between_fingers", 0),
         (&behind, "behind_finger", 1),
     ] {
-        let results = common::twin_checkpoint::eval_run(run, &args, &tmp.path().join(mount), 67);
+        let results = first_second_recorded(run, &seed, &[], &tmp.path().join(mount), 67);
         let name = run.file_name().unwrap().to_str().unwrap();
         assert_eq!(
             results["protocol"]["run_sim_params"][name],
@@ -409,18 +422,8 @@ fn tdp_eval_noise_reaches_the_twins_cameras() {
     let tmp = tempfile::tempdir().unwrap();
     let seed = ckpt.seeds[0].to_string();
     let fronts = |sigma: &str| -> std::collections::BTreeMap<i64, Image> {
-        let args = [
-            "--episodes",
-            "1",
-            "--seed",
-            &seed,
-            "--time-limit-s",
-            "1",
-            "--record",
-            "--noise",
-            sigma,
-        ];
-        let results = eval(&args, &tmp.path().join(sigma), 68);
+        let noise = ["--noise", sigma];
+        let results = first_second_recorded(&ckpt.run, &seed, &noise, &tmp.path().join(sigma), 68);
         assert_eq!(
             results["protocol"]["noise_sigma"].as_f64(),
             sigma.parse().ok()
