@@ -127,8 +127,13 @@ train:
   val_every_steps: 200
   # Checkpoint every this many steps (and always at the end).
   checkpoint_every_steps: 500
-  # Gaussian noise augmentation on the images (sigma on [0, 1]; 0 = off).
-  image_noise_sigma: 0.0
+  # Gaussian noise augmentation on the images: per window and camera, sigma uniform in
+  # [0, this] on [0, 1] intensities, clamped as a camera clamps; 0 = off.
+  image_noise_max_sigma: 0.0
+  # Colour jitter per window and camera: brightness offset up to +-this on [0, 1], and
+  # contrast factor in [1 - this, 1 + this] about the image's mean; 0 = off.
+  color_jitter_brightness: 0.0
+  color_jitter_contrast: 0.0
   # Trajectory augmentation (TDP): a sample's whole voxel path moves by up to this many
   # cells per axis, staying on the grid, so the network follows the path as a guide and
   # finds the object in the images, as it must when a planner is off by a cell. 0 = off.

@@ -169,8 +169,19 @@ pub struct TrainConfig {
     pub val_every_steps: usize,
     /// Checkpoint every this many steps (default 500; and always at the end).
     pub checkpoint_every_steps: usize,
-    /// Gaussian image noise augmentation sigma on [0, 1] intensities (default 0 = off).
-    pub image_noise_sigma: f32,
+    /// Gaussian image noise augmentation: each window and camera gets a sigma drawn
+    /// uniformly in [0, this] on [0, 1] intensities, clamped as a camera clamps (default
+    /// 0 = off).
+    #[serde(alias = "image_noise_sigma")]
+    pub image_noise_max_sigma: f32,
+    /// Colour jitter augmentation: brightness offset up to this on [0, 1] intensities
+    /// (default 0 = off).
+    #[serde(default)]
+    pub color_jitter_brightness: f32,
+    /// Colour jitter augmentation: contrast factor in [1 - this, 1 + this] about the
+    /// image's mean (default 0 = off).
+    #[serde(default)]
+    pub color_jitter_contrast: f32,
     /// Trajectory augmentation: a training sample's whole voxel path moves by up to this
     /// many cells along each axis (staying inside the grid), so the network takes the path
     /// as a guide and finds the object in the images, as it must with an imprecise planner
@@ -351,6 +362,14 @@ impl TdpConfig {
                 "train.ema_max_decay",
                 format!("{} is not in [0, 1]", t.ema_max_decay),
             ));
+        }
+        for (key, v) in [
+            ("train.color_jitter_brightness", t.color_jitter_brightness),
+            ("train.color_jitter_contrast", t.color_jitter_contrast),
+        ] {
+            if !(0.0..1.0).contains(&v) {
+                return Err(invalid(key, format!("{v} is not in [0, 1)")));
+            }
         }
         if !(0.0..=1.0).contains(&t.trajectory_shift_probability) {
             return Err(invalid(

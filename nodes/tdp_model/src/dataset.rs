@@ -534,7 +534,7 @@ impl<'a> Batcher<'a> {
         normalizer: &'a Normalizer,
         grid: VoxelGrid,
     ) -> Self {
-        let sigma = cfg.train.image_noise_sigma;
+        let sigma = cfg.train.image_noise_max_sigma;
         let grids = ds
             .episodes
             .iter()
@@ -572,9 +572,19 @@ impl<'a> Batcher<'a> {
         let mut states = Vec::with_capacity(b * to * a);
         let mut actions = Vec::with_capacity(b * t * a);
         let mut grids = Vec::with_capacity(b * self.grid.cell_count());
+        let jitter = tdp_vision::ColorJitter {
+            brightness: self.cfg.train.color_jitter_brightness,
+            contrast: self.cfg.train.color_jitter_contrast,
+        };
         for win in ws {
             let ep = &self.ds.episodes[win.episode];
             let st = &ep.subtasks[win.subtask];
+            // One lighting per window and camera: both observation steps share it.
+            let lighting = (crop == Crop::Random && !jitter.is_off())
+                .then(|| [jitter.draw(rng), jitter.draw(rng)]);
+            let max_sigma = self.cfg.train.image_noise_max_sigma;
+            let sigmas = (crop == Crop::Random && max_sigma > 0.0)
+                .then(|| [rng.gen_range(0.0..=max_sigma), rng.gen_range(0.0..=max_sigma)]);
             for k in 0..to as i64 {
                 let s = sample_at(st, win, k);
                 for (cam, frames) in [&ep.front, &ep.wrist].into_iter().enumerate() {
@@ -587,8 +597,11 @@ impl<'a> Batcher<'a> {
                         let row = &frames[s][(y * w + x0) * 3..(y * w + x0 + cw) * 3];
                         images[cam].extend_from_slice(row);
                     }
-                    if let (Some(n), Crop::Random) = (self.noise.as_mut(), crop) {
-                        n.apply(&mut images[cam][start..]);
+                    if let Some(lighting) = &lighting {
+                        lighting[cam].apply(&mut images[cam][start..]);
+                    }
+                    if let (Some(n), Some(sigmas)) = (self.noise.as_mut(), &sigmas) {
+                        n.apply_sigma(&mut images[cam][start..], sigmas[cam]);
                     }
                 }
                 states.extend(self.normalizer.state.normalize_row(&ep.states[s]));

@@ -8,7 +8,7 @@
 //! - [`camera`]: pinhole intrinsics from CameraInfo and deprojection.
 //! - [`synthetic`]: a ray-cast RGB-D view of boxes on a table (tests and benchmarks).
 //! - [`bag_frame`]: one front-camera frame (colour, depth, camera_info, pose) from a bag.
-//! - [`noise`]: Gaussian image noise for the robustness experiments.
+//! - [`noise`]: Gaussian image noise (robustness experiments) and colour jitter (training).
 
 pub mod bag_frame;
 pub mod camera;
@@ -19,5 +19,5 @@ pub mod synthetic;
 
 pub use camera::{CameraError, Intrinsics};
 pub use decode::{decode_color, decode_depth, DepthImage, FrameError};
-pub use noise::GaussianNoise;
+pub use noise::{ColorJitter, GaussianNoise, Jitter};
 pub use resize::{resize_center_crop, PolicyImage};

@@ -50,6 +50,11 @@ pub struct PlayArgs {
     /// Wait this long after creating the publishers before the first message [s].
     #[arg(long, default_value_t = 0.2)]
     delay: f64,
+    /// After the last message, wait up to this long for every reliable subscriber to
+    /// acknowledge all of it before the publishers go (a lost sample is resent only while
+    /// its writer exists) [s]; 0 leaves at once.
+    #[arg(long, default_value_t = 5.0, value_name = "SECONDS")]
+    wait_for_all_acked: f64,
 }
 
 #[derive(Debug, Args)]
@@ -286,14 +291,36 @@ pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
                 break;
             }
         }
-        // Let reliable writers finish delivering before they disappear.
-        tokio::time::sleep(Duration::from_millis(500)).await;
+        let unacknowledged = wait_for_all_acked(&played, a.wait_for_all_acked).await;
+        if !unacknowledged.is_empty() {
+            tracing::warn!(
+                "not every subscriber acknowledged all of {} within {} s (--wait-for-all-acked); \
+                 they may have missed the last messages",
+                unacknowledged.join(", "),
+                a.wait_for_all_acked
+            );
+        }
         drop(played);
         drop(clock);
         node.close().await;
         eprintln!("published {published} messages");
         Ok(ExitCode::SUCCESS)
     })
+}
+
+/// Waits until each played topic's reliable subscribers acknowledged everything written
+/// (RTPS repairs a lost sample only while its writer lives); the topics still waiting
+/// after `seconds`.
+async fn wait_for_all_acked(played: &BTreeMap<String, PlayedTopic>, seconds: f64) -> Vec<String> {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(seconds.max(0.0));
+    let mut waiting = Vec::new();
+    for (name, p) in played {
+        let acked = tokio::time::timeout_at(deadline, p.writer.async_wait_for_acknowledgments());
+        if !matches!(acked.await, Ok(Ok(true))) {
+            waiting.push(name.clone());
+        }
+    }
+    waiting
 }
 
 /// One received sample on its way to the bag.
