@@ -583,8 +583,12 @@ impl<'a> Batcher<'a> {
             let lighting = (crop == Crop::Random && !jitter.is_off())
                 .then(|| [jitter.draw(rng), jitter.draw(rng)]);
             let max_sigma = self.cfg.train.image_noise_max_sigma;
-            let sigmas = (crop == Crop::Random && max_sigma > 0.0)
-                .then(|| [rng.gen_range(0.0..=max_sigma), rng.gen_range(0.0..=max_sigma)]);
+            let sigmas = (crop == Crop::Random && max_sigma > 0.0).then(|| {
+                [
+                    rng.gen_range(0.0..=max_sigma),
+                    rng.gen_range(0.0..=max_sigma),
+                ]
+            });
             for k in 0..to as i64 {
                 let s = sample_at(st, win, k);
                 for (cam, frames) in [&ep.front, &ep.wrist].into_iter().enumerate() {

@@ -92,7 +92,9 @@ impl Jitter {
         let mean = pixels.iter().map(|&p| f32::from(p)).sum::<f32>() / pixels.len() as f32;
         let offset = mean * (1.0 - self.contrast) + self.brightness * 255.0;
         for p in pixels {
-            *p = (f32::from(*p) * self.contrast + offset).clamp(0.0, 255.0).round() as u8;
+            *p = (f32::from(*p) * self.contrast + offset)
+                .clamp(0.0, 255.0)
+                .round() as u8;
         }
     }
 }
@@ -113,7 +115,10 @@ mod tests {
         lower.apply(&mut low);
         for (a, b) in img.iter().zip(&low) {
             let want = (f64::from(*a) - mean) * 0.5 + mean;
-            assert!((f64::from(*b) - want).abs() <= 0.5, "{a} -> {b}, want {want}");
+            assert!(
+                (f64::from(*b) - want).abs() <= 0.5,
+                "{a} -> {b}, want {want}"
+            );
         }
         let mut brighter = img.clone();
         Jitter {
