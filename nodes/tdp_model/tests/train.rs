@@ -334,3 +334,60 @@ fn relative_actions_are_offsets_from_the_current_state_and_deploy_absolute() {
     .unwrap_err();
     assert!(err.to_string().contains("model.actions: absolute"), "{err}");
 }
+
+#[test]
+fn image_augmentation_reaches_training_batches_only_with_one_lighting_per_window() {
+    let data = tempfile::tempdir().unwrap();
+    write_demo_bag(
+        &data.path().join("episode_0000"),
+        &SyntheticDemo {
+            duration_s: 6.0,
+            close_at_s: Some(2.5),
+            open_at_s: Some(4.5),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let clean = TdpConfig::parse(&tiny_text(), "tdp_tiny.yaml").unwrap();
+    let jittered_text = tiny_text().replace(
+        "  color_jitter_contrast: 0.0",
+        "  color_jitter_contrast: 0.9",
+    );
+    let jittered = TdpConfig::parse(&jittered_text, "tdp_tiny.yaml (contrast jitter)").unwrap();
+    jittered.validate().unwrap();
+    assert_eq!(jittered.train.color_jitter_contrast, 0.9);
+    let ds = Dataset::load(data.path(), &clean.dataset).unwrap();
+    let normalizer = fit_normalizer(&ds, &[0], &clean);
+    let grid = clean.dataset.validate().unwrap();
+    let ws = windows(&ds, &[0], &clean);
+    let batch = |cfg: &TdpConfig, crop| {
+        let mut rng: rand::rngs::StdRng = rand::SeedableRng::seed_from_u64(3);
+        Batcher::new(&ds, cfg, &normalizer, grid.clone()).batch(&ws, crop, &mut rng, Device::Cpu)
+    };
+    // Validation and inference images are never augmented.
+    let (a, b) = (batch(&clean, Crop::Centre), batch(&jittered, Crop::Centre));
+    assert!(a.front.equal(&b.front) && a.wrist.equal(&b.wrist));
+
+    // Per image spread [B, To]; with contrast jitter it varies from window to window, but
+    // both observation steps of a window share it.
+    let spread = |t: &tch::Tensor| t.flatten(2, -1).std_dim(-1, true, false);
+    let ratio_spread = |s: &tch::Tensor| {
+        let across = s.select(1, 1).std(true).double_value(&[]) / s.mean(None).double_value(&[]);
+        let within = (s.select(1, 0) - s.select(1, 1))
+            .abs()
+            .mean(None)
+            .double_value(&[])
+            / s.mean(None).double_value(&[]);
+        (across, within)
+    };
+    let (plain, _) = ratio_spread(&spread(&batch(&clean, Crop::Random).front));
+    let (across, within) = ratio_spread(&spread(&batch(&jittered, Crop::Random).front));
+    assert!(
+        across > 0.15 && across > 3.0 * plain,
+        "contrast varies across windows: {across:.3} against {plain:.3} without jitter"
+    );
+    assert!(
+        within < 0.3 * across,
+        "one lighting per window: steps differ by {within:.3}, windows by {across:.3}"
+    );
+}
