@@ -10,6 +10,7 @@
 //! 2. Determinism: two evaluations of the same seeds give the same outcomes and the same
 //!    commanded trajectories (run while the other test loads the machine).
 //! 3. The twin's wrist camera is mounted where the run's demos had it.
+//! 4. `tdp eval` killed outright takes its nodes with it.
 //!
 //! The checkpoint memorises its few demos, so the episodes use seeds it was trained on
 //! (`--allow-training-seeds`) with deterministic DDIM (`--noise-scale 0`): this tests the
@@ -454,5 +455,71 @@ fn tdp_eval_noise_reaches_the_twins_cameras() {
     assert!(
         (0.15..0.3).contains(&mean_abs),
         "mean |noisy - clean| = {mean_abs:.3} of full scale, sigma 0.3"
+    );
+}
+
+/// The PIDs whose parent is `pid` (from /proc/PID/stat's fourth field).
+fn children_of(pid: u32) -> Vec<u32> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|p| {
+            std::fs::read_to_string(format!("/proc/{p}/stat")).is_ok_and(|stat| {
+                // After the parenthesised command name: state, then the parent's PID.
+                stat.rsplit_once(')')
+                    .and_then(|(_, rest)| rest.split_whitespace().nth(1)?.parse::<u32>().ok())
+                    == Some(pid)
+            })
+        })
+        .collect()
+}
+
+/// A process that still exists and is not a zombie.
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        stat.rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_some_and(|state| state != "Z" && state != "X")
+    })
+}
+
+/// `tdp eval` killed outright (no chance to run its clean-up) takes its four nodes with
+/// it: left behind, a twin and a policy would run on and load the machine.
+#[test]
+fn a_killed_tdp_eval_takes_its_nodes_with_it() {
+    use std::time::{Duration, Instant};
+    assert_eq!(std::env::var("TDP_NETNS").as_deref(), Ok("1"));
+    let ckpt = common::twin_checkpoint::twin_checkpoint();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut eval = std::process::Command::new(common::bin("tdp"))
+        .args(["eval", "--task", common::twin_checkpoint::TASK, "--run"])
+        .arg(&ckpt.run)
+        .args(["--allow-training-seeds", "--episodes", "1", "--seed"])
+        .arg(ckpt.seeds[0].to_string())
+        .args(["--domain", "69", "--out"])
+        .arg(tmp.path())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut nodes = children_of(eval.id());
+    while nodes.len() < 4 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+        nodes = children_of(eval.id());
+    }
+    assert!(nodes.len() >= 4, "tdp eval started {} nodes", nodes.len());
+    eval.kill().unwrap();
+    eval.wait().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while nodes.iter().any(|&p| alive(p)) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let left: Vec<u32> = nodes.iter().copied().filter(|&p| alive(p)).collect();
+    for &p in &left {
+        unsafe { libc::kill(p as i32, libc::SIGKILL) };
+    }
+    assert!(
+        left.is_empty(),
+        "nodes still running after tdp eval was killed: {left:?}"
     );
 }

@@ -3,6 +3,7 @@
 //! this one).
 
 use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -107,6 +108,17 @@ impl Nodes {
             }
             None => Command::new(&exe),
         };
+        // The nodes go when this process goes, however it ends: a signal that kills it
+        // skips Drop, and nodes left behind would keep a twin and a policy running.
+        // SAFETY: pre_exec runs between fork and exec; prctl is async-signal-safe.
+        unsafe {
+            command.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) == -1 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
         let child = command
             .args(args)
             .env("ROS_DOMAIN_ID", domain.to_string())
