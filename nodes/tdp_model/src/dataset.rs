@@ -576,13 +576,13 @@ impl<'a> Batcher<'a> {
             brightness: self.cfg.train.color_jitter_brightness,
             contrast: self.cfg.train.color_jitter_contrast,
         };
+        let max_sigma = self.cfg.train.image_noise_max_sigma;
         for win in ws {
             let ep = &self.ds.episodes[win.episode];
             let st = &ep.subtasks[win.subtask];
             // One lighting per window and camera: both observation steps share it.
             let lighting = (crop == Crop::Random && !jitter.is_off())
                 .then(|| [jitter.draw(rng), jitter.draw(rng)]);
-            let max_sigma = self.cfg.train.image_noise_max_sigma;
             let sigmas = (crop == Crop::Random && max_sigma > 0.0).then(|| {
                 [
                     rng.gen_range(0.0..=max_sigma),

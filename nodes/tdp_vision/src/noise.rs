@@ -47,9 +47,8 @@ impl GaussianNoise {
 /// Brightness and contrast jitter, drawn once per training window and camera so that both
 /// observation steps see the same lighting: `x' = clamp((x - mean) * contrast + mean +
 /// brightness, 0, 1)` on [0, 1] intensities, `mean` the image's own, `contrast` uniform in
-/// `[1 - c, 1 + c]` and `brightness` in `[-b, b]`. A noisy camera reaches the policy's small
-/// image mostly as lost contrast (clamping pulls dark and bright pixels inwards, the resize
-/// averages the rest away), which this covers without training on the test's noise.
+/// `[1 - c, 1 + c]` and `brightness` in `[-b, b]`. Part of what a noisy camera does to the
+/// policy's image is lost contrast (clamping pulls dark and bright pixels inwards).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ColorJitter {
     pub brightness: f32,
