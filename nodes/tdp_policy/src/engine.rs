@@ -119,7 +119,8 @@ pub struct Engine {
     previous: Option<Sent>,
     hand: GripperCommander,
     trouble: Option<&'static str>,
-    stale_flagged: bool,
+    /// The tick watchdog has counted the current outage or refused input (once each).
+    input_trouble_flagged: bool,
     chunk_index: i64,
     last_status_ns: Option<i64>,
     /// Whether the controller subscribes to our trajectories (assumed until told).
@@ -176,7 +177,7 @@ impl Engine {
             waiting: None,
             previous: None,
             trouble: None,
-            stale_flagged: false,
+            input_trouble_flagged: false,
             chunk_index: 0,
             last_status_ns: None,
             controller: true,
@@ -288,16 +289,17 @@ impl Engine {
         self.notice_clock_jump();
         let now_ns = self.now_ns();
         let mut out: Vec<Output> = self.due_gripper_goal(now_ns).into_iter().collect();
-        // A stream that stops means no trigger (or a chunk waiting for its wrist frame):
-        // the watchdog still has to notice, once per outage.
+        // A stream that stops, or whose messages are refused (a NaN joint state is never
+        // kept, so no chunk completes), means no trigger: the watchdog still has to
+        // notice, once per outage, and name the refused input rather than its staleness.
         if self.frames[0].newest().is_some() {
-            match self.fresh(now_ns) {
-                Err(r) if !self.stale_flagged => {
-                    self.stale_flagged = true;
+            match self.gate_inputs(now_ns) {
+                Err(r) if !self.input_trouble_flagged => {
+                    self.input_trouble_flagged = true;
                     self.refuse(r);
                 }
                 Err(_) => {}
-                Ok(()) => self.stale_flagged = false,
+                Ok(()) => self.input_trouble_flagged = false,
             }
         }
         if self

@@ -681,6 +681,14 @@ fn fault_injection_table_nothing_is_sent_and_the_node_recovers_by_itself() {
             "{fault:?}: not counted as {kind}: {:?}",
             rig.engine.stats.refusals
         );
+        // The reason the operator reads names the fault, not a consequence of it (a NaN
+        // joint state is never kept, so the state also goes stale).
+        assert_eq!(
+            rig.engine.stats.last_refusal_kind,
+            Some(kind),
+            "{fault:?}: {:?}",
+            rig.engine.stats.last_refusal
+        );
         let status = last_status(&rig.out);
         assert!(
             !status.contains("\"state\":\"running\""),
