@@ -523,3 +523,57 @@ fn a_killed_tdp_eval_takes_its_nodes_with_it() {
         "nodes still running after tdp eval was killed: {left:?}"
     );
 }
+
+#[test]
+fn an_episode_whose_nodes_never_start_is_run_again_once() {
+    assert_eq!(std::env::var("TDP_NETNS").as_deref(), Ok("1"));
+    let ckpt = common::twin_checkpoint::twin_checkpoint();
+    let tmp = tempfile::tempdir().unwrap();
+    // franka_sim hangs before its first sim time on the first start only (as it did
+    // once under load), then starts as usual.
+    let marker = tmp.path().join("started_once");
+    let script = tmp.path().join("hang_once.sh");
+    std::fs::write(
+        &script,
+        format!(
+            "if [ -e {m} ]; then exec \"$@\"; fi\ntouch {m}\nexec sleep 600\n",
+            m = marker.display()
+        ),
+    )
+    .unwrap();
+    let out = tmp.path().join("eval");
+    let seed = ckpt.seeds[0].to_string();
+    let prefix = format!("franka_sim=sh {}", script.display());
+    let results = eval(
+        &[
+            "--episodes",
+            "1",
+            "--seed",
+            &seed,
+            "--time-limit-s",
+            "4",
+            "--startup-timeout-s",
+            "5",
+            "--node-prefix",
+            &prefix,
+        ],
+        &out,
+        77,
+    );
+    assert!(marker.exists(), "the prefix never ran");
+    let episodes = results["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 1, "{results}");
+    assert!(
+        episodes[0]["sim_s"].as_f64().unwrap() > 3.0,
+        "{}",
+        episodes[0]
+    );
+    let episode_dir = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path().join(format!("episode_{seed}")))
+        .find(|d| d.is_dir())
+        .expect("the episode's folder");
+    let first = episode_dir.join("not_started").join("franka_sim.log");
+    assert!(first.exists(), "the first attempt's logs were not kept");
+    assert!(episode_dir.join("franka_sim.log").exists());
+}

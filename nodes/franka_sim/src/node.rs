@@ -498,14 +498,18 @@ pub async fn run(
         .base_from_camera
         .to_isometry()
         .map_err(anyhow::Error::msg)?;
-    pub_tf_static
-        .async_publish(driver::static_transforms(
-            &base_from_front,
-            config.cameras.wrist.mount,
-            0,
-        ))
+    // Bounded: a start-up that hangs here (seen once on a loaded machine, before the
+    // scene was built) is an error that says where, not a node that never starts.
+    let tf_static = pub_tf_static.async_publish(driver::static_transforms(
+        &base_from_front,
+        config.cameras.wrist.mount,
+        0,
+    ));
+    tokio::time::timeout(Duration::from_secs(10), tf_static)
         .await
+        .map_err(|_| anyhow::anyhow!("publishing /tf_static did not finish within 10 s"))?
         .map_err(|e| anyhow::anyhow!("publishing /tf_static: {e:?}"))?;
+    tracing::debug!("publishers up, /tf_static sent; building the scene");
 
     let (to_sim, from_dds) = std_mpsc::channel::<Incoming>();
     let (to_dds, mut from_sim) = mpsc::channel::<Outgoing>(TO_DDS_QUEUE);

@@ -158,6 +158,11 @@ pub struct TwinArgs {
     /// the node (signals go to it).
     #[arg(long = "node-prefix", value_name = "NODE=COMMAND")]
     node_prefixes: Vec<String>,
+    /// Wall-clock seconds the nodes get to produce sim time; an episode whose nodes did
+    /// not is run again once (its first logs kept in not_started/), then the evaluation
+    /// stops.
+    #[arg(long, default_value_t = 120.0, value_name = "SECONDS")]
+    startup_timeout_s: f64,
 }
 
 /// What this evaluation is: everything that decides the outcomes.
@@ -318,6 +323,12 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
     if !(a.latency_ms >= 0.0 && a.latency_ms < 1000.0) {
         bail!("--latency-ms {} is not in [0, 1000)", a.latency_ms);
     }
+    if !(a.startup_timeout_s > 0.0 && a.startup_timeout_s.is_finite()) {
+        bail!(
+            "--startup-timeout-s {} must be a positive number of seconds",
+            a.startup_timeout_s
+        );
+    }
     for p in &a.node_prefixes {
         parse_prefix(p, &NODE_NAMES)?;
     }
@@ -419,15 +430,38 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
             let dir = a.out.join(&run.name).join(format!("episode_{seed}"));
             std::fs::create_dir_all(&dir)?;
             let episode = Episode::generate(task, seed, &variations);
-            let mut result = run_episode(
-                &a,
-                &protocol,
-                run,
-                &episode,
-                &labels,
-                &variation_params,
-                &dir,
-            )?;
+            let attempt = || {
+                run_episode(
+                    &a,
+                    &protocol,
+                    run,
+                    &episode,
+                    &labels,
+                    &variation_params,
+                    &dir,
+                )
+            };
+            // Nodes that never started (a start-up hang on a loaded machine) decided
+            // nothing about the episode: it is run again, once, from its start.
+            let mut result = match attempt() {
+                Err(e) if e.downcast_ref::<NotStarted>().is_some() => {
+                    let first = dir.join("not_started");
+                    let _ = std::fs::remove_dir_all(&first);
+                    std::fs::create_dir_all(&first)?;
+                    for log in NODE_NAMES.iter().chain(&["recorder"]) {
+                        let name = format!("{log}.log");
+                        let _ = std::fs::rename(dir.join(&name), first.join(&name));
+                    }
+                    bar.suspend(|| {
+                        eprintln!(
+                            "warning: {e:#}; running it again (first logs in {})",
+                            first.display()
+                        )
+                    });
+                    attempt()?
+                }
+                r => r?,
+            };
             result.training_seed = run.demo_seeds.contains(&seed);
             successes += result.success as usize;
             std::fs::write(
@@ -527,6 +561,18 @@ fn subtask_result(text: &str) -> Option<(usize, bool, f64)> {
         v["t_s"].as_f64()?,
     ))
 }
+
+/// An episode whose nodes never produced sim time: nothing of it ran.
+#[derive(Debug)]
+struct NotStarted(String);
+
+impl std::fmt::Display for NotStarted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for NotStarted {}
 
 /// The node processes of an episode, as `--node-prefix` names them.
 const NODE_NAMES: [&str; 4] = ["franka_sim", "camera_ingest", "vlm_planner", "tdp_policy"];
@@ -643,7 +689,7 @@ fn run_episode(
         .build()?;
     // Wall-clock guards: no sim time at all (a node never came up), or sim time that
     // stopped advancing (a node hung).
-    let startup = Duration::from_secs(120);
+    let startup = Duration::from_secs_f64(a.startup_timeout_s);
     let stalled = Duration::from_secs(90);
     let mut video = a.video.then(|| VideoRecorder::new(run.grid.clone()));
     let watched: anyhow::Result<(Seen, Option<String>)> = runtime.block_on(async {
@@ -854,7 +900,11 @@ fn run_episode(
         }
     }
     if let Some(p) = problem {
-        bail!("{} seed {}: {p}", run.name, episode.seed);
+        let p = format!("{} seed {}: {p}", run.name, episode.seed);
+        if seen.sim_s == 0.0 {
+            return Err(NotStarted(p).into());
+        }
+        bail!(p);
     }
     if !stop_problems.is_empty() {
         eprintln!(
