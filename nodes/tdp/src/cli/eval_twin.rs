@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use tdp_model::checkpoint::{load_json, RunDir, RunInfo};
 use tdp_msgs::rosgraph_msgs::msg::Clock;
 use tdp_msgs::sensor_msgs::msg::{Image, JointState};
-use tdp_msgs::std_msgs::msg::String as RosString;
+use tdp_msgs::std_msgs::msg::{Bool, String as RosString};
 use tdp_msgs::tdp_msgs::msg::{ActionChunk, PolicyStep, VoxelTrajectory};
 use tdp_msgs::tf2_msgs::msg::TFMessage;
 use tdp_msgs::trajectory_msgs::msg::JointTrajectory;
@@ -562,6 +562,47 @@ fn subtask_result(text: &str) -> Option<(usize, bool, f64)> {
     ))
 }
 
+/// When the watcher enables the policy (lockstep): once the policy's command writer and
+/// `subscribers` other subscriptions of its topic (the twin's, the recorder's) are on the
+/// graph, and half a second more for the policy to have matched them too; after 30 s
+/// regardless, with a warning (a graph seen only in part, as across hosts).
+struct EnableGate {
+    subscribers: usize,
+    since: Instant,
+    complete_at: Option<Instant>,
+}
+
+impl EnableGate {
+    const SETTLE: Duration = Duration::from_millis(500);
+    const GIVE_UP: Duration = Duration::from_secs(30);
+
+    fn new(subscribers: usize) -> Self {
+        Self {
+            subscribers,
+            since: Instant::now(),
+            complete_at: None,
+        }
+    }
+
+    /// Whether to enable now, given (policy writer seen, other subscriptions seen).
+    fn open(&mut self, (writer, subscriptions): (bool, usize)) -> bool {
+        if writer && subscriptions >= self.subscribers {
+            let at = *self.complete_at.get_or_insert_with(Instant::now);
+            return at.elapsed() >= Self::SETTLE;
+        }
+        self.complete_at = None;
+        if self.since.elapsed() >= Self::GIVE_UP {
+            eprintln!(
+                "warning: enabling the policy without seeing its command topic's subscribers \
+                 ({subscriptions} of {} seen): its first commands may be missing from the results",
+                self.subscribers
+            );
+            return true;
+        }
+        false
+    }
+}
+
 /// An episode whose nodes never produced sim time: nothing of it ran.
 #[derive(Debug)]
 struct NotStarted(String);
@@ -659,7 +700,10 @@ fn run_episode(
     nodes.spawn("vlm_planner", &planner_args, dir, a.domain)?;
     let mut policy_args: Vec<String> = vec!["--checkpoint".into(), run.dir.display().to_string()];
     policy_args.extend(p("node.use_sim_time:=true"));
-    policy_args.extend(p("enable.at_start:=true"));
+    // Lockstep: enabled by the watcher below once its command subscription and the
+    // recorder's are on the graph (the world waits for the policy meanwhile), so that the
+    // first command is in the results and the bag however slowly discovery runs.
+    policy_args.extend(p(&format!("enable.at_start:={}", !protocol.lockstep)));
     // The twin's controller drops a chunk at its own path tolerance.
     let twin = franka_sim::config::SimConfig::layered(None, &[])?;
     policy_args.extend(p(&format!(
@@ -681,6 +725,7 @@ fn run_episode(
     }
     nodes.spawn("tdp_policy", &policy_args, dir, a.domain)?;
 
+    let policy_topics = tdp_policy::config::PolicyNodeConfig::layered(None, &[])?.topics;
     let n_subtasks = episode.subtasks.len();
     let limit_s = protocol.time_limit_s;
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -705,10 +750,11 @@ fn run_episode(
         let chunks = rt.subscription::<ActionChunk>("/tdp/action_chunk", reliable)?;
         let truth = rt.subscription::<TFMessage>("/sim/objects", reliable)?;
         let steps = rt.subscription::<PolicyStep>("/tdp/policy/step", reliable)?;
-        let commands = rt.subscription::<JointTrajectory>(
-            "/fr3_arm_controller/joint_trajectory",
-            reliable,
-        )?;
+        let commands = rt.subscription::<JointTrajectory>(&policy_topics.joint_trajectory, reliable)?;
+        let enable = rt.publisher::<Bool>(&policy_topics.enable, tdp_node::qos::latched())?;
+        let mut gate = protocol
+            .lockstep
+            .then(|| EnableGate::new(1 + usize::from(a.record)));
         let cameras = if video.is_some() {
             let sensor = QosProfile::sensor_data;
             Some((
@@ -829,6 +875,16 @@ fn run_episode(
                         }
                     }
                     _ = check.tick() => {
+                        let on_graph = || {
+                            let topic = &policy_topics.joint_trajectory;
+                            let writer = rt.discovered_writers().iter().any(|w| &w.topic == topic);
+                            (writer, rt.remote_subscriptions(topic))
+                        };
+                        if gate.as_mut().is_some_and(|g| g.open(on_graph())) {
+                            gate = None;
+                            enable.async_publish(Bool { data: true }).await
+                                .map_err(|e| anyhow::anyhow!("publishing {}: {e:?}", policy_topics.enable))?;
+                        }
                         let judged = seen.results.len();
                         let failed = seen.results.values().any(|(ok, _)| !ok);
                         if judged >= n_subtasks || failed || seen.sim_s >= limit_s {
@@ -857,7 +913,7 @@ fn run_episode(
             }
         }
         // Entities before the node, so the DDS teardown finds each one to remove.
-        drop((results, audits, clock, chunks, truth, steps, commands, cameras));
+        drop((results, audits, clock, chunks, truth, steps, commands, enable, cameras));
         rt.close().await;
         Ok((seen, problem))
     });
