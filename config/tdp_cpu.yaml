@@ -129,6 +129,8 @@ train:
   # Gaussian noise augmentation on the images: per window and camera, sigma uniform in
   # [0, this] on [0, 1] intensities, clamped as a camera clamps; 0 = off.
   image_noise_max_sigma: 0.0
+  # Share of windows (per camera) noised at all; the rest stay clean.
+  image_noise_probability: 1.0
   # Colour jitter per window and camera: brightness offset up to +-this on [0, 1], and
   # contrast factor in [1 - this, 1 + this] about the image's mean; 0 = off.
   color_jitter_brightness: 0.0

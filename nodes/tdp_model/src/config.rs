@@ -174,6 +174,10 @@ pub struct TrainConfig {
     /// 0 = off).
     #[serde(alias = "image_noise_sigma")]
     pub image_noise_max_sigma: f32,
+    /// Share of windows (per camera) that get that noise at all; the others stay clean,
+    /// as most of a deployed camera's frames are (default 1).
+    #[serde(default = "one")]
+    pub image_noise_probability: f64,
     /// Colour jitter augmentation: brightness offset up to this on [0, 1] intensities
     /// (default 0 = off).
     #[serde(default)]
@@ -217,6 +221,10 @@ pub struct TdpConfig {
 
 fn half() -> f64 {
     0.5
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 fn invalid(key: &str, message: String) -> ConfigError {
@@ -370,6 +378,12 @@ impl TdpConfig {
             if !(0.0..1.0).contains(&v) {
                 return Err(invalid(key, format!("{v} is not in [0, 1)")));
             }
+        }
+        if !(0.0..=1.0).contains(&t.image_noise_probability) {
+            return Err(invalid(
+                "train.image_noise_probability",
+                format!("{} is not in [0, 1]", t.image_noise_probability),
+            ));
         }
         if !(0.0..=1.0).contains(&t.trajectory_shift_probability) {
             return Err(invalid(

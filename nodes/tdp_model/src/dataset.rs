@@ -577,6 +577,7 @@ impl<'a> Batcher<'a> {
             contrast: self.cfg.train.color_jitter_contrast,
         };
         let max_sigma = self.cfg.train.image_noise_max_sigma;
+        let noise_probability = self.cfg.train.image_noise_probability;
         for win in ws {
             let ep = &self.ds.episodes[win.episode];
             let st = &ep.subtasks[win.subtask];
@@ -584,10 +585,16 @@ impl<'a> Batcher<'a> {
             let lighting = (crop == Crop::Random && !jitter.is_off())
                 .then(|| [jitter.draw(rng), jitter.draw(rng)]);
             let sigmas = (crop == Crop::Random && max_sigma > 0.0).then(|| {
-                [
-                    rng.gen_range(0.0..=max_sigma),
-                    rng.gen_range(0.0..=max_sigma),
-                ]
+                // At probability 1 no draw is made: runs from before the knob reproduce.
+                let mut sigma = || {
+                    let noisy = noise_probability >= 1.0 || rng.gen_bool(noise_probability);
+                    if noisy {
+                        rng.gen_range(0.0..=max_sigma)
+                    } else {
+                        0.0
+                    }
+                };
+                [sigma(), sigma()]
             });
             for k in 0..to as i64 {
                 let s = sample_at(st, win, k);

@@ -391,3 +391,77 @@ fn image_augmentation_reaches_training_batches_only_with_one_lighting_per_window
         "one lighting per window: steps differ by {within:.3}, windows by {across:.3}"
     );
 }
+
+#[test]
+fn image_noise_reaches_the_share_of_windows_its_probability_says() {
+    let data = tempfile::tempdir().unwrap();
+    write_demo_bag(
+        &data.path().join("episode_0000"),
+        &SyntheticDemo {
+            duration_s: 6.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let config = |max_sigma: &str, probability: &str| {
+        let text = tiny_text()
+            .replace(
+                "  image_noise_max_sigma: 0.0",
+                &format!("  image_noise_max_sigma: {max_sigma}"),
+            )
+            .replace(
+                "  image_noise_probability: 1.0",
+                &format!("  image_noise_probability: {probability}"),
+            );
+        let cfg = TdpConfig::parse(&text, "tdp_tiny.yaml (noise)").unwrap();
+        cfg.validate().unwrap();
+        cfg
+    };
+    let clean = config("0.0", "1.0");
+    let ds = Dataset::load(data.path(), &clean.dataset).unwrap();
+    let normalizer = fit_normalizer(&ds, &[0], &clean);
+    let grid = clean.dataset.validate().unwrap();
+    let ws = windows(&ds, &[0], &clean);
+    // Per window: the front image's mean step between horizontal neighbours, which noise
+    // raises and a rendered scene keeps small.
+    let roughness = |cfg: &TdpConfig| -> Vec<f64> {
+        let mut rng: rand::rngs::StdRng = rand::SeedableRng::seed_from_u64(5);
+        let b = Batcher::new(&ds, cfg, &normalizer, grid.clone()).batch(
+            &ws,
+            Crop::Random,
+            &mut rng,
+            Device::Cpu,
+        );
+        let f = b.front.select(1, 0);
+        let w = f.size()[3];
+        let step = (f.narrow(3, 1, w - 1) - f.narrow(3, 0, w - 1)).abs();
+        Vec::<f64>::try_from(step.flatten(1, -1).mean_dim(-1, false, tch::Kind::Double)).unwrap()
+    };
+    let smooth = roughness(&clean).into_iter().fold(0.0, f64::max);
+    let noisy_share = |cfg: &TdpConfig| {
+        let r = roughness(cfg);
+        r.iter().filter(|&&x| x > 1.5 * smooth + 1e-3).count() as f64 / r.len() as f64
+    };
+    let all = noisy_share(&config("0.5", "1.0"));
+    let some = noisy_share(&config("0.5", "0.3"));
+    let none = noisy_share(&config("0.5", "0.0"));
+    assert!(ws.len() >= 30, "{} windows", ws.len());
+    assert!(all > 0.85, "probability 1: {all:.2} of the windows noisy");
+    assert!(
+        (0.1..0.5).contains(&some),
+        "probability 0.3: {some:.2} of the windows noisy"
+    );
+    assert_eq!(none, 0.0, "probability 0: {none:.2} of the windows noisy");
+    let invalid = tiny_text().replace(
+        "  image_noise_probability: 1.0",
+        "  image_noise_probability: 1.5",
+    );
+    let err = TdpConfig::parse(&invalid, "x")
+        .unwrap()
+        .validate()
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("train.image_noise_probability"),
+        "{err}"
+    );
+}
