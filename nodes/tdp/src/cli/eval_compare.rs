@@ -17,7 +17,8 @@ use super::eval_report::{bar_chart, Bar, Rate};
 #[derive(Debug, Args)]
 pub struct CompareArgs {
     /// Evaluations as LABEL=DIR (a `tdp eval --out` folder with results.json), the
-    /// reference first: e.g. clean=runs/eval/a "sigma 0.32"=runs/eval/b.
+    /// reference first: e.g. clean=runs/eval/a "sigma 0.32"=runs/eval/b. A LABEL given
+    /// again adds that folder's runs to the condition (runs evaluated separately).
     #[arg(required = true, num_args = 2.., value_name = "LABEL=DIR")]
     conditions: Vec<String>,
     /// The outcome compared: a sub-task label of results.md ("Pick 1st", "Place 1st",
@@ -202,6 +203,46 @@ fn load(spec: &str) -> anyhow::Result<Condition> {
     })
 }
 
+/// One condition per label, in order of first appearance: the episodes of evaluations
+/// given under the same label (each run evaluated on its own) together.
+fn merge_same_labels(loaded: Vec<Condition>) -> anyhow::Result<Vec<Condition>> {
+    let mut merged: Vec<Condition> = Vec::new();
+    for c in loaded {
+        let Some(into) = merged.iter_mut().find(|m| m.label == c.label) else {
+            merged.push(c);
+            continue;
+        };
+        if c.results.protocol.task != into.results.protocol.task {
+            bail!(
+                "'{}': {} evaluated {}, {} evaluated {}: one task per comparison",
+                c.label,
+                c.dir.display(),
+                c.results.protocol.task,
+                into.dir.display(),
+                into.results.protocol.task
+            );
+        }
+        for e in c.results.episodes {
+            if into
+                .results
+                .episodes
+                .iter()
+                .any(|m| m.run == e.run && m.seed == e.seed)
+            {
+                bail!(
+                    "'{}': run {} seed {} is in {} and in an earlier folder of that label: give each run's evaluation once per condition",
+                    c.label,
+                    e.run,
+                    e.seed,
+                    c.dir.display()
+                );
+            }
+            into.results.episodes.push(e);
+        }
+    }
+    Ok(merged)
+}
+
 /// Counts `metric` per run and condition on the seeds that every condition evaluated.
 fn compare(
     conditions: &[Condition],
@@ -291,11 +332,12 @@ fn compare(
 }
 
 pub fn run(a: CompareArgs) -> anyhow::Result<()> {
-    let conditions = a
-        .conditions
-        .iter()
-        .map(|s| load(s))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let conditions = merge_same_labels(
+        a.conditions
+            .iter()
+            .map(|s| load(s))
+            .collect::<anyhow::Result<Vec<_>>>()?,
+    )?;
     let names = a
         .names
         .iter()
@@ -412,6 +454,37 @@ mod tests {
         )
         .unwrap();
         assert_eq!(complete.relative(0, 1), Some(0.0));
+    }
+
+    #[test]
+    fn a_label_given_twice_holds_both_folders_runs() {
+        let merged = merge_same_labels(vec![
+            condition("clean", vec![episode("tdp", 0, true, true)]),
+            condition("noise", vec![episode("tdp", 0, false, false)]),
+            condition("clean", vec![episode("dp", 0, false, false)]),
+            condition("noise", vec![episode("dp", 0, true, false)]),
+        ])
+        .unwrap();
+        let labels: Vec<&str> = merged.iter().map(|c| c.label.as_str()).collect();
+        assert_eq!(labels, ["clean", "noise"]);
+        let c = compare(&merged, "Pick 1st", &[]).unwrap();
+        let k = |r: usize, i: usize| c.runs[r].1[i].map(|x| (x.k, x.n));
+        assert_eq!(
+            (c.runs[0].0.as_str(), k(0, 0), k(0, 1)),
+            ("tdp", Some((1, 1)), Some((0, 1)))
+        );
+        assert_eq!(
+            (c.runs[1].0.as_str(), k(1, 0), k(1, 1)),
+            ("dp", Some((0, 1)), Some((1, 1)))
+        );
+        // The same run twice under one label is ambiguous.
+        let err = merge_same_labels(vec![
+            condition("clean", vec![episode("tdp", 0, true, true)]),
+            condition("clean", vec![episode("tdp", 0, false, false)]),
+        ])
+        .map(|_| ())
+        .unwrap_err();
+        assert!(err.to_string().contains("run tdp seed 0"), "{err}");
     }
 
     #[test]
