@@ -700,9 +700,10 @@ fn run_episode(
     nodes.spawn("vlm_planner", &planner_args, dir, a.domain)?;
     let mut policy_args: Vec<String> = vec!["--checkpoint".into(), run.dir.display().to_string()];
     policy_args.extend(p("node.use_sim_time:=true"));
-    // Lockstep: enabled by the watcher below once its command subscription and the
-    // recorder's are on the graph (the world waits for the policy meanwhile), so that the
-    // first command is in the results and the bag however slowly discovery runs.
+    // Lockstep: enabled by the watcher below once the policy's command writer and the
+    // twin's and recorder's subscriptions are on the graph ([`EnableGate`]; the world
+    // waits for the policy meanwhile), so that the first command is in the results and
+    // the bag however slowly discovery runs.
     policy_args.extend(p(&format!("enable.at_start:={}", !protocol.lockstep)));
     // The twin's controller drops a chunk at its own path tolerance.
     let twin = franka_sim::config::SimConfig::layered(None, &[])?;
