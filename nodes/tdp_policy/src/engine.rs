@@ -91,6 +91,8 @@ pub enum EngineError {
 
 /// How far the local copy of /clock may lag the stamps of what the simulator publishes.
 const CLOCK_LAG_NS: i64 = 50_000_000;
+/// The most queued inputs read after a chunk's sampling (the node's queue holds 512).
+const CATCH_UP_MAX: usize = 512;
 
 pub struct Engine {
     v: Validated,
@@ -132,8 +134,16 @@ pub struct Engine {
     last_now_ns: i64,
     /// The last [`PolicyStep`] answer, sent again when a gripper result comes back.
     last_step: Option<PolicyStep>,
+    /// Where the inputs that queued while a chunk was sampled are read before it is
+    /// checked and sent (the node's input queue; none when a test drives the engine).
+    queued: Option<QueuedInputs>,
+    /// Inputs read from `queued` that are not states: handled next, in order.
+    deferred: std::collections::VecDeque<Input>,
     pub stats: Stats,
 }
+
+/// Reads the next input already queued for the engine, without waiting.
+pub type QueuedInputs = Box<dyn FnMut() -> Option<Input> + Send>;
 
 impl Engine {
     pub fn new(v: Validated, policy: Policy, clock: Clock) -> Result<Self, EngineError> {
@@ -184,8 +194,52 @@ impl Engine {
             controller_hold: None,
             last_now_ns: i64::MIN,
             last_step: None,
+            queued: None,
+            deferred: Default::default(),
             stats: Stats::default(),
         })
+    }
+
+    /// Reads `queued` after each chunk's sampling: the arm kept moving while the network
+    /// ran (tens of ms on a CPU), and its states that arrived meanwhile are what the
+    /// command must start from and what the watchdog must judge. Other inputs read there
+    /// wait in [`Self::take_deferred`].
+    pub fn read_queued_inputs_from(&mut self, queued: QueuedInputs) {
+        self.queued = Some(queued);
+    }
+
+    /// An input read from the queue during a chunk that is still to be handled (before
+    /// anything newer).
+    pub fn take_deferred(&mut self) -> Option<Input> {
+        self.deferred.pop_front()
+    }
+
+    /// Takes in the joint states that queued while a chunk was sampled; the rest waits.
+    fn catch_up_on_states(&mut self) {
+        let Some(queued) = self.queued.as_mut() else {
+            return;
+        };
+        // Bounded: a stream cannot keep the chunk from going out.
+        let mut inputs = Vec::new();
+        while inputs.len() < CATCH_UP_MAX {
+            match queued() {
+                Some(input) => inputs.push(input),
+                None => break,
+            }
+        }
+        for input in inputs {
+            match input {
+                Input::ArmState(msg) => {
+                    let r = self.on_arm(&msg);
+                    self.input_result("arm joint state", r);
+                }
+                Input::GripperState(msg) => {
+                    let r = self.on_gripper(&msg);
+                    self.input_result("gripper joint state", r);
+                }
+                other => self.deferred.push_back(other),
+            }
+        }
     }
 
     pub fn enabled(&self) -> bool {
@@ -689,6 +743,7 @@ impl Engine {
         };
         self.stats.chunks_computed += 1;
         push_recent(&mut self.stats.latency_ms, latency_ms);
+        self.catch_up_on_states();
         let timing = ChunkTiming {
             obs_stamp_ns: t_ns,
             dt_ns: self.dt_ns,

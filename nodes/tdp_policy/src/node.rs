@@ -46,6 +46,8 @@ fn engine_thread(
     outputs: tmpsc::Sender<Output>,
 ) {
     let mut engine: Option<Engine> = None;
+    // Shared with the engine, which reads the states that queued during a chunk.
+    let inputs = std::sync::Arc::new(std::sync::Mutex::new(inputs));
     // Latched inputs (trajectory, sub-task, enable) arrive once: keep the newest of each
     // until the engine exists. Streams are only worth their newest values.
     let mut pending: Vec<Input> = Vec::new();
@@ -77,9 +79,11 @@ fn engine_thread(
             match loaded {
                 Ok(mut e) => {
                     // What queued while loading: latched inputs kept, stale streams dropped.
-                    for input in inputs.try_iter() {
+                    for input in lock(&inputs).try_iter() {
                         keep(&mut pending, input);
                     }
+                    let queued = inputs.clone();
+                    e.read_queued_inputs_from(Box::new(move || lock(&queued).try_recv().ok()));
                     for input in pending.drain(..) {
                         let _ = e.handle(input);
                     }
@@ -117,14 +121,18 @@ fn engine_thread(
             }
         }
         // Inputs first; frame encoding waits for a moment with none queued.
+        // What a chunk read from the queue comes before anything newer.
+        let deferred = engine.as_mut().and_then(Engine::take_deferred);
         let idle_work = engine.as_ref().is_some_and(Engine::has_idle_work);
-        let received = if idle_work {
-            inputs.try_recv().map_err(|e| match e {
+        let received = if let Some(input) = deferred {
+            Ok(input)
+        } else if idle_work {
+            lock(&inputs).try_recv().map_err(|e| match e {
                 mpsc::TryRecvError::Empty => mpsc::RecvTimeoutError::Timeout,
                 mpsc::TryRecvError::Disconnected => mpsc::RecvTimeoutError::Disconnected,
             })
         } else {
-            inputs.recv_timeout(TICK)
+            lock(&inputs).recv_timeout(TICK)
         };
         let produced = match (&mut engine, received) {
             (_, Err(mpsc::RecvTimeoutError::Disconnected)) => return,
@@ -150,6 +158,15 @@ fn engine_thread(
             }
         }
     }
+}
+
+/// The input queue; only this thread locks it (the engine reads it from here too).
+fn lock(
+    inputs: &std::sync::Mutex<mpsc::Receiver<Input>>,
+) -> std::sync::MutexGuard<'_, mpsc::Receiver<Input>> {
+    inputs
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// The engine's input queue: half a second of 1 kHz joint states and the frames beside.

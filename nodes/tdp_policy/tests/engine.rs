@@ -873,3 +873,103 @@ fn the_chunks_do_not_depend_on_which_camera_frame_arrives_first() {
         );
     }
 }
+
+/// Streams the robot's inputs until the first chunk is sampled; the sampling takes
+/// `sampling_ms` (the clock jumps by that much when the engine reads its queue), during
+/// which the arm publishes at 100 Hz and, when `states_arrive`, those states and one
+/// sub-task message are waiting in the queue. What came out, the engine's stats, and the
+/// inputs it deferred.
+fn first_chunk_when_sampling_takes(
+    sampling_ms: i64,
+    states_arrive: bool,
+) -> (Vec<Output>, tdp_policy::engine::Stats, Vec<Input>) {
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
+    let offset = Arc::new(AtomicI64::new(0));
+    let queue = Arc::new(std::sync::Mutex::new(std::collections::VecDeque::new()));
+    let sampled = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let (clock, offset, queue, sampled) = (
+            rig.clock.clone(),
+            offset.clone(),
+            queue.clone(),
+            sampled.clone(),
+        );
+        let robot = SyntheticRobot::new(32);
+        rig.engine.read_queued_inputs_from(Box::new(move || {
+            if !sampled.swap(true, Ordering::Relaxed) {
+                let start = clock.fetch_add(sampling_ms * MS, Ordering::Relaxed);
+                offset.fetch_add(sampling_ms * MS, Ordering::Relaxed);
+                if states_arrive {
+                    let mut q = queue.lock().unwrap();
+                    for k in 1..=sampling_ms / 10 {
+                        q.push_back(Input::ArmState(arm(
+                            &robot,
+                            start + k * 10 * MS,
+                            READY_POSE_RAD,
+                        )));
+                    }
+                    q.push_back(Input::SubTask(Default::default()));
+                }
+            }
+            queue.lock().unwrap().pop_front()
+        }));
+    }
+    for t_ms in 0..1_000 {
+        let t = t_ms * MS + offset.load(Ordering::Relaxed);
+        rig.clock.store(t, Ordering::Relaxed);
+        if t_ms % 10 == 0 {
+            let m = arm(&rig.robot, t, READY_POSE_RAD);
+            rig.feed(Input::ArmState(m));
+        }
+        if t_ms % 66 == 0 {
+            let m = rig.robot.gripper_state(t);
+            rig.feed(Input::GripperState(m));
+        }
+        if t_ms % 33 == 0 {
+            let (w, f) = (rig.robot.image(t), rig.robot.image(t));
+            rig.feed(Input::Image(Camera::Wrist, w, Instant::now()));
+            rig.feed(Input::Image(Camera::Front, f, Instant::now()));
+        }
+        if sampled.load(Ordering::Relaxed) {
+            break;
+        }
+        rig.settle();
+    }
+    let deferred = std::iter::from_fn(|| rig.engine.take_deferred()).collect();
+    (rig.take(), rig.engine.stats.clone(), deferred)
+}
+
+#[test]
+fn a_chunk_that_takes_longer_than_the_joint_watchdog_starts_from_the_states_that_came_meanwhile() {
+    // The joint-state watchdog is 50 ms; the sampling takes 80 (a large network on a slow
+    // CPU). Without the states that queued meanwhile the newest one is 80 ms old and the
+    // chunk is refused: that is what the engine did before it read its queue.
+    let (out, stats, _) = first_chunk_when_sampling_takes(80, false);
+    assert!(!out.iter().any(|o| matches!(o, Output::Trajectory(_))));
+    assert_eq!(
+        stats.last_refusal_kind,
+        Some("stale_joint_state"),
+        "{stats:?}"
+    );
+    // With them, the chunk goes out, and what is not a state waits its turn.
+    let (out, stats, deferred) = first_chunk_when_sampling_takes(80, true);
+    let sent: Vec<_> = out
+        .iter()
+        .filter_map(|o| match o {
+            Output::Trajectory(t) => Some(t),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(sent.len(), 1, "{stats:?}");
+    assert_safe(
+        sent[0],
+        &PolicyNodeConfig::embedded().validate().unwrap().limits,
+    );
+    assert!(
+        matches!(deferred.as_slice(), [Input::SubTask(_)]),
+        "{deferred:?}"
+    );
+    // A short sampling needs nothing from the queue.
+    let (out, _, _) = first_chunk_when_sampling_takes(5, false);
+    assert!(out.iter().any(|o| matches!(o, Output::Trajectory(_))));
+}
