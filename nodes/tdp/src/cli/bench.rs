@@ -46,8 +46,9 @@ pub enum BenchCommand {
     /// with 1 kHz joint states and both cameras at 10 Hz, time to record 40 demos.
     Sim(super::bench_sim::SimBenchArgs),
     /// Every benchmark above that runs without a robot (bag-echo, policy, ingest,
-    /// planner; dds and ingest-node inside netns-run), one JSON of figures with their yardsticks, and
-    /// with --baseline a check that no ratio got worse than a committed run.
+    /// planner; dds, ingest-node and policy-node inside netns-run), one JSON of figures
+    /// with their yardsticks, and with --baseline a check that no ratio got worse than a
+    /// committed run.
     All(super::bench_all::AllArgs),
     /// One side of a `tdp bench dds` run.
     #[command(hide = true)]

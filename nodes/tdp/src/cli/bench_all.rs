@@ -165,6 +165,16 @@ fn benchmarks(quick: bool) -> Vec<(&'static str, Vec<String>, bool)> {
         ("planner", args(&["--runs", "10"], &[]), false),
         ("dds", args(&["--seconds", "3"], &[]), true),
         ("ingest-node", args(&["--seconds", "3"], &[]), true),
+        // The deployed node on the CPU recipe's network (an untrained run that holds the
+        // ready pose); it fails on any audit violation.
+        (
+            "policy-node",
+            args(
+                &["--config", "config/tdp_cpu.yaml", "--seconds", "5"],
+                &["--config", "config/tdp_cpu.yaml", "--seconds", "20"],
+            ),
+            true,
+        ),
     ]
 }
 

@@ -31,6 +31,8 @@ use tdp_policy::command::{audit, seam, Sent};
 use tdp_policy::synthetic::SyntheticRobot;
 use tdp_rosbag::QosProfile;
 
+use super::bench_all::Figure;
+
 #[derive(Debug, Args)]
 pub struct PolicyNodeBenchArgs {
     /// A `tdp train` run directory. Default: an untrained run of --config's size that
@@ -46,6 +48,8 @@ pub struct PolicyNodeBenchArgs {
     /// DDS domain of the run.
     #[arg(long, default_value_t = 57)]
     domain: u16,
+    #[command(flatten)]
+    out: super::bench_all::FiguresOut,
 }
 
 pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
@@ -259,6 +263,45 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
     for v in violations.iter().take(10) {
         println!("    {v}");
     }
+    let config = a
+        .config
+        .as_ref()
+        .or(a.checkpoint.as_ref())
+        .map_or("config/tdp.yaml".to_string(), |p| p.display().to_string());
+    let what = |figure: &str| format!("policy node [{config}]: {figure}");
+    a.out.write(&[
+        Figure::alone(
+            what("stamp -> JointTrajectory p50"),
+            "ms",
+            percentile(&lat, 0.5),
+            true,
+        ),
+        Figure::alone(
+            what("stamp -> JointTrajectory p99"),
+            "ms",
+            percentile(&lat, 0.99),
+            true,
+        ),
+        Figure::alone(
+            what("frame arrival -> chunk ready p50"),
+            "ms",
+            percentile(&inf, 0.5),
+            true,
+        ),
+        Figure::alone(
+            what("frame arrival -> chunk ready p99"),
+            "ms",
+            percentile(&inf, 0.99),
+            true,
+        ),
+        Figure::alone(what("chunks received"), "chunks", lat.len() as f64, false),
+        Figure::alone(
+            what("audit violations"),
+            "violations",
+            violations.len() as f64,
+            true,
+        ),
+    ])?;
     Ok(if violations.is_empty() {
         ExitCode::SUCCESS
     } else {
