@@ -8,7 +8,8 @@
 //!    tdp_policy's own safety gate; so does what the twin's controller commanded at
 //!    every physics step (the twin's audit, `/sim/controller_audit`).
 //! 2. Determinism: two evaluations of the same seeds give the same outcomes and the same
-//!    commanded trajectories (run while the other test loads the machine).
+//!    commanded trajectories (run while the other test loads the machine); `--resume`
+//!    keeps finished episodes, runs the missing one, and refuses another protocol.
 //! 3. The twin's wrist camera is mounted where the run's demos had it.
 //! 4. `tdp eval` killed outright takes its nodes with it.
 //!
@@ -304,6 +305,61 @@ fn the_same_evaluation_twice_gives_the_same_outcomes_and_commands() {
     let (oa, ob) = (outcome(&a), outcome(&b));
     assert!(oa.iter().all(|o| o.4 > 0), "no commands at all: {oa:?}");
     assert_eq!(oa, ob, "two evaluations of the same seeds differ");
+
+    // --resume keeps what an earlier run of the same evaluation finished: all of it here
+    // (no episode runs again), then the one episode whose result is gone; both give the
+    // same outcomes. Another protocol in the same folder is refused by name.
+    let result_files: Vec<std::path::PathBuf> = a["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| Path::new(e["log_dir"].as_str().unwrap()).join("result.json"))
+        .collect();
+    let modified = |f: &Path| std::fs::metadata(f).unwrap().modified().unwrap();
+    let before: Vec<_> = result_files.iter().map(|f| modified(f)).collect();
+    let resumed_args: Vec<&str> = args.iter().copied().chain(["--resume"]).collect();
+    let kept = eval(&resumed_args, &tmp.path().join("a"), 66);
+    assert_eq!(outcome(&kept), oa, "resumed outcomes differ");
+    let after: Vec<_> = result_files.iter().map(|f| modified(f)).collect();
+    assert_eq!(before, after, "--resume ran a finished episode again");
+    std::fs::remove_file(&result_files[1]).unwrap();
+    let rerun = eval(&resumed_args, &tmp.path().join("a"), 66);
+    assert_eq!(outcome(&rerun), oa, "the re-run episode differs");
+    assert_eq!(
+        modified(&result_files[0]),
+        before[0],
+        "the kept episode ran again"
+    );
+    assert!(result_files[1].exists(), "the missing episode did not run");
+    let ckpt_run = ckpt.run.display().to_string();
+    let refused = std::process::Command::new(common::bin("tdp"))
+        .args([
+            "eval",
+            "--task",
+            common::twin_checkpoint::TASK,
+            "--run",
+            &ckpt_run,
+        ])
+        .args(["--planner", "oracle"])
+        .args([
+            "--allow-training-seeds",
+            "--noise-scale",
+            "0",
+            "--domain",
+            "66",
+        ])
+        .args(["--latency-ms", "20", "--out"])
+        .arg(tmp.path().join("a"))
+        .args(resumed_args)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success()
+            && stderr.contains("holds another evaluation")
+            && stderr.contains("latency_ms: 80"),
+        "{stderr}"
+    );
 
     // `tdp eval compare` reads real results.json: equal evaluations, relative 1 (or n/a
     // when nothing was picked), the k/N this test counts itself.

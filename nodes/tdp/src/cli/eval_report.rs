@@ -6,11 +6,11 @@ use std::path::Path;
 use std::time::Duration;
 
 use image::{Rgb, RgbImage};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::eval_twin::Protocol;
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SubTaskOutcome {
     /// "Pick 1st", "Place 1st", ...
     pub label: String,
@@ -21,7 +21,7 @@ pub struct SubTaskOutcome {
     pub judged: bool,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EpisodeResult {
     pub run: String,
     pub seed: u64,
@@ -56,7 +56,7 @@ pub struct EpisodeResult {
 }
 
 /// Where the block of a failed place was when the episode ended, from `/sim/objects`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PlaceMiss {
     /// The block's centre minus its target's (the block it goes on, or the bowl's
     /// centre), in the base frame [m].

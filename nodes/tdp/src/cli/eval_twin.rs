@@ -163,6 +163,75 @@ pub struct TwinArgs {
     /// stops.
     #[arg(long, default_value_t = 120.0, value_name = "SECONDS")]
     startup_timeout_s: f64,
+    /// Go on with an interrupted evaluation in --out: episodes whose result.json is there
+    /// are kept, the rest run. Refused when --out holds another evaluation (another
+    /// task, planner, latency, noise, parameters, or retrained runs); more or other seeds
+    /// are fine (`--episodes 50 --resume` extends a 30-episode evaluation).
+    #[arg(long)]
+    resume: bool,
+}
+
+/// What must match for `--resume` to keep an episode's result: the protocol but its
+/// seeds, and each run's name and deployed files (config, normalizer, weights).
+fn evaluation_identity(protocol: &Protocol, runs: &[RunSpec]) -> anyhow::Result<serde_json::Value> {
+    let mut protocol = serde_json::to_value(protocol)?;
+    if let Some(p) = protocol.as_object_mut() {
+        p.remove("seeds");
+    }
+    let mut fingerprints = serde_json::Map::new();
+    for run in runs {
+        let dir = RunDir::new(&run.dir);
+        let mut hash = fnv::FnvHasher::default();
+        for file in [dir.config(), dir.normalizer(), dir.model(), dir.ema()] {
+            match std::fs::read(&file) {
+                Ok(bytes) => hash.write(&bytes),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(e).with_context(|| format!("reading {}", file.display())),
+            }
+        }
+        let digest = format!("{:016x}", hash.finish());
+        fingerprints.insert(run.name.clone(), digest.into());
+    }
+    Ok(serde_json::json!({ "protocol": protocol, "runs": fingerprints }))
+}
+
+/// The fields of two identities that differ, as "key: before -> now".
+fn identity_differences(before: &serde_json::Value, now: &serde_json::Value) -> Vec<String> {
+    let mut out = Vec::new();
+    for section in ["protocol", "runs"] {
+        let (b, n) = (&before[section], &now[section]);
+        let keys: std::collections::BTreeSet<&String> = b
+            .as_object()
+            .into_iter()
+            .chain(n.as_object())
+            .flat_map(|o| o.keys())
+            .collect();
+        for key in keys {
+            if b.get(key) != n.get(key) {
+                let show = |v: Option<&serde_json::Value>| {
+                    v.map_or("(none)".to_string(), |v| v.to_string())
+                };
+                let what = if section == "runs" {
+                    format!("run {key}'s checkpoint")
+                } else {
+                    key.clone()
+                };
+                out.push(format!(
+                    "{what}: {} -> {}",
+                    show(b.get(key)),
+                    show(n.get(key))
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// The result an earlier run of this evaluation left for `run` on `seed` in `dir`.
+fn kept_result(dir: &Path, run: &str, seed: u64) -> Option<EpisodeResult> {
+    let text = std::fs::read_to_string(dir.join("result.json")).ok()?;
+    let kept: EpisodeResult = serde_json::from_str(&text).ok()?;
+    (kept.run == run && kept.seed == seed).then_some(kept)
 }
 
 /// What this evaluation is: everything that decides the outcomes.
@@ -399,6 +468,33 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
             .collect(),
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let identity = evaluation_identity(&protocol, &runs)?;
+    let identity_path = a.out.join("evaluation.json");
+    if a.resume {
+        match std::fs::read_to_string(&identity_path) {
+            Ok(text) => {
+                let before: serde_json::Value = serde_json::from_str(&text).with_context(|| {
+                    format!("{}: not an evaluation's identity", identity_path.display())
+                })?;
+                let differences = identity_differences(&before, &identity);
+                if !differences.is_empty() {
+                    bail!(
+                        "--resume: {} holds another evaluation ({}); give another --out, or leave out --resume to run every episode again",
+                        a.out.display(),
+                        differences.join("; ")
+                    );
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => eprintln!(
+                "note: --resume: {} holds no earlier evaluation; running every episode",
+                identity_path.display()
+            ),
+            Err(e) => {
+                return Err(e).with_context(|| format!("reading {}", identity_path.display()))
+            }
+        }
+    }
+    std::fs::write(&identity_path, serde_json::to_string_pretty(&identity)?)?;
     eprintln!(
         "tdp eval: {task_name}, {} run(s) x {} episodes (seeds {}..={}), planner {:?}, {} s limit per episode (sim time), {}",
         runs.len(),
@@ -428,6 +524,23 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
         let mut successes = 0;
         for (k, &seed) in seeds.iter().enumerate() {
             let dir = a.out.join(&run.name).join(format!("episode_{seed}"));
+            if let Some(kept) = a
+                .resume
+                .then(|| kept_result(&dir, &run.name, seed))
+                .flatten()
+            {
+                successes += kept.success as usize;
+                bar.suspend(|| {
+                    eprintln!(
+                        "{} seed {seed}: {} (kept from the earlier run)",
+                        run.name,
+                        if kept.success { "success" } else { "failure" }
+                    )
+                });
+                bar.inc(1);
+                results.push(kept);
+                continue;
+            }
             std::fs::create_dir_all(&dir)?;
             let episode = Episode::generate(task, seed, &variations);
             let attempt = || {
