@@ -2,7 +2,7 @@
 # The paper's experiments in the twin, on the CPU recipe (config/tdp_cpu.yaml): per task,
 # record demos, train TDP and plain DP on the same data and compute, and evaluate both on
 # the same held-out seeds. Every step resumes: a recording, run or evaluation that is
-# already complete is kept, an interrupted training continues where it stopped.
+# already complete is kept, an interrupted training or evaluation continues where it stopped.
 #
 #   ./launch_scripts/experiments.sh [EXPERIMENT...]
 #
@@ -99,7 +99,8 @@ eval_of() {
     return
   fi
   log "evaluating $name"
-  "$netns" "$tdp" eval --episodes "$episodes" --out "$out/eval/$name" "$@"
+  # --resume: an interrupted evaluation goes on where it stopped (same protocol only).
+  "$netns" "$tdp" eval --episodes "$episodes" --out "$out/eval/$name" --resume "$@"
 }
 
 # Pick success relative to the first condition, TDP beside DP, on the seeds all share:
