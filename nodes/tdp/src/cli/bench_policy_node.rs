@@ -263,45 +263,36 @@ pub fn run(a: PolicyNodeBenchArgs) -> anyhow::Result<ExitCode> {
     for v in violations.iter().take(10) {
         println!("    {v}");
     }
-    let config = a
-        .config
+    // The network that ran: the checkpoint when one is given, else --config's size.
+    let network = a
+        .checkpoint
         .as_ref()
-        .or(a.checkpoint.as_ref())
+        .or(a.config.as_ref())
         .map_or("config/tdp.yaml".to_string(), |p| p.display().to_string());
-    let what = |figure: &str| format!("policy node [{config}]: {figure}");
-    a.out.write(&[
-        Figure::alone(
-            what("stamp -> JointTrajectory p50"),
-            "ms",
-            percentile(&lat, 0.5),
-            true,
-        ),
-        Figure::alone(
-            what("stamp -> JointTrajectory p99"),
-            "ms",
-            percentile(&lat, 0.99),
-            true,
-        ),
-        Figure::alone(
-            what("frame arrival -> chunk ready p50"),
-            "ms",
-            percentile(&inf, 0.5),
-            true,
-        ),
-        Figure::alone(
-            what("frame arrival -> chunk ready p99"),
-            "ms",
-            percentile(&inf, 0.99),
-            true,
-        ),
-        Figure::alone(what("chunks received"), "chunks", lat.len() as f64, false),
-        Figure::alone(
-            what("audit violations"),
-            "violations",
-            violations.len() as f64,
-            true,
-        ),
-    ])?;
+    let what = |figure: &str| format!("policy node [{network}]: {figure}");
+    let mut figures = Vec::new();
+    for (name, ms) in [
+        ("stamp -> JointTrajectory", &lat),
+        ("frame arrival -> chunk ready", &inf),
+    ] {
+        for (label, q) in [("p50", 0.5), ("p99", 0.99)] {
+            let figure = what(&format!("{name} {label}"));
+            figures.push(Figure::alone(figure, "ms", percentile(ms, q), true));
+        }
+    }
+    figures.push(Figure::alone(
+        what("chunks received"),
+        "chunks",
+        lat.len() as f64,
+        false,
+    ));
+    figures.push(Figure::alone(
+        what("audit violations"),
+        "violations",
+        violations.len() as f64,
+        true,
+    ));
+    a.out.write(&figures)?;
     Ok(if violations.is_empty() {
         ExitCode::SUCCESS
     } else {
