@@ -61,16 +61,22 @@ pub fn run_expert_episode(
     let mut retreat_until: Option<f64> = None;
     let names = cell.controller.joint_names().to_vec();
     let start_s = cell.time_s();
-    loop {
-        let now = cell.time_s();
+    // Plans a sub-task as soon as it starts, so that `after_step` sees its path (the
+    // recorder writes it to `/sim/expert/path` the step the sub-task is announced).
+    let mut plan_new_subtask = |cell: &Cell, expert: &mut Expert, started_s: &mut f64| {
         let current = cell.progress.current;
         if current < cell.episode.subtasks.len() && planned != current {
             let tcp = base_from_tcp(&cell.sim.arm_positions_rad());
             let goal = cell.episode.subtasks[current].goal.clone();
             expert.plan_subtask(&cell.episode, &goal, &cell.sim.object_states(), &tcp);
             planned = current;
-            subtask_started_s = now;
+            *started_s = cell.time_s();
         }
+    };
+    plan_new_subtask(cell, &mut expert, &mut subtask_started_s);
+    loop {
+        let now = cell.time_s();
+        let current = cell.progress.current;
         if cell.episode_done() && retreat_until.is_none() {
             retreat_until = Some(now + RETREAT_S);
             let tcp = base_from_tcp(&cell.sim.arm_positions_rad());
@@ -138,6 +144,7 @@ pub fn run_expert_episode(
                 expert.gripper_finished();
             }
         }
+        plan_new_subtask(cell, &mut expert, &mut subtask_started_s);
         after_step(cell, &events, Some(&expert))?;
     }
 }

@@ -524,3 +524,67 @@ fn the_stack4_expert_builds_a_five_block_tower_beside_which_it_grasps() {
         assert_tower(&frames, &format!("stack4 seed {seed}"));
     }
 }
+
+/// The ground truth's `/sim/expert/path` is each sub-task's own path, written when the
+/// sub-task starts: it ends where a block lies when that sub-task is over (the grasped
+/// block under the hand, the placed one on its target), read from the twin's
+/// `/sim/objects`, not from the expert's plan. (It used to be the previous sub-task's
+/// path: the recorder wrote it before the expert had planned the new sub-task.)
+#[test]
+fn each_recorded_expert_path_is_its_own_subtasks() {
+    use tdp_msgs::geometry_msgs::msg::PoseArray;
+    use tdp_msgs::std_msgs::msg::String as RosString;
+    let dir = tempfile::tempdir().unwrap();
+    let out = record(dir.path(), "bowl2", "bowl2", 0, 1, &[]);
+    let reader = tdp_rosbag::BagReader::open(out.join("episode_0000.sim.mcap")).unwrap();
+    let (mut paths, mut ends_s, mut objects) = (Vec::new(), Vec::new(), Vec::new());
+    for m in reader.messages().map(|m| m.unwrap()) {
+        match m.topic.name.as_str() {
+            "/sim/expert/path" => {
+                let p: PoseArray = tdp_msgs::cdr::decode(&m.data).unwrap();
+                let last = p
+                    .poses
+                    .last()
+                    .expect("a path has waypoints")
+                    .position
+                    .clone();
+                paths.push([last.x, last.y]);
+            }
+            "/sim/subtask_result" => {
+                let r: RosString = tdp_msgs::cdr::decode(&m.data).unwrap();
+                let v: Value = serde_json::from_str(&r.data).unwrap();
+                assert_eq!(v["success"], true, "{v}");
+                ends_s.push(m.log_time_ns as f64 * 1e-9);
+            }
+            "/sim/objects" => {
+                let tf: TFMessage = tdp_msgs::cdr::decode(&m.data).unwrap();
+                let xy = tf.transforms.iter().map(|t| {
+                    let p = &t.transform.translation;
+                    [p.x, p.y]
+                });
+                objects.push((m.log_time_ns as f64 * 1e-9, xy.collect::<Vec<_>>()));
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(paths.len(), 4, "one path per sub-task of bowl2");
+    assert_eq!(ends_s.len(), 4);
+    for (k, (end, end_s)) in paths.iter().zip(&ends_s).enumerate() {
+        let (_, blocks) = objects
+            .iter()
+            .find(|(t, _)| *t >= *end_s)
+            .unwrap_or_else(|| objects.last().unwrap());
+        let nearest_m = blocks
+            .iter()
+            .map(|b| (b[0] - end[0]).hypot(b[1] - end[1]))
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            nearest_m < 0.03,
+            "sub-task {k}: its path ends at {end:?}, {:.1} cm from every object when it is \
+             over ({blocks:?})",
+            nearest_m * 100.0
+        );
+    }
+    // Consecutive sub-tasks go to different places.
+    assert!(paths.windows(2).all(|w| w[0] != w[1]), "{paths:?}");
+}
