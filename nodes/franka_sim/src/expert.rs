@@ -177,6 +177,8 @@ pub struct Expert {
     detours: Option<Detours>,
     /// None: every grasp centred.
     grasp_offsets: Option<GraspOffsets>,
+    /// The TCP pose the current sub-task was planned from (where its path starts).
+    planned_from: Option<Isometry3<f64>>,
 }
 
 /// A place pose re-aimed by [`Expert::observe`] when the expert is about to move to it.
@@ -280,6 +282,7 @@ impl Expert {
             refine: Vec::new(),
             detours: None,
             grasp_offsets: None,
+            planned_from: None,
         }
     }
 
@@ -318,6 +321,7 @@ impl Expert {
         let here = tcp.translation.vector;
         let mut actions = Vec::new();
         self.refine.clear();
+        self.planned_from = Some(*tcp);
         match *goal {
             SubTaskGoal::Grasp { object } => {
                 let p = objects[object].position_m;
@@ -496,15 +500,23 @@ impl Expert {
         ));
     }
 
-    /// The TCP positions this sub-task will pass through (for `/sim/expert/path`).
+    /// The TCP poses this sub-task will pass through (for `/sim/expert/path`), from where
+    /// it was planned: a path starts where the gripper is, as a demonstration's executed
+    /// path and a VLM's trajectory do (a sub-task after a grasp first rises; without its
+    /// start, the path would begin a level above the gripper).
     pub fn planned_path(&self) -> Vec<Isometry3<f64>> {
-        self.actions
-            .iter()
-            .filter_map(|a| match a {
-                Action::Reach(p) => Some(*p),
-                Action::Gripper(_) => None,
-            })
-            .collect()
+        let reaches = self.actions.iter().filter_map(|a| match a {
+            Action::Reach(p) => Some(*p),
+            Action::Gripper(_) => None,
+        });
+        let mut path: Vec<Isometry3<f64>> = self.planned_from.into_iter().collect();
+        for p in reaches {
+            let moved = |q: &Isometry3<f64>| (q.translation.vector - p.translation.vector).norm();
+            if path.last().is_none_or(|q| moved(q) > 1e-3) {
+                path.push(p);
+            }
+        }
+        path
     }
 
     /// Whether every action of the sub-task has been carried out.

@@ -526,65 +526,84 @@ fn the_stack4_expert_builds_a_five_block_tower_beside_which_it_grasps() {
 }
 
 /// The ground truth's `/sim/expert/path` is each sub-task's own path, written when the
-/// sub-task starts: it ends where a block lies when that sub-task is over (the grasped
-/// block under the hand, the placed one on its target), read from the twin's
-/// `/sim/objects`, not from the expert's plan. (It used to be the previous sub-task's
-/// path: the recorder wrote it before the expert had planned the new sub-task.)
+/// sub-task starts: it starts where the gripper is (next to the block just grasped or
+/// placed, as the executed paths the policy trains on do) and ends where a block lies
+/// when that sub-task is over (the grasped block under the hand, the placed one on its
+/// target), both against the twin's `/sim/objects`, not the expert's plan. (It used to be
+/// the previous sub-task's path, written before the expert had planned the new one, and
+/// started at the lift above the gripper.)
 #[test]
-fn each_recorded_expert_path_is_its_own_subtasks() {
+fn each_recorded_expert_path_is_its_own_subtasks_from_the_gripper() {
     use tdp_msgs::geometry_msgs::msg::PoseArray;
     use tdp_msgs::std_msgs::msg::String as RosString;
     let dir = tempfile::tempdir().unwrap();
     let out = record(dir.path(), "bowl2", "bowl2", 0, 1, &[]);
     let reader = tdp_rosbag::BagReader::open(out.join("episode_0000.sim.mcap")).unwrap();
     let (mut paths, mut ends_s, mut objects) = (Vec::new(), Vec::new(), Vec::new());
+    let seconds = |ns: u64| ns as f64 * 1e-9;
     for m in reader.messages().map(|m| m.unwrap()) {
         match m.topic.name.as_str() {
             "/sim/expert/path" => {
                 let p: PoseArray = tdp_msgs::cdr::decode(&m.data).unwrap();
-                let last = p
+                let points: Vec<[f64; 3]> = p
                     .poses
-                    .last()
-                    .expect("a path has waypoints")
-                    .position
-                    .clone();
-                paths.push([last.x, last.y]);
+                    .iter()
+                    .map(|q| [q.position.x, q.position.y, q.position.z])
+                    .collect();
+                assert!(!points.is_empty(), "a path has waypoints");
+                paths.push((seconds(m.log_time_ns), points));
             }
             "/sim/subtask_result" => {
                 let r: RosString = tdp_msgs::cdr::decode(&m.data).unwrap();
                 let v: Value = serde_json::from_str(&r.data).unwrap();
                 assert_eq!(v["success"], true, "{v}");
-                ends_s.push(m.log_time_ns as f64 * 1e-9);
+                ends_s.push(seconds(m.log_time_ns));
             }
             "/sim/objects" => {
                 let tf: TFMessage = tdp_msgs::cdr::decode(&m.data).unwrap();
-                let xy = tf.transforms.iter().map(|t| {
+                let xyz = tf.transforms.iter().map(|t| {
                     let p = &t.transform.translation;
-                    [p.x, p.y]
+                    [p.x, p.y, p.z]
                 });
-                objects.push((m.log_time_ns as f64 * 1e-9, xy.collect::<Vec<_>>()));
+                objects.push((seconds(m.log_time_ns), xyz.collect::<Vec<_>>()));
             }
             _ => {}
         }
     }
     assert_eq!(paths.len(), 4, "one path per sub-task of bowl2");
     assert_eq!(ends_s.len(), 4);
-    for (k, (end, end_s)) in paths.iter().zip(&ends_s).enumerate() {
-        let (_, blocks) = objects
+    let objects_at = |t_s: f64| {
+        &objects
             .iter()
-            .find(|(t, _)| *t >= *end_s)
-            .unwrap_or_else(|| objects.last().unwrap());
-        let nearest_m = blocks
+            .find(|(t, _)| *t >= t_s)
+            .unwrap_or_else(|| objects.last().unwrap())
+            .1
+    };
+    let nearest_m = |p: &[f64; 3], at_s: f64, axes: usize| {
+        objects_at(at_s)
             .iter()
-            .map(|b| (b[0] - end[0]).hypot(b[1] - end[1]))
-            .fold(f64::INFINITY, f64::min);
+            .map(|o| (0..axes).map(|a| (o[a] - p[a]).powi(2)).sum::<f64>().sqrt())
+            .fold(f64::INFINITY, f64::min)
+    };
+    for (k, ((start_s, path), end_s)) in paths.iter().zip(&ends_s).enumerate() {
+        let (first, last) = (path[0], path[path.len() - 1]);
+        let end_m = nearest_m(&last, *end_s, 2);
         assert!(
-            nearest_m < 0.03,
-            "sub-task {k}: its path ends at {end:?}, {:.1} cm from every object when it is \
-             over ({blocks:?})",
-            nearest_m * 100.0
+            end_m < 0.03,
+            "sub-task {k}: its path ends at {last:?}, {:.1} cm (sideways) from every object \
+             when it is over ({:?})",
+            end_m * 100.0,
+            objects_at(*end_s)
         );
+        if k > 0 {
+            let start_m = nearest_m(&first, *start_s, 3);
+            assert!(
+                start_m < 0.05,
+                "sub-task {k}: its path starts at {first:?}, {:.1} cm from every object, not \
+                 at the gripper beside the block it just grasped or placed ({:?})",
+                start_m * 100.0,
+                objects_at(*start_s)
+            );
+        }
     }
-    // Consecutive sub-tasks go to different places.
-    assert!(paths.windows(2).all(|w| w[0] != w[1]), "{paths:?}");
 }
