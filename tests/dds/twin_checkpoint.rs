@@ -94,6 +94,26 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
         );
     }
 
+    // Another scene's path, or the path a cell off: the same observations and noise, so
+    // any change in the error is the path reaching the network (`--path`, which measures
+    // how much a TDP follows its path).
+    for args in [
+        &["--path", "swapped"][..],
+        &["--path", "shifted", "--path-shift-cells", "2"][..],
+    ] {
+        let other = eval_offline_with(&ckpt.run, &ckpt.demos, args);
+        assert_eq!(other["path"], args[1], "{args:?}");
+        assert_eq!(other["chunks"], r["chunks"], "{args:?}");
+        let (demonstrated, given) = (
+            r["joint_mean_abs_rad"].as_f64().unwrap(),
+            other["joint_mean_abs_rad"].as_f64().unwrap(),
+        );
+        eprintln!(
+            "{args:?}: joints |err| mean {given:.4} rad (demonstrated paths {demonstrated:.4})"
+        );
+        assert_ne!(given, demonstrated, "{args:?}: the path made no difference");
+    }
+
     // Train/val/unseen go by what a recording holds, not by its name: a training demo
     // under another name is still `train` (by name it would be `unseen`).
     let first = episodes[0]["episode"].as_str().unwrap();
@@ -114,11 +134,17 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
 
 /// `tdp eval offline --json` of `run` on the recordings in `data`.
 fn eval_offline(run: &std::path::Path, data: &std::path::Path) -> Value {
+    eval_offline_with(run, data, &[])
+}
+
+/// The same with more arguments.
+fn eval_offline_with(run: &std::path::Path, data: &std::path::Path, args: &[&str]) -> Value {
     let out = Command::new(common::bin("tdp"))
         .args(["eval", "offline", "--json", "--run"])
         .arg(run)
         .arg("--data")
         .arg(data)
+        .args(args)
         .output()
         .unwrap();
     assert!(

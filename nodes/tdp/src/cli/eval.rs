@@ -17,6 +17,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use serde::Serialize;
 use tdp_demo::GripperEvent;
+use tdp_geometry::Cell;
 use tdp_model::checkpoint::{load_json, RunDir, RunInfo};
 use tdp_model::dataset::{Dataset, EpisodeData};
 use tdp_model::policy::{Camera, ObsFeatures, Policy};
@@ -72,12 +73,66 @@ pub struct OfflineArgs {
     /// demonstrated widths.
     #[arg(long)]
     open_above: Option<f64>,
+    /// The voxel path each sub-task is given (TDP only), to measure how much the network
+    /// follows it: `demonstrated` (what it trained on), `shifted` (the whole path moved
+    /// --path-shift-cells cells along one axis, as a planner that is off would give it),
+    /// `swapped` (the same sub-task's path of the next episode in DATA: another scene's).
+    #[arg(long, value_enum, default_value = "demonstrated")]
+    path: PathArg,
+    /// Cells the `shifted` path moves (along an axis drawn per sub-task from --seed; a
+    /// move that would leave the grid goes the other way, or along another axis).
+    #[arg(long, default_value_t = 1)]
+    path_shift_cells: u32,
     /// Print the result as JSON instead of text.
     #[arg(long)]
     json: bool,
     /// Where to compute.
     #[arg(long, value_enum, default_value = "cpu")]
     device: DeviceArg,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+enum PathArg {
+    Demonstrated,
+    Shifted,
+    Swapped,
+}
+
+/// `cells` moved `n` cells along one axis: the axis and direction drawn from `key`; a
+/// direction that leaves the grid is reversed, an axis where neither fits is skipped.
+/// None when no axis fits.
+fn shift_along_one_axis(
+    grid: &tdp_geometry::VoxelGrid,
+    cells: &[Cell],
+    n: u32,
+    key: u64,
+) -> Option<Vec<Cell>> {
+    let dims = grid.dims();
+    let get = |c: &Cell, a: usize| i64::from([c.i, c.j, c.k][a]);
+    let first_axis = (key % 3) as usize;
+    let first_sign = if (key / 3).is_multiple_of(2) { 1 } else { -1 };
+    for a in (0..3).map(|d| (first_axis + d) % 3) {
+        for sign in [first_sign, -first_sign] {
+            let step = sign * i64::from(n);
+            let fits = cells
+                .iter()
+                .all(|c| (0..i64::from(dims[a])).contains(&(get(c, a) + step)));
+            if fits {
+                let moved = cells.iter().map(|c| {
+                    let mut v = [c.i, c.j, c.k];
+                    v[a] = (get(c, a) + step) as u32;
+                    Cell {
+                        i: v[0],
+                        j: v[1],
+                        k: v[2],
+                    }
+                });
+                return Some(moved.collect());
+            }
+        }
+    }
+    None
 }
 
 /// Closed loop in the twin (`tdp eval --task T --run RUN`): every episode runs the
@@ -241,13 +296,55 @@ fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
             a.run.display()
         );
     }
+    if a.path != PathArg::Demonstrated && !policy.needs_trajectory() {
+        anyhow::bail!(
+            "--path {:?}: {} is a DP run (no voxel-path input), its error does not depend on \
+             the path; evaluate it with the default --path demonstrated as the yardstick",
+            a.path,
+            a.run.display()
+        );
+    }
+    let grid = policy.cfg.dataset.validate()?;
     let mut results = Vec::new();
-    for ep in &ds.episodes {
+    let (mut shifted, mut unshiftable) = (0usize, 0usize);
+    for (e, ep) in ds.episodes.iter().enumerate() {
         if !a.episodes.is_empty() && !a.episodes.contains(&ep.name) {
             continue;
         }
         let split = split_of(&info, ep);
-        let r = evaluate_episode(&mut policy, ep, split, &a)?;
+        let paths: Vec<Vec<Cell>> = match a.path {
+            PathArg::Demonstrated => ep.subtasks.iter().map(|st| st.voxels.clone()).collect(),
+            PathArg::Swapped => {
+                let other = &ds.episodes[(e + 1) % ds.episodes.len()];
+                (0..ep.subtasks.len())
+                    .map(|s| {
+                        let from = other.subtasks.get(s).or(other.subtasks.last());
+                        from.map_or_else(Vec::new, |st| st.voxels.clone())
+                    })
+                    .collect()
+            }
+            PathArg::Shifted => ep
+                .subtasks
+                .iter()
+                .enumerate()
+                .map(|(s, st)| {
+                    let mut h = fnv::FnvHasher::default();
+                    std::hash::Hasher::write(&mut h, ep.name.as_bytes());
+                    let key = std::hash::Hasher::finish(&h) ^ (a.seed as u64) ^ s as u64;
+                    match shift_along_one_axis(&grid, &st.voxels, a.path_shift_cells, key) {
+                        Some(moved) => {
+                            shifted += 1;
+                            moved
+                        }
+                        None => {
+                            unshiftable += 1;
+                            st.voxels.clone()
+                        }
+                    }
+                })
+                .collect(),
+        };
+        let r = evaluate_episode(&mut policy, ep, &paths, split, &a)?;
         if !a.json {
             print_episode(&r);
         }
@@ -269,6 +366,9 @@ fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
         let out = serde_json::json!({
             "run": a.run.display().to_string(),
             "data": a.data.display().to_string(),
+            "path": a.path,
+            "path_shift_cells": (a.path == PathArg::Shifted).then_some(a.path_shift_cells),
+            "subtasks_left_unshifted": unshiftable,
             "chunks": chunks,
             "joint_mean_abs_rad": joint_mean,
             "joint_max_abs_rad": joint_max,
@@ -277,8 +377,16 @@ fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
+        let path = match a.path {
+            PathArg::Demonstrated => "the demonstrated paths".to_string(),
+            PathArg::Swapped => "each sub-task given the next episode's path".to_string(),
+            PathArg::Shifted => format!(
+                "paths shifted {} cell(s) ({shifted} sub-tasks; {unshiftable} could not move and kept theirs)",
+                a.path_shift_cells
+            ),
+        };
         println!(
-            "all {} episodes, {chunks} chunks: joints |err| mean {joint_mean:.4} rad, max {joint_max:.4} rad; gripper |err| mean {:.4} m",
+            "all {} episodes, {chunks} chunks, {path}: joints |err| mean {joint_mean:.4} rad, max {joint_max:.4} rad; gripper |err| mean {:.4} m",
             results.len(),
             gripper_mean
         );
@@ -289,6 +397,7 @@ fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
 fn evaluate_episode(
     policy: &mut Policy,
     ep: &EpisodeData,
+    paths: &[Vec<Cell>],
     split: &'static str,
     a: &OfflineArgs,
 ) -> anyhow::Result<EpisodeResult> {
@@ -323,7 +432,7 @@ fn evaluate_episode(
         if st.end <= st.start {
             continue;
         }
-        policy.set_trajectory(&st.voxels)?;
+        policy.set_trajectory(&paths[s])?;
         let len = (st.end - st.start) as i64;
         let at = |rel: i64| st.start + rel.clamp(0, len - 1) as usize;
         // Per observation: (sample, narrowest demonstrated and predicted width of the
@@ -456,5 +565,49 @@ fn split_of(
         "val"
     } else {
         "unseen"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid() -> tdp_geometry::VoxelGrid {
+        tdp_geometry::WorkspaceConfig {
+            min_m: [0.2, -0.3, 0.0],
+            max_m: [0.8, 0.3, 0.5],
+            dims: [6, 6, 6],
+        }
+        .grid()
+        .unwrap()
+    }
+
+    #[test]
+    fn a_shifted_path_moves_whole_along_one_axis_and_stays_on_the_grid() {
+        let c = |i, j, k| Cell { i, j, k };
+        let path = [c(0, 2, 5), c(1, 2, 4), c(2, 3, 0)];
+        for key in 0..12 {
+            let moved = shift_along_one_axis(&grid(), &path, 2, key).unwrap();
+            let delta: Vec<[i64; 3]> = path
+                .iter()
+                .zip(&moved)
+                .map(|(a, b)| {
+                    [
+                        i64::from(b.i) - i64::from(a.i),
+                        i64::from(b.j) - i64::from(a.j),
+                        i64::from(b.k) - i64::from(a.k),
+                    ]
+                })
+                .collect();
+            // One offset for every cell, two cells along exactly one axis.
+            assert!(delta.windows(2).all(|w| w[0] == w[1]), "{key}: {delta:?}");
+            let d = delta[0];
+            assert_eq!(d.iter().map(|v| v.abs()).sum::<i64>(), 2, "{key}: {d:?}");
+            assert_eq!(d.iter().filter(|v| **v != 0).count(), 1, "{key}: {d:?}");
+            assert!(moved.iter().all(|m| m.i < 6 && m.j < 6 && m.k < 6));
+        }
+        // A path spanning every level and row and column cannot move 2 cells anywhere.
+        let span = [c(0, 0, 0), c(5, 5, 5)];
+        assert_eq!(shift_along_one_axis(&grid(), &span, 2, 0), None);
     }
 }
