@@ -130,6 +130,21 @@ fn twin_checkpoint_reproduces_its_demos_open_loop() {
         .map(|e| (e["episode"].as_str().unwrap(), e["split"].as_str().unwrap()))
         .collect();
     assert_eq!(split, [("lab_recording_7", "train")].into());
+
+    // One episode has no other scene to swap paths with: refused, not its own path.
+    let out = Command::new(common::bin("tdp"))
+        .args(["eval", "offline", "--path", "swapped", "--run"])
+        .arg(&ckpt.run)
+        .arg("--data")
+        .arg(renamed.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "swapped on one episode ran: {stderr}"
+    );
+    assert!(stderr.contains("only one episode"), "{stderr}");
 }
 
 /// `tdp eval offline --json` of `run` on the recordings in `data`.

@@ -99,42 +99,6 @@ enum PathArg {
     Swapped,
 }
 
-/// `cells` moved `n` cells along one axis: the axis and direction drawn from `key`; a
-/// direction that leaves the grid is reversed, an axis where neither fits is skipped.
-/// None when no axis fits.
-fn shift_along_one_axis(
-    grid: &tdp_geometry::VoxelGrid,
-    cells: &[Cell],
-    n: u32,
-    key: u64,
-) -> Option<Vec<Cell>> {
-    let dims = grid.dims();
-    let get = |c: &Cell, a: usize| i64::from([c.i, c.j, c.k][a]);
-    let first_axis = (key % 3) as usize;
-    let first_sign = if (key / 3).is_multiple_of(2) { 1 } else { -1 };
-    for a in (0..3).map(|d| (first_axis + d) % 3) {
-        for sign in [first_sign, -first_sign] {
-            let step = sign * i64::from(n);
-            let fits = cells
-                .iter()
-                .all(|c| (0..i64::from(dims[a])).contains(&(get(c, a) + step)));
-            if fits {
-                let moved = cells.iter().map(|c| {
-                    let mut v = [c.i, c.j, c.k];
-                    v[a] = (get(c, a) + step) as u32;
-                    Cell {
-                        i: v[0],
-                        j: v[1],
-                        k: v[2],
-                    }
-                });
-                return Some(moved.collect());
-            }
-        }
-    }
-    None
-}
-
 /// Closed loop in the twin (`tdp eval --task T --run RUN`): every episode runs the
 /// deployed nodes (franka_sim, camera_ingest, vlm_planner, tdp_policy) as separate
 /// processes over DDS and is judged by the twin, per sub-task and per episode.
@@ -304,6 +268,13 @@ fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
             a.run.display()
         );
     }
+    if a.path == PathArg::Swapped && ds.episodes.len() < 2 {
+        anyhow::bail!(
+            "--path swapped gives each episode the next episode's paths, and {} holds only \
+             one episode: point --data at a folder with at least two",
+            a.data.display()
+        );
+    }
     let grid = policy.cfg.dataset.validate()?;
     let mut results = Vec::new();
     let (mut shifted, mut unshiftable) = (0usize, 0usize);
@@ -331,7 +302,12 @@ fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
                     let mut h = fnv::FnvHasher::default();
                     std::hash::Hasher::write(&mut h, ep.name.as_bytes());
                     let key = std::hash::Hasher::finish(&h) ^ (a.seed as u64) ^ s as u64;
-                    match shift_along_one_axis(&grid, &st.voxels, a.path_shift_cells, key) {
+                    match tdp_model::dataset::shift_path_along_one_axis(
+                        &grid,
+                        &st.voxels,
+                        a.path_shift_cells,
+                        key,
+                    ) {
                         Some(moved) => {
                             shifted += 1;
                             moved
@@ -565,49 +541,5 @@ fn split_of(
         "val"
     } else {
         "unseen"
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn grid() -> tdp_geometry::VoxelGrid {
-        tdp_geometry::WorkspaceConfig {
-            min_m: [0.2, -0.3, 0.0],
-            max_m: [0.8, 0.3, 0.5],
-            dims: [6, 6, 6],
-        }
-        .grid()
-        .unwrap()
-    }
-
-    #[test]
-    fn a_shifted_path_moves_whole_along_one_axis_and_stays_on_the_grid() {
-        let c = |i, j, k| Cell { i, j, k };
-        let path = [c(0, 2, 5), c(1, 2, 4), c(2, 3, 0)];
-        for key in 0..12 {
-            let moved = shift_along_one_axis(&grid(), &path, 2, key).unwrap();
-            let delta: Vec<[i64; 3]> = path
-                .iter()
-                .zip(&moved)
-                .map(|(a, b)| {
-                    [
-                        i64::from(b.i) - i64::from(a.i),
-                        i64::from(b.j) - i64::from(a.j),
-                        i64::from(b.k) - i64::from(a.k),
-                    ]
-                })
-                .collect();
-            // One offset for every cell, two cells along exactly one axis.
-            assert!(delta.windows(2).all(|w| w[0] == w[1]), "{key}: {delta:?}");
-            let d = delta[0];
-            assert_eq!(d.iter().map(|v| v.abs()).sum::<i64>(), 2, "{key}: {d:?}");
-            assert_eq!(d.iter().filter(|v| **v != 0).count(), 1, "{key}: {d:?}");
-            assert!(moved.iter().all(|m| m.i < 6 && m.j < 6 && m.k < 6));
-        }
-        // A path spanning every level and row and column cannot move 2 cells anywhere.
-        let span = [c(0, 0, 0), c(5, 5, 5)];
-        assert_eq!(shift_along_one_axis(&grid(), &span, 2, 0), None);
     }
 }
