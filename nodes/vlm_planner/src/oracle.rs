@@ -87,19 +87,28 @@ impl OracleRelay {
             .as_ref()
             .is_none_or(|c| c.plan_id != st.plan_id || c.index != st.index);
         self.current = Some(st.clone());
-        // A path stamped at or after the sub-task belongs to it (latched topics arrive in
-        // any order).
+        // The path that arrived first (latched topics arrive in any order).
         if let (true, Some(path)) = (changed, self.last_path.clone()) {
-            if path.header.stamp.to_ns() >= st.header.stamp.to_ns() {
+            if path.header.stamp == st.header.stamp {
                 out.extend(self.trajectory(&path));
             }
         }
         out
     }
 
+    /// The twin stamps each sub-task's path with the sub-task's own stamp, and sends the
+    /// path first: a path stamped after the current sub-task is the next one's (kept
+    /// until it is announced), one stamped before it is an earlier one's (dropped).
     pub fn on_path(&mut self, path: PoseArray) -> Vec<Output> {
         self.last_path = Some(path.clone());
-        self.trajectory(&path)
+        match &self.current {
+            Some(st) if st.header.stamp == path.header.stamp => self.trajectory(&path),
+            Some(st) if path.header.stamp.to_ns() < st.header.stamp.to_ns() => {
+                tracing::debug!("dropped a path stamped before sub-task {}", st.index);
+                Vec::new()
+            }
+            _ => Vec::new(),
+        }
     }
 
     fn trajectory(&self, path: &PoseArray) -> Vec<Output> {
@@ -324,11 +333,26 @@ mod tests {
             cells.last(),
             v.grid.cell_of(&Point3::new(0.45, 0.05, 0.05)).as_ref()
         );
-        // Next sub-task: the old path (stamped earlier) is not reused; a new one is.
+        // The next sub-task's path comes first (the twin sends it first): it is not
+        // published under the sub-task still current, but once its own is announced.
+        let next = path(9, &[[0.45, 0.05, 0.05], [0.65, -0.2, 0.1]]);
+        assert!(relay.on_path(next.clone()).is_empty());
         let out = relay.on_subtask(subtask(1, "place it", 9));
-        assert_eq!(out.len(), 2, "{out:?}");
-        let out = relay.on_path(path(9, &[[0.45, 0.05, 0.05], [0.65, -0.2, 0.1]]));
-        assert!(matches!(&out[0], Output::Trajectory(t, _) if t.subtask_index == 1));
+        assert!(
+            matches!(&out[..], [Output::Plan(_), Output::SubTask(s), Output::Trajectory(t, _)]
+                if s.index == 1 && t.subtask_index == 1),
+            "{out:?}"
+        );
+        // Sent again (latched) it is republished; an earlier sub-task's path is not.
+        assert!(
+            matches!(&relay.on_path(next)[..], [Output::Trajectory(t, _)] if t.subtask_index == 1)
+        );
+        assert!(relay.on_path(path(5, &[[0.25, 0.25, 0.3]])).is_empty());
+        // Announced without a path yet: the sub-task alone, then its path.
+        let mut relay = OracleRelay::new(v.grid.clone(), "fr3_link0");
+        assert_eq!(relay.on_subtask(subtask(0, "grasp the cube", 5)).len(), 2);
+        let out = relay.on_path(path(5, &[[0.25, 0.25, 0.3], [0.45, 0.05, 0.05]]));
+        assert!(matches!(&out[..], [Output::Trajectory(t, _)] if t.subtask_index == 0));
     }
 
     #[test]
