@@ -100,15 +100,19 @@ impl OracleRelay {
     /// path first: a path stamped after the current sub-task is the next one's (kept
     /// until it is announced), one stamped before it is an earlier one's (dropped).
     pub fn on_path(&mut self, path: PoseArray) -> Vec<Output> {
-        self.last_path = Some(path.clone());
-        match &self.current {
-            Some(st) if st.header.stamp == path.header.stamp => self.trajectory(&path),
-            Some(st) if path.header.stamp.to_ns() < st.header.stamp.to_ns() => {
-                tracing::debug!("dropped a path stamped before sub-task {}", st.index);
-                Vec::new()
-            }
-            _ => Vec::new(),
+        let stamp = path.header.stamp.to_ns();
+        let current = self.current.as_ref().map(|st| st.header.stamp.to_ns());
+        if current.is_some_and(|c| stamp < c) {
+            tracing::debug!("dropped a path stamped before the current sub-task");
+            return Vec::new();
         }
+        let out = if current == Some(stamp) {
+            self.trajectory(&path)
+        } else {
+            Vec::new()
+        };
+        self.last_path = Some(path);
+        out
     }
 
     fn trajectory(&self, path: &PoseArray) -> Vec<Output> {

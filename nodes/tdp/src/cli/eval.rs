@@ -19,7 +19,7 @@ use serde::Serialize;
 use tdp_demo::GripperEvent;
 use tdp_geometry::Cell;
 use tdp_model::checkpoint::{load_json, RunDir, RunInfo};
-use tdp_model::dataset::{Dataset, EpisodeData};
+use tdp_model::dataset::{shift_path_along_one_axis, Dataset, EpisodeData};
 use tdp_model::policy::{Camera, ObsFeatures, Policy};
 
 use super::train::DeviceArg;
@@ -302,12 +302,7 @@ fn offline(a: OfflineArgs) -> anyhow::Result<ExitCode> {
                     let mut h = fnv::FnvHasher::default();
                     std::hash::Hasher::write(&mut h, ep.name.as_bytes());
                     let key = std::hash::Hasher::finish(&h) ^ (a.seed as u64) ^ s as u64;
-                    match tdp_model::dataset::shift_path_along_one_axis(
-                        &grid,
-                        &st.voxels,
-                        a.path_shift_cells,
-                        key,
-                    ) {
+                    match shift_path_along_one_axis(&grid, &st.voxels, a.path_shift_cells, key) {
                         Some(moved) => {
                             shifted += 1;
                             moved
