@@ -88,6 +88,9 @@ variations:
   random_block_colors: false
   # Each table RGB channel (on [0, 1]) moves by up to this much; 0 = off.
   table_color_jitter: 0.0
+  # Blocks no sub-task touches, each of a colour no task block has (at most the palette's
+  # 6 colours less the task's blocks: stack1 4, stack2 3, stack4 1, bowlN 6-N).
+  distractor_blocks: 0
 
 # The scripted expert of `tdp sim record` (the twin's own oracle paths never detour).
 expert:

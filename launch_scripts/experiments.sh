@@ -17,6 +17,10 @@
 #                 --grasp-offset-m GRASP_OFFSET_M, default 0.015), and the same with the
 #                 wrist camera behind a finger and between the fingers (each run
 #                 evaluated with its demos' mount), the dp-vs-tdp seeds
+#   distractors   TASKS (default stack1): DP and TDP trained and evaluated on scenes with
+#                 two distractor blocks and block colours drawn at random (RLBench's
+#                 stacking scenes: the image alone does not say which block to pick),
+#                 off-centre grasp demos (GRASP_OFFSET_M)
 #
 # Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
 # episodes per run, 50), WRIST_MOUNT (between_fingers; behind_finger for the tables from
@@ -158,8 +162,16 @@ for experiment in "${@:-dp-vs-tdp}"; do
       eval_of "grasp-offset/stack1-between" --task stack1 \
         --run "$(run_of stack1 tdp "${between[@]}")" --run "$(run_of stack1 dp "${between[@]}")"
       ;;
+    distractors)
+      scenes=(--variation block-colour --variation distractors)
+      demos_args=(_distract --grasp-offset-m "${GRASP_OFFSET_M:-0.015}" "${scenes[@]}")
+      for task in $tasks; do
+        eval_of "distractors/$task" --task "$task" "${scenes[@]}" \
+          --run "$(run_of "$task" tdp "${demos_args[@]}")" --run "$(run_of "$task" dp "${demos_args[@]}")"
+      done
+      ;;
     *)
-      echo "experiments.sh: unknown experiment '$experiment' (dp-vs-tdp, perturbed, noise, variations, recovery, grasp-offset)" >&2
+      echo "experiments.sh: unknown experiment '$experiment' (dp-vs-tdp, perturbed, noise, variations, recovery, grasp-offset, distractors)" >&2
       exit 2
       ;;
   esac

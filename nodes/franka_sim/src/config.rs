@@ -149,8 +149,26 @@ impl SimConfig {
         self.task.parse().map_err(|m| invalid("task", m))
     }
 
+    /// The checks that depend on the task, for a task given after the config was loaded
+    /// (a command line's `--task`).
+    pub fn check_for_task(&self, task: TaskKind) -> Result<(), ConfigError> {
+        let asked = self.variations.distractor_blocks;
+        let most = task.max_distractor_blocks();
+        if asked > most {
+            return Err(invalid(
+                "variations.distractor_blocks",
+                format!(
+                    "{asked} distractors: {task}'s own blocks leave {most} of the palette's {} \
+                     colours free",
+                    crate::tasks::PALETTE.len()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     fn validate(&self) -> Result<(), ConfigError> {
-        self.task_kind()?;
+        self.check_for_task(self.task_kind()?)?;
         let p = &self.physics;
         if !(p.timestep_s > 0.0 && p.timestep_s <= 0.01) {
             return Err(invalid(

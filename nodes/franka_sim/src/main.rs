@@ -39,7 +39,7 @@ fn main() -> ExitCode {
         config.seed = s;
     }
     config.physics.lockstep |= args.lockstep;
-    if let Err(e) = config.task_kind() {
+    if let Err(e) = config.task_kind().and_then(|t| config.check_for_task(t)) {
         return tdp_node::args::config_error(e);
     }
     if args.node.check {

@@ -55,6 +55,8 @@ pub struct RecordSummary {
     pub wrist_mount: crate::model::WristMount,
     /// The expert's recovery detours and off-centre grasps (none when 0).
     pub expert: crate::config::ExpertConfig,
+    /// The scenes' variations (block sizes, colours, table colour, distractors).
+    pub variations: crate::tasks::Variations,
     pub wall_duration_s: f64,
     pub results: Vec<EpisodeSummary>,
 }
@@ -313,6 +315,7 @@ pub fn record(
         ],
         wrist_mount: config.cameras.wrist.mount,
         expert: config.expert,
+        variations: config.variations,
         wall_duration_s: started.elapsed().as_secs_f64(),
         results,
     };

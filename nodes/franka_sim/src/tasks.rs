@@ -8,7 +8,7 @@ use std::str::FromStr;
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// Which task the cell is set up for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -27,6 +27,20 @@ impl TaskKind {
         match *self {
             TaskKind::Stack(n) | TaskKind::Bowl(n) => n,
         }
+    }
+
+    /// The blocks the task itself places in the scene (a stack's base included).
+    pub fn task_blocks(&self) -> usize {
+        match *self {
+            TaskKind::Stack(n) => n + 1,
+            TaskKind::Bowl(n) => n,
+        }
+    }
+
+    /// Most distractor blocks the scene can hold: each needs a palette colour no task
+    /// block has, so that "the red block" stays one block.
+    pub fn max_distractor_blocks(&self) -> usize {
+        PALETTE.len().saturating_sub(self.task_blocks())
     }
 }
 
@@ -58,7 +72,7 @@ impl fmt::Display for TaskKind {
 }
 
 /// Optional variations for robustness runs (Colosseum-style).
-#[derive(Debug, Clone, Copy, Deserialize)]
+#[derive(Debug, Clone, Copy, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Variations {
     /// Cube edge length range [m]; equal bounds = fixed size.
@@ -67,6 +81,10 @@ pub struct Variations {
     pub random_block_colors: bool,
     /// Table colour jitter (0 = the configured colour).
     pub table_color_jitter: f32,
+    /// Blocks no sub-task touches, each of a colour no task block has (RLBench's stacking
+    /// scenes have them): the images alone no longer say which block to pick.
+    #[serde(default)]
+    pub distractor_blocks: usize,
 }
 
 impl Default for Variations {
@@ -75,6 +93,7 @@ impl Default for Variations {
             block_size_m: [0.04, 0.04],
             random_block_colors: false,
             table_color_jitter: 0.0,
+            distractor_blocks: 0,
         }
     }
 }
@@ -186,6 +205,15 @@ fn sample_free(rng: &mut ChaCha8Rng, taken: &[([f64; 2], f64)], radius: f64) -> 
     [SPAWN_X_M[0], SPAWN_Y_M[0]]
 }
 
+fn draw_block_size_m(rng: &mut ChaCha8Rng, variations: &Variations) -> f64 {
+    let [lo, hi] = variations.block_size_m;
+    if hi > lo {
+        rng.gen_range(lo..hi)
+    } else {
+        lo
+    }
+}
+
 impl Episode {
     /// The episode for `seed`: same seed, same scene.
     pub fn generate(task: TaskKind, seed: u64, variations: &Variations) -> Self {
@@ -196,15 +224,9 @@ impl Episode {
                 palette.swap(i, rng.gen_range(0..=i));
             }
         }
-        let mut block_size = || {
-            let [lo, hi] = variations.block_size_m;
-            if hi > lo {
-                rng.gen_range(lo..hi)
-            } else {
-                lo
-            }
-        };
-        let sizes: Vec<f64> = (0..task.moved_blocks() + 1).map(|_| block_size()).collect();
+        let sizes: Vec<f64> = (0..task.moved_blocks() + 1)
+            .map(|_| draw_block_size_m(&mut rng, variations))
+            .collect();
         let mut taken: Vec<([f64; 2], f64)> = Vec::new();
         let mut objects = Vec::new();
         let cube = |name: String, color: usize, size: f64, xy: [f64; 2], yaw: f64| {
@@ -221,7 +243,7 @@ impl Episode {
             }
         };
         let mut subtasks = Vec::new();
-        let instruction;
+        let mut instruction;
         match task {
             TaskKind::Stack(n) => {
                 // The base block sits near the table centre; the others around it.
@@ -311,6 +333,36 @@ impl Episode {
             for c in &mut table_rgba[..3] {
                 *c = (*c + rng.gen_range(-jitter..jitter)).clamp(0.0, 1.0);
             }
+        }
+        // Drawn last, so that a scene without distractors is the one it always was.
+        let distractors = variations
+            .distractor_blocks
+            .min(task.max_distractor_blocks());
+        for k in 0..distractors {
+            let size = draw_block_size_m(&mut rng, variations);
+            let xy = sample_free(&mut rng, &taken, 0.03);
+            taken.push((xy, 0.03));
+            let yaw = rng.gen_range(-0.6..0.6);
+            let color = task.task_blocks() + k;
+            objects.push(cube(format!("distractor{k}"), color, size, xy, yaw));
+        }
+        if distractors > 0 && task.moved_blocks() > 1 {
+            // "stack 2 blocks" no longer says which: name them.
+            let moved: Vec<&str> = match task {
+                TaskKind::Stack(_) => &objects[1..task.task_blocks()],
+                TaskKind::Bowl(_) => &objects[1..=task.task_blocks()],
+            }
+            .iter()
+            .map(|o| o.color_name.as_str())
+            .collect();
+            let (last, rest) = moved.split_last().expect("two or more moved blocks");
+            let names = format!("{} and {last} blocks", rest.join(", "));
+            instruction = match task {
+                TaskKind::Stack(_) => {
+                    format!("stack the {names} on the {} block", objects[0].color_name)
+                }
+                TaskKind::Bowl(_) => format!("put the {names} in the bowl"),
+            };
         }
         Episode {
             task,
@@ -477,6 +529,75 @@ mod tests {
             !subtask_succeeded(&e, goal, &state(Vector3::new(0.5, 0.0, 0.10)), None),
             "floating"
         );
+    }
+
+    #[test]
+    fn distractors_are_extra_blocks_of_colours_no_task_block_has() {
+        let none = Variations::default();
+        let with = |n| Variations {
+            distractor_blocks: n,
+            random_block_colors: true,
+            ..Variations::default()
+        };
+        for name in TaskKind::ALL {
+            let task: TaskKind = name.parse().unwrap();
+            for seed in 0..20 {
+                let plain = Episode::generate(task, seed, &none);
+                let e = Episode::generate(task, seed, &with(2));
+                let n = 2.min(task.max_distractor_blocks());
+                assert_eq!(
+                    e.objects.len(),
+                    plain.objects.len() + n,
+                    "{name} seed {seed}"
+                );
+                let extra = &e.objects[plain.objects.len()..];
+                assert!(extra.iter().all(|o| o.name.starts_with("distractor")));
+                let mut colours: Vec<&str> = e
+                    .objects
+                    .iter()
+                    .filter(|o| matches!(o.kind, ObjectKind::Cube { .. }))
+                    .map(|o| o.color_name.as_str())
+                    .collect();
+                colours.sort_unstable();
+                colours.dedup();
+                assert_eq!(colours.len(), task.task_blocks() + n, "{name} seed {seed}");
+                for (i, a) in e.objects.iter().enumerate() {
+                    for b in &e.objects[i + 1..] {
+                        let d = ((a.position_m[0] - b.position_m[0]).powi(2)
+                            + (a.position_m[1] - b.position_m[1]).powi(2))
+                        .sqrt();
+                        assert!(d >= MIN_SEPARATION_M - 1e-9, "{name} seed {seed}: {d} m");
+                    }
+                }
+                // The instruction names every block it moves.
+                for s in &e.subtasks {
+                    if let SubTaskGoal::Grasp { object } = s.goal {
+                        assert!(
+                            e.instruction.contains(&e.objects[object].color_name),
+                            "{name} seed {seed}: {:?}",
+                            e.instruction
+                        );
+                    }
+                }
+            }
+        }
+        // No distractors asked for: the scene it always was, same draws.
+        let a = Episode::generate(TaskKind::Stack(2), 3, &none);
+        let b = Episode::generate(TaskKind::Stack(2), 3, &with(0));
+        assert_eq!(a.instruction, "stack 2 blocks on the red block");
+        assert_eq!(a.objects.len(), b.objects.len());
+        let c = Episode::generate(
+            TaskKind::Stack(2),
+            3,
+            &Variations {
+                distractor_blocks: 3,
+                ..none
+            },
+        );
+        for (x, y) in a.objects.iter().zip(&c.objects) {
+            assert_eq!((x.position_m, &x.color_name), (y.position_m, &y.color_name));
+        }
+        assert_eq!(c.table_rgba, a.table_rgba);
     }
 
     #[test]

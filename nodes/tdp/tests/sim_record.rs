@@ -607,3 +607,56 @@ fn each_recorded_expert_path_is_its_own_subtasks_from_the_gripper() {
         }
     }
 }
+
+/// `--variation distractors`: two more blocks stand in the scene, the expert stacks
+/// around them without moving them (the twin's ground truth), and summary.yaml says so.
+#[test]
+fn distractor_blocks_stand_where_they_were_while_the_expert_stacks() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain = record(dir.path(), "plain", "stack1", 11, 1, &[]);
+    let distract = record(
+        dir.path(),
+        "distract",
+        "stack1",
+        11,
+        1,
+        &["--variation", "block-colour", "--variation", "distractors"],
+    );
+    let summary = std::fs::read_to_string(distract.join("summary.yaml")).unwrap();
+    assert!(
+        summary.contains("distractor_blocks: 2") && summary.contains("kept: 1"),
+        "{summary}"
+    );
+    let without = block_positions(&plain.join("episode_0000.sim.mcap"));
+    let with = block_positions(&distract.join("episode_0000.sim.mcap"));
+    assert_eq!(without[0].len() + 2, with[0].len(), "two more blocks");
+    let first = &with[0];
+    for frame in &with {
+        for (k, (p, q)) in frame.iter().zip(first).enumerate().skip(without[0].len()) {
+            let moved =
+                ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+            assert!(moved < 0.01, "distractor {k} moved {moved} m");
+        }
+    }
+}
+
+#[test]
+fn more_distractors_than_free_colours_are_refused() {
+    // stack4's five blocks leave one of the six palette colours.
+    let out = tdp(&[
+        "sim",
+        "record",
+        "--task",
+        "stack4",
+        "--variation",
+        "distractors",
+        "--episodes",
+        "1",
+        "--out",
+        "/tmp/never",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("variations.distractor_blocks"), "{err}");
+    assert!(!Path::new("/tmp/never").exists());
+}

@@ -52,6 +52,11 @@ pub struct EpisodeResult {
     /// Where a failed place left its block (the twin's ground truth when the episode
     /// ended); None when the episode did not fail in a place.
     pub place_miss: Option<PlaceMiss>,
+    /// The blocks (colour names) a failed grasp moved instead of its own, a wrong block
+    /// picked or pushed: the twin's ground truth when the episode ended against where the
+    /// scene put them.
+    #[serde(default)]
+    pub moved_instead: Vec<String>,
     pub log_dir: String,
 }
 
@@ -151,6 +156,8 @@ pub struct RunSummary {
     pub place_misses: usize,
     pub place_miss_sideways_m_p50: Option<f64>,
     pub place_miss_above_m_p50: Option<f64>,
+    /// Failed grasps that moved another block instead.
+    pub wrong_blocks_moved: usize,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -228,6 +235,7 @@ impl Report {
                     place_misses: misses.len(),
                     place_miss_sideways_m_p50: percentile(&sideways, 0.5),
                     place_miss_above_m_p50: percentile(&above, 0.5),
+                    wrong_blocks_moved: mine.iter().filter(|e| !e.moved_instead.is_empty()).count(),
                 }
             })
             .collect();
@@ -349,6 +357,12 @@ impl Report {
                     r.place_misses,
                     100.0 * side,
                     100.0 * above
+                ));
+            }
+            if r.wrong_blocks_moved > 0 {
+                s.push_str(&format!(
+                    "\n{}: {} failed grasps moved another block instead (picked or pushed the wrong one).\n",
+                    r.run, r.wrong_blocks_moved
                 ));
             }
             if !r.failures.is_empty() {

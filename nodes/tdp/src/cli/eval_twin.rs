@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use franka_sim::tasks::{
-    cube_size, stacked_centre_z, Episode, GripperEvent, SubTaskGoal, TaskKind, Variations,
+    cube_size, stacked_centre_z, Episode, GripperEvent, ObjectKind, SubTaskGoal, TaskKind,
 };
 use futures::StreamExt;
 use serde::{Deserialize, Serialize};
@@ -39,6 +39,7 @@ use tdp_rosbag::QosProfile;
 use super::eval_report::{self, EpisodeResult, PlaceMiss, SubTaskOutcome};
 use super::eval_video::VideoRecorder;
 use super::nodes::{parse_prefix, Nodes};
+use super::sim::{variation_overrides, VariationArg};
 
 /// What --video shows: the twin's cameras (the RealSense driver's names), the top-down
 /// view, the voxel path and the arm's joints.
@@ -61,18 +62,6 @@ pub enum PlannerArg {
     /// The oracle with every waypoint after the first moved `--perturb-cells` cells: an
     /// imprecise planner's stand-in in the twin. Not a VLM, and never reported as one.
     Perturbed,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum VariationArg {
-    /// Blocks of 3 cm instead of 4 cm.
-    SmallBlocks,
-    /// Blocks of 5 cm.
-    LargeBlocks,
-    /// Block colours drawn at random (object texture).
-    BlockColour,
-    /// The table's colour jittered (background).
-    TableColour,
 }
 
 #[derive(Debug, Args)]
@@ -317,32 +306,6 @@ fn demo_camera_params(
     }
 }
 
-fn variation_overrides(vars: &[VariationArg]) -> (Variations, Vec<String>) {
-    let mut v = Variations::default();
-    let mut params = Vec::new();
-    for var in vars {
-        match var {
-            VariationArg::SmallBlocks => v.block_size_m = [0.03, 0.03],
-            VariationArg::LargeBlocks => v.block_size_m = [0.05, 0.05],
-            VariationArg::BlockColour => v.random_block_colors = true,
-            VariationArg::TableColour => v.table_color_jitter = 0.3,
-        }
-    }
-    params.push(format!(
-        "variations.block_size_m:=[{}, {}]",
-        v.block_size_m[0], v.block_size_m[1]
-    ));
-    params.push(format!(
-        "variations.random_block_colors:={}",
-        v.random_block_colors
-    ));
-    params.push(format!(
-        "variations.table_color_jitter:={}",
-        v.table_color_jitter
-    ));
-    (v, params)
-}
-
 fn ordinal(n: usize) -> String {
     match n {
         1 => "1st".into(),
@@ -402,6 +365,7 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
         parse_prefix(p, &NODE_NAMES)?;
     }
     let (variations, variation_params) = variation_overrides(&a.variation);
+    franka_sim::config::SimConfig::layered(None, &variation_params)?.check_for_task(task)?;
     let probe = Episode::generate(task, a.seed, &variations);
     let labels = subtask_labels(&probe);
     let time_limit_s = a.time_limit_s.unwrap_or(20.0 * probe.subtasks.len() as f64);
@@ -663,6 +627,49 @@ fn place_miss(episode: &Episode, goal: &SubTaskGoal, objects: &TFMessage) -> Opt
         dy_m: p[1] - target[1],
         above_m: p[2] - rest_z,
     })
+}
+
+/// A block counts as moved when it ended this far from where the scene put it
+/// (sideways, or lifted) [m]: beyond what a brush of the fingers does.
+const MOVED_M: f64 = 0.03;
+
+/// The blocks (colour names) that a failed grasp `goal` moved instead of its own, from
+/// the ground truth `objects` against the scene's start; blocks earlier sub-tasks
+/// carried are not counted.
+fn moved_instead(episode: &Episode, goal: &SubTaskGoal, objects: &TFMessage) -> Vec<String> {
+    let SubTaskGoal::Grasp { object } = *goal else {
+        return Vec::new();
+    };
+    let carried: Vec<usize> = episode
+        .subtasks
+        .iter()
+        .filter_map(|s| match s.goal {
+            SubTaskGoal::Grasp { object } => Some(object),
+            _ => None,
+        })
+        .take_while(|&o| o != object)
+        .collect();
+    episode
+        .objects
+        .iter()
+        .enumerate()
+        .filter(|(i, o)| {
+            *i != object && !carried.contains(i) && matches!(o.kind, ObjectKind::Cube { .. })
+        })
+        .filter(|(_, o)| {
+            objects
+                .transforms
+                .iter()
+                .find(|t| t.child_frame_id == o.name)
+                .is_some_and(|t| {
+                    let p = &t.transform.translation;
+                    let start = o.position_m;
+                    let sideways = (p.x - start[0]).hypot(p.y - start[1]);
+                    sideways > MOVED_M || p.z - start[2] > MOVED_M
+                })
+        })
+        .map(|(_, o)| o.color_name.clone())
+        .collect()
 }
 
 /// `/sim/subtask_result`'s JSON: (sub-task, success, sim time [s]).
@@ -1112,6 +1119,10 @@ fn run_episode(
     let first_bad = subtasks.iter().position(|s| !s.success);
     let miss = first_bad
         .and_then(|i| place_miss(episode, &episode.subtasks[i].goal, seen.objects.as_ref()?));
+    let moved_instead = match (first_bad, &seen.objects) {
+        (Some(i), Some(objects)) => moved_instead(episode, &episode.subtasks[i].goal, objects),
+        _ => Vec::new(),
+    };
     let cause = (!success).then(|| {
         let first_bad = first_bad.unwrap_or(0);
         let s = &subtasks[first_bad];
@@ -1135,6 +1146,14 @@ fn run_episode(
         let refusal_note = match &miss {
             Some(m) => format!("; {}{refusal_note}", m.describe()),
             None => refusal_note,
+        };
+        let refusal_note = if moved_instead.is_empty() {
+            refusal_note
+        } else {
+            format!(
+                "; moved the {} block instead{refusal_note}",
+                moved_instead.join(" and the ")
+            )
         };
         if s.judged {
             let what = if s.label.starts_with("Pick") {
@@ -1190,6 +1209,7 @@ fn run_episode(
         commands_fingerprint: format!("{fingerprint:016x}"),
         controller_audit: seen.audit.take(),
         place_miss: miss,
+        moved_instead,
         log_dir: dir.display().to_string(),
     })
 }
@@ -1197,6 +1217,7 @@ fn run_episode(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use franka_sim::tasks::Variations;
     use tdp_msgs::geometry_msgs::msg::{Transform, TransformStamped, Vector3};
 
     #[test]
@@ -1274,5 +1295,50 @@ mod tests {
             place_miss(&episode, place, &truth(&[(names[on], [0.5, 0.0, 0.02])])),
             None
         );
+    }
+
+    #[test]
+    fn a_failed_grasp_names_the_blocks_it_moved_instead() {
+        let variations = Variations {
+            distractor_blocks: 2,
+            ..Variations::default()
+        };
+        let episode = Episode::generate(TaskKind::Stack(2), 4, &variations);
+        let at_start = |i: usize| -> (&str, [f64; 3]) {
+            let o = &episode.objects[i];
+            (o.name.as_str(), o.position_m)
+        };
+        let lifted = |i: usize, dz: f64| {
+            let (name, p) = at_start(i);
+            (name, [p[0], p[1], p[2] + dz])
+        };
+        // Objects: base 0, blocks 1 and 2 to stack, distractors 3 and 4.
+        let grasp_2nd = &episode.subtasks[2].goal;
+        assert_eq!(*grasp_2nd, SubTaskGoal::Grasp { object: 2 });
+        let colour = |i: usize| episode.objects[i].color_name.clone();
+        // The first block carried onto the base is not "instead"; a lifted distractor
+        // is; a brush of 1 cm is not.
+        let objects = truth(&[
+            at_start(0),
+            lifted(1, 0.04),
+            at_start(2),
+            lifted(3, 0.05),
+            lifted(4, 0.01),
+        ]);
+        assert_eq!(
+            moved_instead(&episode, grasp_2nd, &objects),
+            vec![colour(3)]
+        );
+        // In the first grasp, block 2 pushed 4 cm sideways counts too.
+        let (name, p) = at_start(2);
+        let pushed = truth(&[at_start(0), at_start(1), (name, [p[0] + 0.04, p[1], p[2]])]);
+        assert_eq!(
+            moved_instead(&episode, &episode.subtasks[0].goal, &pushed),
+            vec![colour(2)]
+        );
+        // A place names nothing; nothing moved names nothing.
+        assert!(moved_instead(&episode, &episode.subtasks[1].goal, &objects).is_empty());
+        let still = truth(&(0..5).map(at_start).collect::<Vec<_>>());
+        assert!(moved_instead(&episode, grasp_2nd, &still).is_empty());
     }
 }

@@ -4,9 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use clap::{Args, Subcommand};
+use clap::{Args, Subcommand, ValueEnum};
 use franka_sim::config::SimConfig;
-use franka_sim::tasks::TaskKind;
+use franka_sim::tasks::{TaskKind, Variations};
 use image::{imageops, RgbImage};
 use indicatif::{ProgressBar, ProgressStyle};
 use tdp_msgs::sensor_msgs::msg::Image;
@@ -21,6 +21,52 @@ pub enum SimCommand {
     /// A PNG montage of a recorded episode: front colour, front depth and wrist colour at
     /// a few moments.
     Montage(MontageArgs),
+}
+
+/// The twin's scene variations, by name: `tdp sim record` draws demos under them, `tdp
+/// eval` evaluates under them (Colosseum's four, and RLBench's distractors).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum VariationArg {
+    /// Blocks of 3 cm instead of 4 cm.
+    SmallBlocks,
+    /// Blocks of 5 cm.
+    LargeBlocks,
+    /// Block colours drawn at random (object texture).
+    BlockColour,
+    /// The table's colour jittered (background).
+    TableColour,
+    /// Two more blocks that no sub-task touches, of colours no task block has: only the
+    /// instruction (or the voxel path) says which block to pick.
+    Distractors,
+}
+
+/// Distractor blocks of `--variation distractors`.
+const DISTRACTOR_BLOCKS: usize = 2;
+
+/// The variations `vars` name and the franka_sim parameters that set all of them (those
+/// not named to their defaults), so that the twin draws exactly the scene `Variations`
+/// describes.
+pub fn variation_overrides(vars: &[VariationArg]) -> (Variations, Vec<String>) {
+    let mut v = Variations::default();
+    for var in vars {
+        match var {
+            VariationArg::SmallBlocks => v.block_size_m = [0.03, 0.03],
+            VariationArg::LargeBlocks => v.block_size_m = [0.05, 0.05],
+            VariationArg::BlockColour => v.random_block_colors = true,
+            VariationArg::TableColour => v.table_color_jitter = 0.3,
+            VariationArg::Distractors => v.distractor_blocks = DISTRACTOR_BLOCKS,
+        }
+    }
+    let params = vec![
+        format!(
+            "variations.block_size_m:=[{}, {}]",
+            v.block_size_m[0], v.block_size_m[1]
+        ),
+        format!("variations.random_block_colors:={}", v.random_block_colors),
+        format!("variations.table_color_jitter:={}", v.table_color_jitter),
+        format!("variations.distractor_blocks:={}", v.distractor_blocks),
+    ];
+    (v, params)
 }
 
 #[derive(Debug, Args)]
@@ -62,6 +108,10 @@ pub struct RecordArgs {
     /// eval` mounts the twin's camera the same way (config: cameras.wrist.mount).
     #[arg(long)]
     wrist_mount: Option<String>,
+    /// Record under a scene variation (repeatable), as `tdp eval --variation`; given, the
+    /// flags replace the config's `variations`.
+    #[arg(long, value_enum)]
+    variation: Vec<VariationArg>,
 }
 
 #[derive(Debug, Args)]
@@ -98,6 +148,9 @@ pub fn run(c: SimCommand) -> anyhow::Result<ExitCode> {
 
 fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
     let mut overrides = Vec::new();
+    if !a.variation.is_empty() {
+        overrides.extend(variation_overrides(&a.variation).1);
+    }
     if let Some(m) = a.detour_m {
         overrides.push(format!("expert.detour_m:={m}"));
     }
@@ -119,6 +172,7 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         config.cameras.wrist.height_px = h;
     }
     let task: TaskKind = a.task.parse().map_err(anyhow::Error::msg)?;
+    config.check_for_task(task)?;
     let bar = ProgressBar::new(a.episodes as u64);
     bar.set_style(
         ProgressStyle::with_template(
