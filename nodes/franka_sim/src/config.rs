@@ -152,19 +152,9 @@ impl SimConfig {
     /// The checks that depend on the task, for a task given after the config was loaded
     /// (a command line's `--task`).
     pub fn check_for_task(&self, task: TaskKind) -> Result<(), ConfigError> {
-        let asked = self.variations.distractor_blocks;
-        let most = task.max_distractor_blocks();
-        if asked > most {
-            return Err(invalid(
-                "variations.distractor_blocks",
-                format!(
-                    "{asked} distractors: {task}'s own blocks leave {most} of the palette's {} \
-                     colours free",
-                    crate::tasks::PALETTE.len()
-                ),
-            ));
-        }
-        Ok(())
+        self.variations
+            .check_for_task(task)
+            .map_err(|m| invalid("variations.distractor_blocks", m))
     }
 
     fn validate(&self) -> Result<(), ConfigError> {

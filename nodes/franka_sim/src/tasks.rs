@@ -87,6 +87,22 @@ pub struct Variations {
     pub distractor_blocks: usize,
 }
 
+impl Variations {
+    /// Whether `task`'s scenes can hold these variations: each distractor needs a palette
+    /// colour no task block has. The message says what to change.
+    pub fn check_for_task(&self, task: TaskKind) -> Result<(), String> {
+        let (asked, most) = (self.distractor_blocks, task.max_distractor_blocks());
+        if asked > most {
+            return Err(format!(
+                "{asked} distractors, but {task}'s own blocks leave {most} of the palette's {} \
+                 colours free",
+                PALETTE.len()
+            ));
+        }
+        Ok(())
+    }
+}
+
 impl Default for Variations {
     fn default() -> Self {
         Self {
@@ -348,13 +364,11 @@ impl Episode {
         }
         if distractors > 0 && task.moved_blocks() > 1 {
             // "stack 2 blocks" no longer says which: name them.
-            let moved: Vec<&str> = match task {
-                TaskKind::Stack(_) => &objects[1..task.task_blocks()],
-                TaskKind::Bowl(_) => &objects[1..=task.task_blocks()],
-            }
-            .iter()
-            .map(|o| o.color_name.as_str())
-            .collect();
+            // Both kinds put the moved blocks at 1..=n (a stack's base, a bowl at 0).
+            let moved: Vec<&str> = objects[1..=task.moved_blocks()]
+                .iter()
+                .map(|o| o.color_name.as_str())
+                .collect();
             let (last, rest) = moved.split_last().expect("two or more moved blocks");
             let names = format!("{} and {last} blocks", rest.join(", "));
             instruction = match task {
@@ -478,18 +492,24 @@ mod tests {
     fn objects_start_apart_inside_the_spawn_area() {
         for seed in 0..50 {
             let e = Episode::generate(TaskKind::Stack(4), seed, &Variations::default());
-            for (i, a) in e.objects.iter().enumerate() {
-                for b in &e.objects[i + 1..] {
-                    let d = ((a.position_m[0] - b.position_m[0]).powi(2)
-                        + (a.position_m[1] - b.position_m[1]).powi(2))
-                    .sqrt();
-                    assert!(
-                        d >= MIN_SEPARATION_M - 1e-9,
-                        "seed {seed}: {} and {} {d} m apart",
-                        a.name,
-                        b.name
-                    );
-                }
+            assert_objects_apart(&e);
+        }
+    }
+
+    fn assert_objects_apart(e: &Episode) {
+        for (i, a) in e.objects.iter().enumerate() {
+            for b in &e.objects[i + 1..] {
+                let d = ((a.position_m[0] - b.position_m[0]).powi(2)
+                    + (a.position_m[1] - b.position_m[1]).powi(2))
+                .sqrt();
+                assert!(
+                    d >= MIN_SEPARATION_M - 1e-9,
+                    "{} seed {}: {} and {} {d} m apart",
+                    e.task,
+                    e.seed,
+                    a.name,
+                    b.name
+                );
             }
         }
     }
@@ -561,14 +581,7 @@ mod tests {
                 colours.sort_unstable();
                 colours.dedup();
                 assert_eq!(colours.len(), task.task_blocks() + n, "{name} seed {seed}");
-                for (i, a) in e.objects.iter().enumerate() {
-                    for b in &e.objects[i + 1..] {
-                        let d = ((a.position_m[0] - b.position_m[0]).powi(2)
-                            + (a.position_m[1] - b.position_m[1]).powi(2))
-                        .sqrt();
-                        assert!(d >= MIN_SEPARATION_M - 1e-9, "{name} seed {seed}: {d} m");
-                    }
-                }
+                assert_objects_apart(&e);
                 // The instruction names every block it moves.
                 for s in &e.subtasks {
                     if let SubTaskGoal::Grasp { object } = s.goal {

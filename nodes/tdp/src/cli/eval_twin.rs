@@ -365,7 +365,9 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
         parse_prefix(p, &NODE_NAMES)?;
     }
     let (variations, variation_params) = variation_overrides(&a.variation);
-    franka_sim::config::SimConfig::layered(None, &variation_params)?.check_for_task(task)?;
+    variations
+        .check_for_task(task)
+        .map_err(|m| anyhow::anyhow!("--variation distractors: {m}"))?;
     let probe = Episode::generate(task, a.seed, &variations);
     let labels = subtask_labels(&probe);
     let time_limit_s = a.time_limit_s.unwrap_or(20.0 * probe.subtasks.len() as f64);
