@@ -44,7 +44,7 @@ pub fn init() -> RosoutSink {
     sink
 }
 
-/// Drops two ERROR records RustDDS 0.15 / ros2-client 0.12 emit in normal operation,
+/// Drops three ERROR records RustDDS 0.15 / ros2-client 0.12 emit in normal operation,
 /// which no order of ours can avoid, so that ERROR keeps meaning data lost or a command
 /// refused (issue 21). Everything else passes.
 /// - "Cannot remove Writer|Reader … Disconnected": an entity dropped after the
@@ -54,6 +54,10 @@ pub fn init() -> RosoutSink {
 /// - "Inconsistent topic update … Clock_ … Time_": ros2-client's sim-time clock reader
 ///   subscribes /clock as builtin_interfaces/Time, not rosgraph_msgs/Clock, so the
 ///   first real /clock participant to appear is reported as inconsistent.
+/// - "Participant was updated, but DB does not have it": discovery queues "updated" and
+///   then "lost" for a participant that appeared and left at once (a short-lived tool's
+///   participant, a node between two episodes); by the time the event loop handles the
+///   update the participant is already gone, and the "lost" that follows cleans up.
 pub struct KnownDdsNoise;
 
 impl KnownDdsNoise {
@@ -65,7 +69,9 @@ impl KnownDdsNoise {
         let clock = message.starts_with("Inconsistent topic update")
             && message.contains("Clock_")
             && message.contains("Time_");
-        teardown || clock
+        let gone_before_update =
+            message.starts_with("Participant was updated, but DB does not have it");
+        teardown || clock || gone_before_update
     }
 }
 
@@ -209,13 +215,14 @@ mod tests {
     }
 
     #[test]
-    fn only_the_two_known_dds_errors_are_dropped() {
+    fn only_the_known_dds_errors_are_dropped() {
         let seen = Arc::new(Mutex::new(Vec::new()));
         let subscriber = tracing_subscriber::registry()
             .with(KnownDdsNoise)
             .with(Capture(seen.clone()));
         tracing::subscriber::with_default(subscriber, || {
-            // RustDDS's own wording (rustdds 0.15.1 dds/pubsub.rs, discovery_db.rs).
+            // RustDDS's own wording (rustdds 0.15.1 dds/pubsub.rs, discovery_db.rs,
+            // rtps/dp_event_loop.rs).
             tracing::error!(
                 "Cannot remove Writer GUID {{prefix: 01}} : TrySendError::Disconnected(..)"
             );
@@ -223,19 +230,22 @@ mod tests {
             tracing::error!(
                 "Inconsistent topic update from GuidPrefix(0a): type was: \"rosgraph_msgs::msg::dds_::Clock_\" new type: \"builtin_interfaces::msg::dds_::Time_\""
             );
+            tracing::error!("Participant was updated, but DB does not have it. Strange.");
             // Kept: the same words about something else, and any other level.
             tracing::error!("Cannot remove Writer GUID {{prefix: 03}} : Timeout");
             tracing::error!(
                 "Inconsistent topic update from GuidPrefix(0b): type was: \"std_msgs::msg::dds_::String_\" new type: \"std_msgs::msg::dds_::Bool_\""
             );
             tracing::warn!("Cannot remove Writer GUID {{prefix: 04}} : Disconnected");
+            tracing::error!("Participant was updated, but the policy was not");
             tracing::error!("frame dropped: no camera_info yet");
         });
         let seen = seen.lock().unwrap();
-        assert_eq!(seen.len(), 4, "{seen:?}");
+        assert_eq!(seen.len(), 5, "{seen:?}");
         assert!(seen[0].ends_with("Timeout"));
         assert!(seen[1].contains("String_"));
         assert!(seen[2].contains("prefix: 04"));
-        assert!(seen[3].contains("camera_info"));
+        assert!(seen[3].contains("policy was not"));
+        assert!(seen[4].contains("camera_info"));
     }
 }
