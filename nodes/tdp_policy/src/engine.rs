@@ -265,7 +265,7 @@ impl Engine {
             Input::GripperState(msg) => {
                 let r = self.on_gripper(&msg);
                 self.input_result("gripper joint state", r);
-                Vec::new()
+                self.chunk_if_complete()
             }
             Input::Image(camera, msg, received) => self.on_image(camera, &msg, received),
             Input::Trajectory(msg) => self.on_trajectory(msg),
@@ -533,7 +533,7 @@ impl Engine {
                 .take()
                 .map(|t_ns| {
                     let why = (
-                        "its wrist frame or arm state never came".to_string(),
+                        "its wrist frame, arm state or gripper state never came".to_string(),
                         "no_observation",
                     );
                     self.step(t_ns, &[], Some(why))
@@ -544,7 +544,7 @@ impl Engine {
         };
         match camera {
             Camera::Front if self.next_obs_ns.is_none_or(|n| stamp_ns >= n) => {
-                // The wrist frame and arm state of this instant may still be on their way:
+                // The wrist frame, arm and gripper state of this instant may still be on their way:
                 // wait for them (until the next front frame) rather than refuse.
                 self.waiting = Some(stamp_ns);
                 out.extend(self.chunk_if_complete());
@@ -563,10 +563,11 @@ impl Engine {
     }
 
     /// The chunk of the waiting front frame once its wrist frame (the nearest, within
-    /// tolerance, and no later one can be nearer) and an arm state at or after it are
-    /// here. On a robot the 1 kHz arm state is always ahead of a camera frame; in the
-    /// twin all three carry the same stamp and race, and an observation that depended on
-    /// which came first would make lockstep evaluations depend on the machine's load.
+    /// tolerance, and no later one can be nearer), an arm state at or after it and its
+    /// gripper state (the same rule) are here. On a robot the 1 kHz arm state is always
+    /// ahead of a camera frame; in the twin all of them can carry the same stamp and
+    /// race, and an observation that depended on which came first would make lockstep
+    /// evaluations depend on the machine's load.
     fn chunk_if_complete(&mut self) -> Vec<Output> {
         let Some(t_ns) = self.waiting else {
             return Vec::new();
@@ -576,7 +577,15 @@ impl Engine {
             .is_some()
             && self.frames[1].nearest_is_settled(t_ns);
         let arm = self.arm.newest().is_some_and(|(s, _)| *s >= t_ns);
-        if !(wrist && arm) {
+        // A gripper stream that has gone quiet is not waited for: the chunk refuses it
+        // with its own reason.
+        let gripper_tolerance_ns = (self.v.config.observation.gripper_tolerance_ms * 1e6) as i64;
+        let gripper = self.gripper.nearest_is_settled(t_ns)
+            || self
+                .gripper
+                .newest()
+                .is_none_or(|(s, _)| t_ns - s > gripper_tolerance_ns);
+        if !(wrist && arm && gripper) {
             return Vec::new();
         }
         self.waiting = None;

@@ -119,16 +119,21 @@ impl<T> History<T> {
             .filter(|(s, _)| (s - stamp_ns).abs() <= tolerance_ns)
     }
 
-    /// Whether the value nearest `stamp_ns` is known for good, whatever arrives later (a
-    /// stream arrives in stamp order): one stamped at or after it is here, or the newest
-    /// is nearer to it than half the stream's last period, so the next one will be
-    /// farther. Two streams stamped alike (the twin's cameras) then pair the same way
-    /// whichever arrives first.
+    /// Whether the value to take for `stamp_ns` is known for good, whatever arrives later
+    /// (a stream arrives in stamp order): one stamped at or after it is here, or the next
+    /// one, a period after the newest, cannot be nearer to it by more than an eighth of
+    /// that period (stamps rounded to a publisher's tick: the twin's 15 Hz gripper state
+    /// comes 33 and 34 ms from the 30 Hz frames between its own). Streams stamped alike
+    /// (the twin's cameras, its gripper state on every other frame) then pair the same
+    /// way whichever arrives first, and nothing waits for a value of a later instant.
     pub fn nearest_is_settled(&self, stamp_ns: i64) -> bool {
         let mut newest = self.items.iter().rev().map(|(s, _)| *s);
         match (newest.next(), newest.next()) {
             (Some(last), _) if last >= stamp_ns => true,
-            (Some(last), Some(before)) => 2 * (stamp_ns - last) < last - before,
+            (Some(last), Some(before)) => {
+                let period = last - before;
+                last + period - stamp_ns >= stamp_ns - last - period / 8
+            }
             _ => false,
         }
     }
@@ -233,6 +238,12 @@ mod tests {
             !h.nearest_is_settled(360),
             "the next value, at ~350, may be nearer"
         );
+        assert!(h.nearest_is_settled(325), "a tie: the one that is here");
+        assert!(
+            h.nearest_is_settled(327),
+            "the next nearer by 4, under 50/8"
+        );
+        assert!(!h.nearest_is_settled(330), "the next nearer by 10");
         assert_eq!(h.newest().map(|x| x.0), Some(300));
         h.push(2_000, 2_000);
         assert_eq!(h.len(), 1, "older than keep_ns behind the newest: dropped");

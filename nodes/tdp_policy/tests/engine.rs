@@ -799,17 +799,19 @@ fn a_refused_chunk_cancels_the_gripper_goal_an_earlier_chunk_scheduled() {
     );
 }
 
-/// The twin stamps both cameras and the arm alike, and which of them reaches the policy
-/// first (and whether it was encoded before the next came) depends on the machine's
-/// load. The chunks must not: each observation pairs the front frame with the wrist
-/// frame of its instant, as the dataset does, however the frames arrive.
+/// The twin stamps both cameras, the arm and (on every other frame) the gripper alike,
+/// and which of them reaches the policy first (and whether it was encoded before the
+/// next came) depends on the machine's load. The chunks must not: each observation pairs
+/// the front frame with the wrist frame and gripper state of its instant, as the dataset
+/// does, however they arrive.
 #[test]
-fn the_chunks_do_not_depend_on_which_camera_frame_arrives_first() {
-    #[derive(Clone, Copy, Debug)]
+fn the_chunks_do_not_depend_on_which_input_of_an_instant_arrives_first() {
+    #[derive(Clone, Copy, Debug, PartialEq)]
     enum Order {
         WristThenFront,
         WristEncodedThenFront,
         FrontEncodedThenWrist,
+        GripperAfterTheFrames,
     }
     let chunks = |order: Order| -> Vec<Vec<f64>> {
         let (policy, image_px) = policy_that_sees();
@@ -822,9 +824,15 @@ fn the_chunks_do_not_depend_on_which_camera_frame_arrives_first() {
         for t_ms in 0..1_600 {
             let t = t_ms * MS;
             rig.clock.store(t, Ordering::Relaxed);
-            if t_ms % 66 == 0 {
-                let m = rig.robot.gripper_state(t);
-                rig.feed(Input::GripperState(m));
+            // The hand closes throughout, so each gripper state says something else.
+            let gripper = (t_ms % 66 == 0).then(|| {
+                let mut m = rig.robot.gripper_state(t);
+                m.position = vec![0.04 - 0.02 * t_ms as f64 / 1_600.0; 2];
+                Input::GripperState(m)
+            });
+            let gripper_late = order == Order::GripperAfterTheFrames && t_ms % 33 == 0;
+            if let Some(m) = gripper.clone().filter(|_| !gripper_late) {
+                rig.feed(m);
             }
             // The arm state of each instant first, as on a robot (1 kHz).
             if t_ms % 10 == 0 || t_ms % 33 == 0 {
@@ -838,7 +846,7 @@ fn the_chunks_do_not_depend_on_which_camera_frame_arrives_first() {
                     Input::Image(Camera::Front, f, Instant::now()),
                 );
                 match order {
-                    Order::WristThenFront => {
+                    Order::WristThenFront | Order::GripperAfterTheFrames => {
                         rig.feed(w);
                         rig.feed(f);
                     }
@@ -854,6 +862,10 @@ fn the_chunks_do_not_depend_on_which_camera_frame_arrives_first() {
                     }
                 }
             }
+            if let Some(m) = gripper.filter(|_| gripper_late) {
+                rig.settle();
+                rig.feed(m);
+            }
             rig.settle();
         }
         rig.out
@@ -866,7 +878,11 @@ fn the_chunks_do_not_depend_on_which_camera_frame_arrives_first() {
     };
     let reference = chunks(Order::WristThenFront);
     assert_eq!(reference.len(), 3, "chunks at ~0.13, ~0.83 and ~1.55 s");
-    for order in [Order::WristEncodedThenFront, Order::FrontEncodedThenWrist] {
+    for order in [
+        Order::WristEncodedThenFront,
+        Order::FrontEncodedThenWrist,
+        Order::GripperAfterTheFrames,
+    ] {
         assert!(
             chunks(order) == reference,
             "{order:?}: other chunks than with the wrist frame first"
