@@ -197,7 +197,7 @@ fn tdp_eval_runs_an_episode_through_all_four_nodes_and_every_command_is_safe() {
     let end_ns = (episode["sim_s"].as_f64().unwrap() * 1e9) as i64;
     let within = commands
         .iter()
-        .filter(|(_, t)| t.header.stamp.to_ns() <= end_ns)
+        .filter(|(_, t)| t.header.stamp.to_ns() < end_ns)
         .count();
     assert_eq!(within as u64, episode["commands"].as_u64().unwrap());
     assert!(!arm.is_empty());

@@ -588,7 +588,8 @@ struct Seen {
     /// Sim time the episode ended at: the judgement that ended it, or the limit.
     end_s: Option<f64>,
     sim_s: f64,
-    steps: u64,
+    /// The stamps of the policy's answers after the first ready one.
+    steps: Vec<i64>,
     trajectories: Vec<JointTrajectory>,
     /// Refusals (observation stamp, kind), from the policy's answers after the first
     /// ready one (what happened before, while the nodes were starting, depends on timing).
@@ -597,8 +598,30 @@ struct Seen {
     chunk_latency: Vec<(i64, f64)>,
     ready: bool,
     audit: Option<franka_sim::audit::AuditReport>,
-    /// The newest ground truth (`/sim/objects`) stamped before the episode ended.
+    /// The ground truth (`/sim/objects`) as it came: the one for the end is chosen
+    /// once the end is known (it may arrive after later truths).
+    truths: Vec<(i64, TFMessage)>,
+    /// The newest ground truth stamped before the episode ended.
     objects: Option<TFMessage>,
+}
+
+impl Seen {
+    /// Drops what is stamped at or after the episode's end (`end_ns`) and picks the end's
+    /// ground truth. The nodes run on until they are stopped, and whether what they sent
+    /// at the end's own instant (the answer to that frame) arrived before the watcher
+    /// stopped depends on the load: only what came strictly before repeats.
+    fn clip_to(&mut self, end_ns: f64) {
+        let within = |t_ns: i64| (t_ns as f64) < end_ns;
+        self.trajectories.retain(|t| within(t.header.stamp.to_ns()));
+        self.steps.retain(|&t| within(t));
+        self.refusals.retain(|r| within(r.0));
+        self.chunk_latency.retain(|c| within(c.0));
+        self.objects = std::mem::take(&mut self.truths)
+            .into_iter()
+            .filter(|(t, _)| within(*t))
+            .max_by_key(|(t, _)| *t)
+            .map(|(_, m)| m);
+    }
 }
 
 /// Where sub-task `goal`'s block is against its target in the ground truth `objects`
@@ -935,7 +958,7 @@ fn run_episode(
                     Some(Ok((m, _))) = results_s.next() => {
                         // Judged within the limit only: the world may run on a little
                         // while this loop notices the limit.
-                        if let Some((i, ok, t_s)) = subtask_result(&m.data).filter(|r| r.2 <= limit_s) {
+                        if let Some((i, ok, t_s)) = subtask_result(&m.data).filter(|r| r.2 < limit_s) {
                             seen.results.insert(i, (ok, t_s));
                             if !ok || seen.results.len() >= n_subtasks {
                                 seen.end_s.get_or_insert(t_s);
@@ -954,9 +977,8 @@ fn run_episode(
                         seen.chunk_latency.push((m.header.stamp.to_ns(), m.inference_ms));
                     }
                     Some(Ok((m, _))) = truth_s.next() => {
-                        let stamp_s = m.transforms.first().map(|t| t.header.stamp.to_ns() as f64 * 1e-9);
-                        if stamp_s.is_some_and(|t| t <= seen.end_s.unwrap_or(limit_s)) {
-                            seen.objects = Some(m);
+                        if let Some(stamp_ns) = m.transforms.first().map(|t| t.header.stamp.to_ns()) {
+                            seen.truths.push((stamp_ns, m));
                         }
                     }
                     Some(Ok((m, _))) = steps_s.next() => {
@@ -965,7 +987,7 @@ fn run_episode(
                         let counted = seen.ready;
                         seen.ready |= m.ready;
                         if counted {
-                            seen.steps += 1;
+                            seen.steps.push(m.header.stamp.to_ns());
                             if !m.refusal_kind.is_empty() {
                                 seen.refusals.push((m.header.stamp.to_ns(), m.refusal_kind));
                             }
@@ -1041,21 +1063,13 @@ fn run_episode(
         Ok((seen, problem))
     });
     let (mut seen, problem) = watched?;
-    // What came after the end (the nodes run on until they are stopped) is not part of
-    // the episode: it depends on how quickly they were stopped.
     let end_ns = seen.end_s.unwrap_or(limit_s) * 1e9;
-    let within = |t_ns: i64| (t_ns as f64) <= end_ns;
-    seen.trajectories.retain(|t| within(t.header.stamp.to_ns()));
+    seen.clip_to(end_ns);
     let mut refusals: BTreeMap<String, u64> = BTreeMap::new();
-    for (_, kind) in seen.refusals.iter().filter(|r| within(r.0)) {
+    for (_, kind) in &seen.refusals {
         *refusals.entry(kind.clone()).or_default() += 1;
     }
-    let latency_ms: Vec<f64> = seen
-        .chunk_latency
-        .iter()
-        .filter(|c| within(c.0))
-        .map(|c| c.1)
-        .collect();
+    let latency_ms: Vec<f64> = seen.chunk_latency.iter().map(|c| c.1).collect();
     let stop_problems = nodes.stop(Duration::from_secs(10));
     if let Some(v) = &video {
         let judged: Vec<(f64, String, bool)> = seen
@@ -1203,7 +1217,7 @@ fn run_episode(
         wall_s: wall.elapsed().as_secs_f64(),
         chunks: latency_ms.len() as u64,
         commands: seen.trajectories.len() as u64,
-        answered_frames: seen.steps,
+        answered_frames: seen.steps.len() as u64,
         latency_ms,
         seams_rad,
         refusals,
@@ -1261,6 +1275,55 @@ mod tests {
                 })
                 .collect(),
         }
+    }
+
+    #[test]
+    fn an_episode_keeps_only_what_was_stamped_before_its_end_however_late_it_came() {
+        let command = |t_ms: i64| JointTrajectory {
+            header: tdp_msgs::std_msgs::msg::Header {
+                stamp: tdp_msgs::builtin_interfaces::msg::Time::from_ns(t_ms * 1_000_000),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let at = |t_ms: i64, x: f64| {
+            let mut m = truth(&[("block", [x, 0.0, 0.0])]);
+            m.transforms[0].header.stamp =
+                tdp_msgs::builtin_interfaces::msg::Time::from_ns(t_ms * 1_000_000);
+            (t_ms * 1_000_000, m)
+        };
+        let mut seen = Seen {
+            trajectories: [39_300, 40_000, 40_700].map(command).to_vec(),
+            steps: vec![39_967_000_000, 40_000_000_000],
+            refusals: vec![
+                (39_900_000_000, "too_far".into()),
+                (40_000_000_000, "too_far".into()),
+            ],
+            chunk_latency: vec![(39_300_000_000, 7.0), (40_000_000_000, 9.0)],
+            // The end's own truth and a later one came before an earlier one.
+            truths: vec![
+                at(40_000, 3.0),
+                at(40_100, 4.0),
+                at(39_900, 2.0),
+                at(39_800, 1.0),
+            ],
+            ..Default::default()
+        };
+        seen.clip_to(40.0e9);
+        let stamps: Vec<i64> = seen
+            .trajectories
+            .iter()
+            .map(|t| t.header.stamp.to_ns())
+            .collect();
+        assert_eq!(stamps, [39_300_000_000]);
+        assert_eq!(seen.steps, [39_967_000_000]);
+        assert_eq!(seen.refusals.len(), 1);
+        assert_eq!(seen.chunk_latency, [(39_300_000_000, 7.0)]);
+        let x = seen.objects.unwrap().transforms[0].transform.translation.x;
+        assert_eq!(
+            x, 2.0,
+            "the newest truth before the end, not the last to arrive"
+        );
     }
 
     #[test]
