@@ -449,7 +449,10 @@ pub async fn run(
         controller_check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         // Discovery takes a moment: a missing controller counts after this.
         let started = std::time::Instant::now();
-        // The publisher's subscriber count is known once one has matched.
+        // The publisher's subscriber count is known once one has matched. ros2-client
+        // tells the wait of a match through an 8-event channel that drops events when
+        // full (a start-up burst of discovery on a loaded PC): the wait is armed again
+        // at every check until it resolves, and each arming reads the match table.
         let mut first_match = std::pin::pin!(trajectory_pub.wait_for_subscription(&node.node));
         let mut matched_once = false;
         let mut absent_since: Option<std::time::Instant> = None;
@@ -480,6 +483,9 @@ pub async fn run(
                     continue;
                 }
                 _ = controller_check.tick(), if !preview => {
+                    if !matched_once {
+                        first_match.set(trajectory_pub.wait_for_subscription(&node.node));
+                    }
                     let present =
                         matched_once && trajectory_pub.get_subscription_count(&node.node) > 0;
                     if present {
