@@ -598,16 +598,13 @@ struct Seen {
     chunk_latency: Vec<(i64, f64)>,
     ready: bool,
     audit: Option<franka_sim::audit::AuditReport>,
-    /// The ground truth (`/sim/objects`) as it came: the one for the end is chosen
-    /// once the end is known (it may arrive after later truths).
+    /// The ground truth (`/sim/objects`) as it came (stamp ns): the one for the end is
+    /// chosen once the end is known (it may arrive after later truths).
     truths: Vec<(i64, TFMessage)>,
-    /// The newest ground truth stamped before the episode ended.
-    objects: Option<TFMessage>,
 }
 
 impl Seen {
-    /// Drops what is stamped at or after the episode's end (`end_ns`) and picks the end's
-    /// ground truth. The nodes run on until they are stopped, and whether what they sent
+    /// Drops what is stamped at or after the episode's end (`end_ns`). The nodes run on until they are stopped, and whether what they sent
     /// at the end's own instant (the answer to that frame) arrived before the watcher
     /// stopped depends on the load: only what came strictly before repeats.
     fn clip_to(&mut self, end_ns: f64) {
@@ -616,11 +613,12 @@ impl Seen {
         self.steps.retain(|&t| within(t));
         self.refusals.retain(|r| within(r.0));
         self.chunk_latency.retain(|c| within(c.0));
-        self.objects = std::mem::take(&mut self.truths)
-            .into_iter()
-            .filter(|(t, _)| within(*t))
-            .max_by_key(|(t, _)| *t)
-            .map(|(_, m)| m);
+        self.truths.retain(|(t, _)| within(*t));
+    }
+
+    /// The newest ground truth kept: the scene as the episode ended.
+    fn end_objects(&self) -> Option<&TFMessage> {
+        self.truths.iter().max_by_key(|(t, _)| *t).map(|(_, m)| m)
     }
 }
 
@@ -1133,9 +1131,9 @@ fn run_episode(
         .collect();
     let success = all_ok;
     let first_bad = subtasks.iter().position(|s| !s.success);
-    let miss = first_bad
-        .and_then(|i| place_miss(episode, &episode.subtasks[i].goal, seen.objects.as_ref()?));
-    let moved_instead = match (first_bad, &seen.objects) {
+    let miss =
+        first_bad.and_then(|i| place_miss(episode, &episode.subtasks[i].goal, seen.end_objects()?));
+    let moved_instead = match (first_bad, seen.end_objects()) {
         (Some(i), Some(objects)) => moved_instead(episode, &episode.subtasks[i].goal, objects),
         _ => Vec::new(),
     };
@@ -1319,7 +1317,10 @@ mod tests {
         assert_eq!(seen.steps, [39_967_000_000]);
         assert_eq!(seen.refusals.len(), 1);
         assert_eq!(seen.chunk_latency, [(39_300_000_000, 7.0)]);
-        let x = seen.objects.unwrap().transforms[0].transform.translation.x;
+        let x = seen.end_objects().unwrap().transforms[0]
+            .transform
+            .translation
+            .x;
         assert_eq!(
             x, 2.0,
             "the newest truth before the end, not the last to arrive"
