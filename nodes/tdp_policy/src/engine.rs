@@ -36,6 +36,7 @@ use crate::config::{ControllerStart, Validated};
 use crate::gripper::{GripperCommander, GripperGoal};
 use crate::inputs::{self, History, InputError, JointMap};
 use bad_inputs::BadInputs;
+use gate::Trouble;
 use observation::Frame;
 use status::push_recent;
 pub use status::{Stats, RECENT};
@@ -120,7 +121,8 @@ pub struct Engine {
     waiting: Option<i64>,
     previous: Option<Sent>,
     hand: GripperCommander,
-    trouble: Option<&'static str>,
+    /// The refusals since the last chunk sent (none while chunks flow).
+    trouble: Option<Trouble>,
     /// The tick watchdog has counted the current outage or refused input (once each).
     input_trouble_flagged: bool,
     chunk_index: i64,
@@ -787,8 +789,13 @@ impl Engine {
         });
         match result {
             Ok(cmd) => {
-                if let Some(kind) = self.trouble.take() {
-                    tracing::info!("sending chunks again (after {kind})");
+                if let Some(t) = self.trouble.take() {
+                    tracing::info!(
+                        "sending chunks again, after {:.1} s of {} ({} refused)",
+                        (self.now_ns() - t.since_ns) as f64 * 1e-9,
+                        t.kind,
+                        t.refusals
+                    );
                 }
                 self.stats.chunks_sent += 1;
                 self.stats.clamped_targets += cmd.clamped as u64;

@@ -718,6 +718,49 @@ fn fault_injection_table_nothing_is_sent_and_the_node_recovers_by_itself() {
     }
 }
 
+/// A policy that refuses every chunk the same way (shown a scene unlike its training
+/// data, the network puts the first point far from the arm, and the still scene gives the
+/// same answer again) says in its status for how long and how many in a row; the count
+/// starts over once a chunk goes out.
+#[test]
+fn the_status_says_for_how_long_and_how_many_chunks_were_refused_in_a_row() {
+    let status = |out: &[Output]| -> serde_json::Value {
+        serde_json::from_str(&last_status(out)).expect("the status is JSON")
+    };
+    let mut rig = Rig::new(Variant::Dp, &["enable.at_start:=true"]);
+    rig.run_with(0, 1_500, None);
+    assert!(rig.sent_anything());
+    let running = status(&rig.take());
+    assert_eq!(running["state"], "running", "{running}");
+    assert!(running["refused_in_a_row"].is_null(), "{running}");
+    assert!(running["trouble_for_s"].is_null(), "{running}");
+
+    rig.run_with(1_500, 13_500, Some(Fault::ArmElsewhere));
+    let out = rig.take();
+    assert!(!out.iter().any(|o| matches!(o, Output::Trajectory(_))));
+    let stuck = status(&out);
+    assert_eq!(stuck["state"], "refusing", "{stuck}");
+    assert_eq!(stuck["trouble"], "too_far", "{stuck}");
+    let in_a_row = stuck["refused_in_a_row"].as_u64().expect("a count");
+    let refused = rig.engine.stats.refusals["too_far"];
+    // One chunk per 0.8 s over the 11-12 s before that status, every one refused.
+    assert!(
+        (12..=refused).contains(&in_a_row),
+        "{in_a_row} in a row, {refused} refused: {stuck}"
+    );
+    let for_s = stuck["trouble_for_s"].as_f64().expect("a duration");
+    assert!((10.5..=12.0).contains(&for_s), "{stuck}");
+
+    rig.feed(Input::Controller(false));
+    rig.feed(Input::Controller(true));
+    rig.run_with(13_500, 15_500, None);
+    let out = rig.take();
+    assert!(out.iter().any(|o| matches!(o, Output::Trajectory(_))));
+    let again = status(&out);
+    assert_eq!(again["state"], "running", "{again}");
+    assert!(again["refused_in_a_row"].is_null(), "{again}");
+}
+
 fn gripper_goals(out: &[Output]) -> Vec<GripperGoal> {
     out.iter()
         .filter_map(|o| match o {

@@ -105,16 +105,57 @@ impl Engine {
         let kind = r.kind();
         *self.stats.refusals.entry(kind).or_default() += 1;
         let text = r.to_string();
-        // Once per episode of trouble, and "disabled" is the operator's choice, not trouble.
-        if self.trouble != Some(kind) {
-            if kind == "disabled" {
-                tracing::info!("not sending: {text}");
-            } else {
-                tracing::warn!("not sending: {text}");
+        let now_ns = self.now_ns();
+        // Once per episode of trouble, then a reminder now and then while it lasts (an
+        // arm that stands still says nothing else), and "disabled" is the operator's
+        // choice, not trouble.
+        match &mut self.trouble {
+            Some(t) if t.kind == kind => {
+                t.refusals += 1;
+                if kind != "disabled" && now_ns - t.reminded_ns >= TROUBLE_REMINDER_NS {
+                    t.reminded_ns = now_ns;
+                    tracing::warn!(
+                        "still not sending after {:.0} s ({} refused in a row): {text}",
+                        (now_ns - t.since_ns) as f64 * 1e-9,
+                        t.refusals
+                    );
+                }
             }
-            self.trouble = Some(kind);
+            trouble => {
+                if kind == "disabled" {
+                    tracing::info!("not sending: {text}");
+                } else {
+                    tracing::warn!("not sending: {text}");
+                }
+                // A new kind continues the same stretch without chunks; being disabled
+                // was no trouble.
+                let earlier = trouble.filter(|t| t.kind != "disabled");
+                let since_ns = earlier.map_or(now_ns, |t| t.since_ns);
+                let refusals = earlier.map_or(0, |t| t.refusals) + 1;
+                *trouble = Some(Trouble {
+                    kind,
+                    since_ns,
+                    refusals,
+                    reminded_ns: now_ns,
+                });
+            }
         }
         self.stats.last_refusal = Some(text);
         self.stats.last_refusal_kind = Some(kind);
     }
+}
+
+/// How often a refusal that goes on is logged again.
+const TROUBLE_REMINDER_NS: i64 = 10_000_000_000;
+
+/// A stretch of refusals: since the last chunk sent, the newest kind.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Trouble {
+    pub kind: &'static str,
+    /// The first refusal's clock [ns].
+    pub since_ns: i64,
+    /// Refusals counted since.
+    pub refusals: u64,
+    /// When it was last logged [ns].
+    pub reminded_ns: i64,
 }

@@ -76,7 +76,11 @@ impl Engine {
             "stamp_ns": now_ns,
             "state": state,
             "enabled": self.enabled,
-            "trouble": self.trouble,
+            "trouble": self.trouble.map(|t| t.kind),
+            // How long no chunk has gone out for refusals, and how many (a policy stuck
+            // on a scene unlike its training data refuses every chunk the same way).
+            "trouble_for_s": self.trouble.map(|t| (now_ns - t.since_ns) as f64 * 1e-9),
+            "refused_in_a_row": self.trouble.map(|t| t.refusals),
             "last_refusal": self.stats.last_refusal,
             "chunks_computed": self.stats.chunks_computed,
             "chunks_sent": self.stats.chunks_sent,
