@@ -358,6 +358,7 @@ impl Engine {
                 Ok(()) => self.input_trouble_flagged = false,
             }
         }
+        self.remind_of_trouble(now_ns);
         if self
             .last_status_ns
             .is_none_or(|t_ns| now_ns - t_ns >= 1_000_000_000 || now_ns < t_ns)

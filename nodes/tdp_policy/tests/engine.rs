@@ -718,12 +718,54 @@ fn fault_injection_table_nothing_is_sent_and_the_node_recovers_by_itself() {
     }
 }
 
+thread_local! {
+    /// What this thread's engine logged (each test runs on its own thread).
+    static LOG: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+struct ThreadLog;
+
+impl std::io::Write for ThreadLog {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        LOG.with(|log| log.borrow_mut().extend_from_slice(buf));
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Logs into each thread's [`LOG`] from now on. One global subscriber: tracing caches
+/// per call site whether anyone listens, so a thread-local one misses events while
+/// other tests run.
+fn capture_logs() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        tracing_subscriber::fmt()
+            .with_ansi(false)
+            .with_writer(|| ThreadLog)
+            .init()
+    });
+}
+
+/// The lines this thread logged since the last call.
+fn logged_lines() -> Vec<String> {
+    let bytes = LOG.with(|log| std::mem::take(&mut *log.borrow_mut()));
+    String::from_utf8(bytes)
+        .unwrap()
+        .lines()
+        .map(str::to_owned)
+        .collect()
+}
+
 /// A policy that refuses every chunk the same way (shown a scene unlike its training
 /// data, the network puts the first point far from the arm, and the still scene gives the
-/// same answer again) says in its status for how long and how many in a row; the count
+/// same answer again) says in its status for how long and how many in a row, and in its
+/// log once when it starts, every 10 s while it lasts and once when it ends; the count
 /// starts over once a chunk goes out.
 #[test]
-fn the_status_says_for_how_long_and_how_many_chunks_were_refused_in_a_row() {
+fn a_policy_whose_chunks_are_all_refused_says_for_how_long_and_how_many() {
+    capture_logs();
     let status = |out: &[Output]| -> serde_json::Value {
         serde_json::from_str(&last_status(out)).expect("the status is JSON")
     };
@@ -735,7 +777,7 @@ fn the_status_says_for_how_long_and_how_many_chunks_were_refused_in_a_row() {
     assert!(running["refused_in_a_row"].is_null(), "{running}");
     assert!(running["trouble_for_s"].is_null(), "{running}");
 
-    rig.run_with(1_500, 13_500, Some(Fault::ArmElsewhere));
+    rig.run_with(1_500, 23_500, Some(Fault::ArmElsewhere));
     let out = rig.take();
     assert!(!out.iter().any(|o| matches!(o, Output::Trajectory(_))));
     let stuck = status(&out);
@@ -743,22 +785,39 @@ fn the_status_says_for_how_long_and_how_many_chunks_were_refused_in_a_row() {
     assert_eq!(stuck["trouble"], "too_far", "{stuck}");
     let in_a_row = stuck["refused_in_a_row"].as_u64().expect("a count");
     let refused = rig.engine.stats.refusals["too_far"];
-    // One chunk per 0.8 s over the 11-12 s before that status, every one refused.
+    // One chunk per 0.8 s over the 21-22 s before that status, every one refused.
     assert!(
-        (12..=refused).contains(&in_a_row),
+        (25..=refused).contains(&in_a_row),
         "{in_a_row} in a row, {refused} refused: {stuck}"
     );
     let for_s = stuck["trouble_for_s"].as_f64().expect("a duration");
-    assert!((10.5..=12.0).contains(&for_s), "{stuck}");
+    assert!((20.5..=22.0).contains(&for_s), "{stuck}");
 
     rig.feed(Input::Controller(false));
     rig.feed(Input::Controller(true));
-    rig.run_with(13_500, 15_500, None);
+    rig.run_with(23_500, 25_500, None);
     let out = rig.take();
     assert!(out.iter().any(|o| matches!(o, Output::Trajectory(_))));
     let again = status(&out);
     assert_eq!(again["state"], "running", "{again}");
     assert!(again["refused_in_a_row"].is_null(), "{again}");
+
+    let lines = logged_lines();
+    let count = |needle: &str| lines.iter().filter(|l| l.contains(needle)).count();
+    assert_eq!(count("not sending: jump"), 1, "{lines:#?}");
+    // At 10 s and 20 s of the 22 s.
+    assert_eq!(count("still not sending after"), 2, "{lines:#?}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("still not sending after 20 s") && l.contains("jump: joint 1")),
+        "{lines:#?}"
+    );
+    let back = lines.iter().rfind(|l| l.contains("sending chunks again"));
+    assert!(
+        back.is_some_and(|l| l.contains("sending chunks again, after 22.")),
+        "{lines:#?}"
+    );
 }
 
 fn gripper_goals(out: &[Output]) -> Vec<GripperGoal> {

@@ -106,21 +106,10 @@ impl Engine {
         *self.stats.refusals.entry(kind).or_default() += 1;
         let text = r.to_string();
         let now_ns = self.now_ns();
-        // Once per episode of trouble, then a reminder now and then while it lasts (an
-        // arm that stands still says nothing else), and "disabled" is the operator's
-        // choice, not trouble.
+        // Once per episode of trouble (the tick repeats it while it lasts), and
+        // "disabled" is the operator's choice, not trouble.
         match &mut self.trouble {
-            Some(t) if t.kind == kind => {
-                t.refusals += 1;
-                if kind != "disabled" && now_ns - t.reminded_ns >= TROUBLE_REMINDER_NS {
-                    t.reminded_ns = now_ns;
-                    tracing::warn!(
-                        "still not sending after {:.0} s ({} refused in a row): {text}",
-                        (now_ns - t.since_ns) as f64 * 1e-9,
-                        t.refusals
-                    );
-                }
-            }
+            Some(t) if t.kind == kind => t.refusals += 1,
             trouble => {
                 if kind == "disabled" {
                     tracing::info!("not sending: {text}");
@@ -130,18 +119,35 @@ impl Engine {
                 // A new kind continues the same stretch without chunks; being disabled
                 // was no trouble.
                 let earlier = trouble.filter(|t| t.kind != "disabled");
-                let since_ns = earlier.map_or(now_ns, |t| t.since_ns);
-                let refusals = earlier.map_or(0, |t| t.refusals) + 1;
                 *trouble = Some(Trouble {
                     kind,
-                    since_ns,
-                    refusals,
+                    since_ns: earlier.map_or(now_ns, |t| t.since_ns),
+                    refusals: earlier.map_or(0, |t| t.refusals) + 1,
                     reminded_ns: now_ns,
                 });
             }
         }
         self.stats.last_refusal = Some(text);
         self.stats.last_refusal_kind = Some(kind);
+    }
+
+    /// While nothing is sent for a reason other than the operator's, say so again now
+    /// and then: an arm that stands still says nothing else, and a stream that stopped
+    /// is refused only once.
+    pub(super) fn remind_of_trouble(&mut self, now_ns: i64) {
+        let Some(t) = self.trouble.as_mut() else {
+            return;
+        };
+        if t.kind == "disabled" || now_ns - t.reminded_ns < TROUBLE_REMINDER_NS {
+            return;
+        }
+        t.reminded_ns = now_ns;
+        tracing::warn!(
+            "still not sending after {:.0} s ({} refused): {}",
+            (now_ns - t.since_ns) as f64 * 1e-9,
+            t.refusals,
+            self.stats.last_refusal.as_deref().unwrap_or(t.kind)
+        );
     }
 }
 
