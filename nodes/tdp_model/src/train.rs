@@ -351,6 +351,12 @@ pub fn train(
     let (mut loss_sum, mut loss_n) = (0.0, 0usize);
     let mut order: Vec<Window> = Vec::new();
     let seed = cfg.train.seed;
+    let draw_loss = |history: &History| {
+        plot::loss_curves(history, &run.loss_png()).map_err(|e| TrainError::Io {
+            path: run.loss_png(),
+            source: std::io::Error::other(e),
+        })
+    };
     while info.step < total_steps {
         let step = info.step;
         // Everything random in a step derives from (seed, step): a resumed run repeats it.
@@ -411,12 +417,13 @@ pub fn train(
             save_weights(&ema_vs, &run.ema())?;
             opt.save(&run.optimizer())?;
             save_json(&run.info(), &info)?;
-            plot::loss_curves(&info.history, &run.loss_png()).map_err(|e| TrainError::Io {
-                path: run.loss_png(),
-                source: std::io::Error::other(e),
-            })?;
+            draw_loss(&info.history)?;
             on_event(&Event::Checkpoint { step: info.step });
         }
+    }
+    if trained == 0 {
+        // A finished run given again: its curve in today's drawing.
+        draw_loss(&info.history)?;
     }
     let seconds = started.elapsed().as_secs_f64();
     Ok(Summary {

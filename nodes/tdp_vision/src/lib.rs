@@ -8,11 +8,13 @@
 //! - [`camera`]: pinhole intrinsics from CameraInfo and deprojection.
 //! - [`synthetic`]: a ray-cast RGB-D view of boxes on a table (tests and benchmarks).
 //! - [`bag_frame`]: one front-camera frame (colour, depth, camera_info, pose) from a bag.
+//! - [`draw`]: bitmap text and blended rectangles (annotated images, plots).
 //! - [`noise`]: Gaussian image noise (robustness experiments) and colour jitter (training).
 
 pub mod bag_frame;
 pub mod camera;
 pub mod decode;
+pub mod draw;
 pub mod noise;
 pub mod resize;
 pub mod synthetic;

@@ -536,7 +536,7 @@ pub fn bar_chart(
 }
 
 fn text(img: &mut RgbImage, x: u32, y: u32, s: &str, c: Rgb<u8>) {
-    vlm_planner::annotate::text(img, i64::from(x), i64::from(y), s, 1, c.0);
+    tdp_vision::draw::text(img, i64::from(x), i64::from(y), s, 1, c.0);
 }
 
 #[cfg(test)]

@@ -243,7 +243,7 @@ fn decode(undecodable: &mut usize, msg: &Image, height_px: Option<u32>) -> Optio
 }
 
 fn text(img: &mut RgbImage, x: u32, y: u32, s: &str, c: [u8; 3]) {
-    vlm_planner::annotate::text(img, i64::from(x), i64::from(y), s, 1, c);
+    tdp_vision::draw::text(img, i64::from(x), i64::from(y), s, 1, c);
 }
 
 #[cfg(test)]
