@@ -604,9 +604,10 @@ struct Seen {
 }
 
 impl Seen {
-    /// Drops what is stamped at or after the episode's end (`end_ns`). The nodes run on until they are stopped, and whether what they sent
-    /// at the end's own instant (the answer to that frame) arrived before the watcher
-    /// stopped depends on the load: only what came strictly before repeats.
+    /// Drops what is stamped at or after the episode's end (`end_ns`). The nodes run on
+    /// until they are stopped, and whether what they sent at the end's own instant (the
+    /// answer to that frame) arrived before the watcher stopped depends on the load: only
+    /// what came strictly before repeats.
     fn clip_to(&mut self, end_ns: f64) {
         let within = |t_ns: i64| (t_ns as f64) < end_ns;
         self.trajectories.retain(|t| within(t.header.stamp.to_ns()));

@@ -117,8 +117,8 @@ impl Engine {
                     tracing::warn!("not sending: {text}");
                 }
                 // A new kind continues the same stretch without chunks; being disabled
-                // was no trouble.
-                let earlier = trouble.filter(|t| t.kind != "disabled");
+                // was no trouble, and a clock that went back starts over.
+                let earlier = trouble.filter(|t| t.kind != "disabled" && t.since_ns <= now_ns);
                 *trouble = Some(Trouble {
                     kind,
                     since_ns: earlier.map_or(now_ns, |t| t.since_ns),
