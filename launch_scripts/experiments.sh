@@ -24,9 +24,11 @@
 #
 # Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
 # episodes per run, 50), WRIST_MOUNT (between_fingers; behind_finger for the tables from
-# before session 17), OUT (runs/experiments). Results: OUT/eval/<experiment>/results.md;
-# noise and variations also draw the robustness curve (Pick relative to clean, TDP beside
-# DP: `tdp eval compare`) into OUT/eval/<experiment>/robustness.png and .md.
+# before session 17), OUT (runs/experiments). Demos go to OUT/data/<task>_<DEMOS>..., runs
+# to OUT/runs/<demos folder>[_<STEPS>steps]_<variant> (so another DEMOS or STEPS is a new
+# run, never a resumed one), results to OUT/eval/<DEMOS>demos[_<STEPS>steps]/<experiment>/
+# results.md; noise and variations also draw the robustness curve (Pick relative to clean,
+# TDP beside DP: `tdp eval compare`) into that folder's robustness.png and .md.
 # Wall time on a 2-core CPU: ~2 min recording, ~45 min per training, ~4 s of wall time
 # per sim second evaluated (see README "Results" for the measured numbers).
 set -euo pipefail
@@ -43,6 +45,10 @@ demos="${DEMOS:-40}"
 steps="${STEPS:-4000}"
 episodes="${EPISODES:-50}"
 out="${OUT:-runs/experiments}"
+# The default length names nothing, so runs trained before STEPS was named keep theirs.
+steps_tag=""
+[[ "$steps" == 4000 ]] || steps_tag="_${steps}steps"
+evals="$out/eval/${demos}demos$steps_tag"
 # The twin's default; behind_finger reproduces the tables from before session 17.
 wrist_mount="${WRIST_MOUNT:-between_fingers}"
 config=config/tdp_cpu.yaml
@@ -87,9 +93,10 @@ data_of() {
 # A trained run of VARIANT on TASK (resumed if interrupted), on the demos of
 # `data_of TASK SUFFIX ARGS...`.
 run_of() {
-  local task="$1" variant="$2" data run="$out/runs/$1_$2${3:-}"
+  local task="$1" variant="$2" data run
   shift 2
   data="$(data_of "$task" "$@")"
+  run="$out/runs/$(basename "$data")${steps_tag}_$variant"
   log "training $variant on $task ($steps steps, $config) into $run"
   "$tdp" train --config "$config" --variant "$variant" --data "$data" --out "$run" --steps "$steps" >&2
   echo "$run"
@@ -98,22 +105,22 @@ run_of() {
 eval_of() {
   local name="$1"
   shift
-  if [[ -f "$out/eval/$name/results.json" ]]; then
-    log "kept $out/eval/$name (results.json exists; delete it to evaluate again)"
+  if [[ -f "$evals/$name/results.json" ]]; then
+    log "kept $evals/$name (results.json exists; delete it to evaluate again)"
     return
   fi
   log "evaluating $name"
   # --resume: an interrupted evaluation goes on where it stopped (same protocol only).
-  "$netns" "$tdp" eval --episodes "$episodes" --out "$out/eval/$name" --resume "$@"
+  "$netns" "$tdp" eval --episodes "$episodes" --out "$evals/$name" --resume "$@"
 }
 
 # Pick success relative to the first condition, TDP beside DP, on the seeds all share:
-# OUT/eval/NAME/robustness.md and .png.
+# EVALS/NAME/robustness.md and .png.
 robustness_curve() {
   local name="$1" tdp_run="$2" dp_run="$3"
   shift 3
   "$tdp" eval compare --metric "Pick 1st" --name "$(basename "$tdp_run")=TDP" --name "$(basename "$dp_run")=DP" \
-    --plot "$out/eval/$name/robustness.png" "$@" | tee "$out/eval/$name/robustness.md"
+    --plot "$evals/$name/robustness.png" "$@" | tee "$evals/$name/robustness.md"
 }
 
 for experiment in "${@:-dp-vs-tdp}"; do
@@ -134,20 +141,20 @@ for experiment in "${@:-dp-vs-tdp}"; do
     noise)
       tdp_run="$(run_of stack1 tdp)" dp_run="$(run_of stack1 dp)"
       eval_of "dp-vs-tdp/stack1" --task stack1 --run "$tdp_run" --run "$dp_run"
-      curve=("clean=$out/eval/dp-vs-tdp/stack1")
+      curve=("clean=$evals/dp-vs-tdp/stack1")
       for sigma in 0.08 0.16 0.32 0.64; do
         eval_of "noise/stack1-$sigma" --task stack1 --run "$tdp_run" --run "$dp_run" --noise "$sigma"
-        curve+=("sigma $sigma=$out/eval/noise/stack1-$sigma")
+        curve+=("sigma $sigma=$evals/noise/stack1-$sigma")
       done
       robustness_curve noise "$tdp_run" "$dp_run" "${curve[@]}"
       ;;
     variations)
       tdp_run="$(run_of stack1 tdp)" dp_run="$(run_of stack1 dp)"
       eval_of "dp-vs-tdp/stack1" --task stack1 --run "$tdp_run" --run "$dp_run"
-      curve=("none=$out/eval/dp-vs-tdp/stack1")
+      curve=("none=$evals/dp-vs-tdp/stack1")
       for v in table-colour block-colour small-blocks large-blocks; do
         eval_of "variations/stack1-$v" --task stack1 --run "$tdp_run" --run "$dp_run" --variation "$v"
-        curve+=("$v=$out/eval/variations/stack1-$v")
+        curve+=("$v=$evals/variations/stack1-$v")
       done
       robustness_curve variations "$tdp_run" "$dp_run" "${curve[@]}"
       ;;
@@ -176,4 +183,4 @@ for experiment in "${@:-dp-vs-tdp}"; do
       ;;
   esac
 done
-log "done: results under $out/eval/"
+log "done: results under $evals/"

@@ -41,6 +41,12 @@ pub enum TrainError {
     },
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    #[error("{}: this run was trained on other demos than {} holds ({detail}); resume it on the demos it started with, or train into a new run directory", run.display(), data.display())]
+    OtherDemos {
+        run: std::path::PathBuf,
+        data: std::path::PathBuf,
+        detail: String,
+    },
 }
 
 /// How long to train: optimiser steps, or epochs over the training windows.
@@ -249,6 +255,70 @@ pub fn split(n: usize, val_fraction: f64) -> (Vec<usize>, Vec<usize>) {
     ((0..n - val).collect(), (n - val..n).collect())
 }
 
+/// A resumed run must go on with the episodes it started with: other demos would change
+/// the windows under a schedule and normaliser fitted to the first ones, and the run would
+/// still name the old episodes (which `tdp eval` refuses as seeds). Compared by content
+/// where the run recorded it (a re-recording under the same bag names differs), by bag
+/// name in runs from before.
+fn check_same_demos(
+    run: &RunDir,
+    ds: &Dataset,
+    info: &RunInfo,
+    names: &dyn Fn(&[usize]) -> Vec<String>,
+    contents: &dyn Fn(&[usize]) -> Vec<String>,
+    (train_eps, val_eps): (&[usize], &[usize]),
+) -> Result<(), TrainError> {
+    let by_content = !info.train_content.is_empty();
+    let (ours, theirs) = if by_content {
+        (
+            [contents(train_eps), contents(val_eps)],
+            [&info.train_content, &info.val_content],
+        )
+    } else {
+        (
+            [names(train_eps), names(val_eps)],
+            [&info.train_episodes, &info.val_episodes],
+        )
+    };
+    let sizes_differ = ours[0].len() != theirs[0].len() || ours[1].len() != theirs[1].len();
+    let detail =
+        if sizes_differ {
+            format!(
+                "it trains on {} and validates on {} episodes, the data gives {} and {}",
+                theirs[0].len(),
+                theirs[1].len(),
+                ours[0].len(),
+                ours[1].len()
+            )
+        } else {
+            let differ: Vec<usize> = (0..ours[0].len())
+                .filter(|&i| ours[0][i] != theirs[0][i])
+                .collect();
+            let val_differ = (0..ours[1].len())
+                .filter(|&i| ours[1][i] != theirs[1][i])
+                .count();
+            if differ.is_empty() && val_differ == 0 {
+                return Ok(());
+            }
+            let first = differ
+                .first()
+                .map(|&i| format!(", the first {}", ds.episodes[train_eps[i]].name))
+                .unwrap_or_default();
+            format!(
+            "{} of its {} training and {val_differ} of its {} validation episodes differ{}{first}",
+            differ.len(),
+            ours[0].len(),
+            ours[1].len(),
+            if by_content { " in content" } else { " by name" },
+        )
+        };
+    Err(TrainError::OtherDemos {
+        run: run.root.clone(),
+        data: ds.dir.clone(),
+        detail,
+    })
+}
+
 /// Trains (or resumes) into `run`.
 pub fn train(
     cfg: &TdpConfig,
@@ -306,6 +376,7 @@ pub fn train(
     let (normalizer, mut info) = if run.has_checkpoint() {
         let info: RunInfo = load_json(&run.info())?;
         check_architecture(&run.root, &info, cfg)?;
+        check_same_demos(run, ds, &info, &names, &contents, (&train_eps, &val_eps))?;
         load_weights(&mut vs, &run.model())?;
         load_weights(&mut ema_vs, &run.ema())?;
         opt.load(&run.optimizer())?;

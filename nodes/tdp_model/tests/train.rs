@@ -124,6 +124,37 @@ fn train_resume_deploy_and_refuse_mismatches() {
     .unwrap();
     assert_eq!(start, Some(30));
 
+    // Resuming on other demos is refused: the same bag names, recorded differently.
+    let other = tempfile::tempdir().unwrap();
+    for (i, yaw) in [0.0, 0.2, -0.1].iter().enumerate() {
+        let demo = SyntheticDemo {
+            duration_s: 3.0,
+            close_at_s: Some(0.8),
+            open_at_s: Some(1.9),
+            yaw_offset_rad: *yaw,
+            ..Default::default()
+        };
+        write_demo_bag(&other.path().join(format!("episode_{i:04}")), &demo).unwrap();
+    }
+    let other_ds = Dataset::load(other.path(), &cfg.dataset).unwrap();
+    let err = train(
+        &cfg,
+        &text,
+        &other_ds,
+        &run,
+        Length::Steps(40),
+        Device::Cpu,
+        &mut |_| {},
+    )
+    .unwrap_err();
+    assert!(matches!(err, TrainError::OtherDemos { .. }), "{err}");
+    let message = err.to_string();
+    assert!(message.contains("trained on other demos"), "{message}");
+    assert!(message.contains("differ in content"), "{message}");
+    let info: tdp_model::checkpoint::RunInfo =
+        serde_json::from_slice(&std::fs::read(run.info()).unwrap()).unwrap();
+    assert_eq!(info.step, 33, "the refused resume trained nothing");
+
     // The EMA checkpoint in the policy's code path.
     let mut policy = Policy::load(&run.root, Device::Cpu).unwrap();
     assert!(policy.needs_trajectory());
