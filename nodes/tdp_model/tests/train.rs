@@ -34,13 +34,9 @@ fn first_two_observations(
         .collect()
 }
 
-#[test]
-fn train_resume_deploy_and_refuse_mismatches() {
-    let text = tiny_text();
-    let cfg = TdpConfig::parse(&text, "tdp_tiny.yaml").unwrap();
-    cfg.validate().unwrap();
-    let data = tempfile::tempdir().unwrap();
-    for (i, yaw) in [0.0, 0.1, -0.1].iter().enumerate() {
+/// One 3 s pick-and-place bag per yaw offset, `episode_0000`, `episode_0001`, ...
+fn write_pick_and_place_demos(dir: &Path, yaws_rad: &[f64]) {
+    for (i, yaw) in yaws_rad.iter().enumerate() {
         let demo = SyntheticDemo {
             duration_s: 3.0,
             close_at_s: Some(0.8),
@@ -48,8 +44,17 @@ fn train_resume_deploy_and_refuse_mismatches() {
             yaw_offset_rad: *yaw,
             ..Default::default()
         };
-        write_demo_bag(&data.path().join(format!("episode_{i:04}")), &demo).unwrap();
+        write_demo_bag(&dir.join(format!("episode_{i:04}")), &demo).unwrap();
     }
+}
+
+#[test]
+fn train_resume_deploy_and_refuse_mismatches() {
+    let text = tiny_text();
+    let cfg = TdpConfig::parse(&text, "tdp_tiny.yaml").unwrap();
+    cfg.validate().unwrap();
+    let data = tempfile::tempdir().unwrap();
+    write_pick_and_place_demos(data.path(), &[0.0, 0.1, -0.1]);
     // A bad one is skipped with its reason, not fatal.
     let never = SyntheticDemo {
         close_at_s: None,
@@ -126,16 +131,7 @@ fn train_resume_deploy_and_refuse_mismatches() {
 
     // Resuming on other demos is refused: the same bag names, recorded differently.
     let other = tempfile::tempdir().unwrap();
-    for (i, yaw) in [0.0, 0.2, -0.1].iter().enumerate() {
-        let demo = SyntheticDemo {
-            duration_s: 3.0,
-            close_at_s: Some(0.8),
-            open_at_s: Some(1.9),
-            yaw_offset_rad: *yaw,
-            ..Default::default()
-        };
-        write_demo_bag(&other.path().join(format!("episode_{i:04}")), &demo).unwrap();
-    }
+    write_pick_and_place_demos(other.path(), &[0.0, 0.2, -0.1]);
     let other_ds = Dataset::load(other.path(), &cfg.dataset).unwrap();
     let err = train(
         &cfg,
