@@ -127,6 +127,9 @@ train:
   val_every_steps: 200
   # Checkpoint every this many steps (and always at the end).
   checkpoint_every_steps: 500
+  # Keep the EMA network every this many steps in RUN/snapshots/step_NNNNNN/, each a
+  # run `tdp eval --run` takes (success against training steps); 0 = off.
+  snapshot_every_steps: 0
   # Gaussian noise augmentation on the images: per window and camera, sigma uniform in
   # [0, this] on [0, 1] intensities, clamped as a camera clamps; 0 = off.
   image_noise_max_sigma: 0.0

@@ -284,11 +284,24 @@ pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<(), CheckpointErro
     Ok(())
 }
 
+/// How `export_run` writes the EMA weights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WeightPrecision {
+    /// As trained: what a training snapshot keeps, so it evaluates as the run would.
+    Float32,
+    /// Half the bytes, for shipping; the policy loads them into its float32 network.
+    Float16,
+}
+
 /// Writes the deployable part of run `src` into `dst`: config.yaml, run.json,
-/// normalizer.json, loss.png and the EMA weights as float16 (half the bytes; the policy
-/// loads them into its float32 network). This is what ships with a repository or goes to
-/// a robot PC; training cannot resume from it. Returns the bytes of the weights written.
-pub fn export_run(src: &RunDir, dst: &RunDir) -> Result<u64, CheckpointError> {
+/// normalizer.json, loss.png and the EMA weights at `precision`. This is what ships with
+/// a repository or goes to a robot PC (and what a training snapshot keeps); training
+/// cannot resume from it. Returns the bytes of the weights written.
+pub fn export_run(
+    src: &RunDir,
+    dst: &RunDir,
+    precision: WeightPrecision,
+) -> Result<u64, CheckpointError> {
     std::fs::create_dir_all(&dst.root).map_err(io(&dst.root))?;
     for (from, to, required) in [
         (src.config(), dst.config(), true),
@@ -300,14 +313,24 @@ pub fn export_run(src: &RunDir, dst: &RunDir) -> Result<u64, CheckpointError> {
             std::fs::copy(&from, &to).map_err(io(&from))?;
         }
     }
-    let mut named: Vec<(String, Tensor)> = load_tensors(&src.ema())?
-        .into_iter()
-        .map(|(n, t)| (n, t.to_kind(tch::Kind::Half)))
-        .collect();
-    named.sort_by(|a, b| a.0.cmp(&b.0));
-    save_tensors(&named, &dst.ema())?;
+    match precision {
+        WeightPrecision::Float32 => {
+            std::fs::copy(src.ema(), dst.ema()).map_err(io(&src.ema()))?;
+        }
+        WeightPrecision::Float16 => {
+            let mut named: Vec<(String, Tensor)> = load_tensors(&src.ema())?
+                .into_iter()
+                .map(|(n, t)| (n, t.to_kind(tch::Kind::Half)))
+                .collect();
+            named.sort_by(|a, b| a.0.cmp(&b.0));
+            save_tensors(&named, &dst.ema())?;
+        }
+    }
     Ok(std::fs::metadata(dst.ema()).map_err(io(&dst.ema()))?.len())
 }
+
+/// The folder of a run that holds its snapshots (RUN/snapshots/step_NNNNNN).
+const SNAPSHOTS: &str = "snapshots";
 
 /// Paths of a run directory.
 #[derive(Debug, Clone)]
@@ -339,6 +362,25 @@ impl RunDir {
     }
     pub fn loss_png(&self) -> PathBuf {
         self.root.join("loss.png")
+    }
+    /// Where training keeps the deployable snapshot of step `step`.
+    pub fn snapshot(&self, step: usize) -> RunDir {
+        RunDir::new(self.root.join(SNAPSHOTS).join(format!("step_{step:06}")))
+    }
+
+    /// The run's name in results: its folder's, and for a snapshot the training's with
+    /// the step (`RUN_step_004000`), so snapshots of two trainings stay apart.
+    pub fn name(&self) -> String {
+        let folder = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned());
+        let own = folder(&self.root).unwrap_or_else(|| self.root.display().to_string());
+        let parent = self.root.parent();
+        match (
+            parent.and_then(folder),
+            parent.and_then(Path::parent).and_then(folder),
+        ) {
+            (Some(p), Some(training)) if p == SNAPSHOTS => format!("{training}_{own}"),
+            _ => own,
+        }
     }
 
     /// Whether a checkpoint is there to resume from.
@@ -461,6 +503,20 @@ mod tests {
 
     use super::*;
 
+    #[test]
+    fn a_snapshot_is_named_after_its_training_and_step() {
+        let run = RunDir::new("runs/stack1_tdp");
+        assert_eq!(run.name(), "stack1_tdp");
+        assert_eq!(run.snapshot(4000).name(), "stack1_tdp_step_004000");
+        assert_eq!(
+            run.snapshot(4000).root,
+            Path::new("runs/stack1_tdp/snapshots/step_004000")
+        );
+        // A folder merely called step_... is named as it is.
+        assert_eq!(RunDir::new("runs/step_000100").name(), "step_000100");
+        assert_eq!(RunDir::new("step_000100").name(), "step_000100");
+    }
+
     /// summary.yaml names the wrist mount since session 16; the older ones had the only
     /// mount there was; recordings without a summary (a robot's) say nothing.
     #[test]
@@ -537,7 +593,7 @@ mod tests {
         for p in [src.config(), src.info(), src.normalizer()] {
             std::fs::write(p, "{}").unwrap();
         }
-        let bytes = export_run(&src, &dst).unwrap();
+        let bytes = export_run(&src, &dst, WeightPrecision::Float16).unwrap();
         let full = std::fs::metadata(src.ema()).unwrap().len();
         assert!(bytes * 10 < full * 6, "{bytes} of {full} bytes");
         assert!(dst.config().exists() && dst.info().exists() && dst.normalizer().exists());
@@ -561,7 +617,9 @@ mod tests {
         }
         // A run without EMA weights cannot be exported, and says which file is missing.
         std::fs::remove_file(src.ema()).unwrap();
-        let err = export_run(&src, &dst).unwrap_err().to_string();
+        let err = export_run(&src, &dst, WeightPrecision::Float16)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("ema.safetensors"), "{err}");
     }
 }

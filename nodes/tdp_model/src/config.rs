@@ -169,6 +169,11 @@ pub struct TrainConfig {
     pub val_every_steps: usize,
     /// Checkpoint every this many steps (default 500; and always at the end).
     pub checkpoint_every_steps: usize,
+    /// Keep a deployable copy of the EMA network every this many steps, in
+    /// RUN/snapshots/step_NNNNNN/ (a run directory `tdp eval --run` takes), so one
+    /// training gives a success-against-steps curve (default 0 = off).
+    #[serde(default)]
+    pub snapshot_every_steps: usize,
     /// Gaussian image noise augmentation: each window and camera gets a sigma drawn
     /// uniformly in [0, this] on [0, 1] intensities, clamped as a camera clamps (default
     /// 0 = off).

@@ -1,10 +1,11 @@
 //! Training: DDPM epsilon-prediction loss, AdamW, cosine schedule with linear warm-up,
-//! EMA of the weights, periodic validation on held-out episodes, resumable checkpoints.
+//! EMA of the weights, periodic validation on held-out episodes, resumable checkpoints,
+//! optional deployable snapshots of the EMA network along the way.
 //!
 //! AdamW is written out here (torch.optim.AdamW's update, decoupled weight decay) so
 //! its moments can be checkpointed with the weights and a resumed run continues exactly.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use rand::rngs::StdRng;
@@ -14,8 +15,8 @@ use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 use crate::checkpoint::{
-    check_architecture, load_json, load_tensors, load_weights, save_json, save_tensors,
-    save_weights, CheckpointError, History, RunDir, RunInfo,
+    check_architecture, export_run, load_json, load_tensors, load_weights, save_json, save_tensors,
+    save_weights, CheckpointError, History, RunDir, RunInfo, WeightPrecision,
 };
 use crate::config::TdpConfig;
 use crate::dataset::{fit_normalizer, windows, Batch, Batcher, Crop, Dataset, Window};
@@ -80,6 +81,11 @@ pub enum Event {
     },
     Checkpoint {
         step: usize,
+    },
+    /// A deployable copy of the EMA network at `step` (train.snapshot_every_steps).
+    Snapshot {
+        step: usize,
+        dir: PathBuf,
     },
 }
 
@@ -483,13 +489,24 @@ pub fn train(
                 });
             }
         }
-        if info.step % cfg.train.checkpoint_every_steps.max(1) == 0 || last {
+        let every = cfg.train.snapshot_every_steps;
+        let snapshot = every > 0 && info.step % every == 0;
+        // A snapshot is taken from a checkpoint, so that its run.json says its step.
+        if info.step % cfg.train.checkpoint_every_steps.max(1) == 0 || last || snapshot {
             save_weights(&vs, &run.model())?;
             save_weights(&ema_vs, &run.ema())?;
             opt.save(&run.optimizer())?;
             save_json(&run.info(), &info)?;
             draw_loss(&info.history)?;
             on_event(&Event::Checkpoint { step: info.step });
+        }
+        if snapshot {
+            let dir = run.snapshot(info.step);
+            export_run(run, &dir, WeightPrecision::Float32)?;
+            on_event(&Event::Snapshot {
+                step: info.step,
+                dir: dir.root,
+            });
         }
     }
     if trained == 0 {

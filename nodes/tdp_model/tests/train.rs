@@ -50,7 +50,11 @@ fn write_pick_and_place_demos(dir: &Path, yaws_rad: &[f64]) {
 
 #[test]
 fn train_resume_deploy_and_refuse_mismatches() {
-    let text = tiny_text();
+    // A snapshot every 20 steps: one at step 20 of the 30, none in the resume to 33.
+    let text = tiny_text().replace(
+        "  checkpoint_every_steps: 10\n",
+        "  checkpoint_every_steps: 10\n  snapshot_every_steps: 20\n",
+    );
     let cfg = TdpConfig::parse(&text, "tdp_tiny.yaml").unwrap();
     cfg.validate().unwrap();
     let data = tempfile::tempdir().unwrap();
@@ -79,6 +83,7 @@ fn train_resume_deploy_and_refuse_mismatches() {
     let run = RunDir::new(run_dir.path().join("run"));
     let mut losses = Vec::new();
     let mut vals = 0;
+    let mut snapshots = Vec::new();
     let summary = train(
         &cfg,
         &text,
@@ -89,11 +94,13 @@ fn train_resume_deploy_and_refuse_mismatches() {
         &mut |e| match e {
             Event::Step { loss, .. } => losses.push(*loss),
             Event::Validation { .. } => vals += 1,
+            Event::Snapshot { step, dir } => snapshots.push((*step, dir.clone())),
             _ => {}
         },
     )
     .unwrap();
     assert_eq!(summary.steps, 30);
+    assert_eq!(snapshots, [(20, run.snapshot(20).root)]);
     assert_eq!(losses.len(), 30);
     assert_eq!(vals, 3, "validation every 10 steps on the held-out episode");
     let first: f64 = losses[..8].iter().sum::<f64>() / 8.0;
@@ -128,6 +135,15 @@ fn train_resume_deploy_and_refuse_mismatches() {
     )
     .unwrap();
     assert_eq!(start, Some(30));
+    let kept: Vec<_> = std::fs::read_dir(run.root.join("snapshots"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(
+        kept,
+        ["step_000020"],
+        "no snapshot at 33: not a multiple of 20"
+    );
 
     // Resuming on other demos is refused: the same bag names, recorded differently.
     let other = tempfile::tempdir().unwrap();
@@ -173,6 +189,22 @@ fn train_resume_deploy_and_refuse_mismatches() {
     ddpm.set_trajectory(&ep.subtasks[0].voxels).unwrap();
     let chunk = ddpm.sample(&obs, &states, &noise).unwrap();
     assert!(chunk.actions.iter().flatten().all(|v| v.is_finite()));
+    // The snapshot is a run of its own, at its step, with other weights than the end's.
+    let snap = run.snapshot(20);
+    let snap_info: tdp_model::checkpoint::RunInfo =
+        serde_json::from_slice(&std::fs::read(snap.info()).unwrap()).unwrap();
+    assert_eq!(snap_info.step, 20);
+    assert_eq!(snap_info.history.val.last().map(|v| v.0), Some(20));
+    assert!(
+        !snap.model().exists(),
+        "a snapshot is deployable, not resumable"
+    );
+    let mut early = Policy::load(&snap.root, Device::Cpu).unwrap();
+    early.set_trajectory(&ep.subtasks[0].voxels).unwrap();
+    let early_obs = first_two_observations(&early, ep);
+    let early_chunk = early.sample(&early_obs, &states, &noise).unwrap();
+    let end_chunk = policy.sample(&obs, &states, &noise).unwrap();
+    assert_ne!(early_chunk.actions, end_chunk.actions);
     let wrong = policy.encode_camera(Camera::Front, &ep.front[0], 16, 16);
     assert!(wrong.unwrap_err().to_string().contains("trained on 32x32"));
 

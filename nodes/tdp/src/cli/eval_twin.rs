@@ -380,10 +380,7 @@ pub fn run(a: TwinArgs) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("{}: not a `tdp train` run", dir.display()))?;
         let info: RunInfo =
             load_json(&run.info()).with_context(|| format!("{}: run.json", dir.display()))?;
-        let name = dir
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| dir.display().to_string());
+        let name = run.name();
         let used: Vec<u64> = seeds
             .iter()
             .copied()

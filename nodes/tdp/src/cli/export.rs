@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
-use tdp_model::checkpoint::{export_run, RunDir};
+use tdp_model::checkpoint::{export_run, RunDir, WeightPrecision};
 
 /// Copies what the policy needs from a `tdp train` run -- config.yaml, run.json,
 /// normalizer.json, loss.png and the EMA weights as float16 (half the size; loaded into
@@ -26,7 +26,7 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
     // Only a run the policy can load is worth exporting.
     src.load_config()
         .with_context(|| format!("{}: not a loadable `tdp train` run", a.run.display()))?;
-    let bytes = export_run(&src, &RunDir::new(&a.out))?;
+    let bytes = export_run(&src, &RunDir::new(&a.out), WeightPrecision::Float16)?;
     println!(
         "exported {} -> {} (EMA weights as float16: {:.1} MB)",
         a.run.display(),

@@ -29,7 +29,10 @@ pub enum VariantArg {
 /// Trains with the DDPM noise-prediction loss, AdamW, cosine schedule with warm-up and
 /// EMA; validates on held-out episodes; writes resumable checkpoints (safetensors weights,
 /// normaliser and config) and loss.png to the run directory. Running again on the same
-/// run directory resumes it (with the same config and variant, or it refuses).
+/// run directory resumes it (with the same config and variant, or it refuses). With
+/// `train.snapshot_every_steps` in the config it also keeps the EMA network every that
+/// many steps in OUT/snapshots/step_NNNNNN/, each a run `tdp eval --run` takes: success
+/// against training steps from one training.
 #[derive(Debug, Args)]
 #[command(group(ArgGroup::new("length").required(true).args(["steps", "epochs"])))]
 pub struct TrainArgs {
@@ -178,6 +181,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
             }
         }
         Event::Checkpoint { step } => say(format!("checkpoint at step {step}")),
+        Event::Snapshot { step, dir } => say(format!("snapshot at step {step}: {}", dir.display())),
     })?;
     bar.finish();
     let h = &summary.history;
