@@ -21,6 +21,11 @@
 #                 two distractor blocks and block colours drawn at random (RLBench's
 #                 stacking scenes: the image alone does not say which block to pick),
 #                 off-centre grasp demos (GRASP_OFFSET_M)
+#   steps-curve   stack1 DP and TDP on the grasp-offset demos (wrist camera between the
+#                 fingers), each training keeping its EMA network SNAPSHOTS (default 4)
+#                 times along its STEPS (train.snapshot_every_steps); every snapshot
+#                 evaluated on the dp-vs-tdp seeds: success against training steps from
+#                 one training per variant, drawn relative to the first snapshot
 #
 # Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
 # episodes per run, 50), WRIST_MOUNT (between_fingers; behind_finger for the tables from
@@ -91,14 +96,15 @@ data_of() {
 }
 
 # A trained run of VARIANT on TASK (resumed if interrupted), on the demos of
-# `data_of TASK SUFFIX ARGS...`.
+# `data_of TASK SUFFIX ARGS...`; RUN_CONFIG and RUN_TAG (set for one call) train with
+# another config into a run named apart.
 run_of() {
-  local task="$1" variant="$2" data run
+  local task="$1" variant="$2" data run cfg="${RUN_CONFIG:-$config}"
   shift 2
   data="$(data_of "$task" "$@")"
-  run="$out/runs/$(basename "$data")${steps_tag}_$variant"
-  log "training $variant on $task ($steps steps, $config) into $run"
-  "$tdp" train --config "$config" --variant "$variant" --data "$data" --out "$run" --steps "$steps" >&2
+  run="$out/runs/$(basename "$data")${steps_tag}${RUN_TAG:-}_$variant"
+  log "training $variant on $task ($steps steps, $cfg) into $run"
+  "$tdp" train --config "$cfg" --variant "$variant" --data "$data" --out "$run" --steps "$steps" >&2
   echo "$run"
 }
 
@@ -177,8 +183,31 @@ for experiment in "${@:-dp-vs-tdp}"; do
           --run "$(run_of "$task" tdp "${demos_args[@]}")" --run "$(run_of "$task" dp "${demos_args[@]}")"
       done
       ;;
+    steps-curve)
+      every=$((steps / ${SNAPSHOTS:-4}))
+      snap_config="$out/tdp_cpu_snapshot_every_$every.yaml"
+      mkdir -p "$out"
+      sed "s/^  snapshot_every_steps: .*/  snapshot_every_steps: $every/" "$config" >"$snap_config"
+      between=(_go_between --grasp-offset-m "${GRASP_OFFSET_M:-0.015}" --wrist-mount between_fingers)
+      curve=() names=()
+      for variant in tdp dp; do
+        run="$(RUN_CONFIG="$snap_config" RUN_TAG=_snapshots run_of stack1 "$variant" "${between[@]}")"
+        for snap in "$run"/snapshots/step_*; do
+          step="$(basename "$snap")"
+          eval_of "steps-curve/stack1-$variant-$step" --task stack1 --run "$snap"
+          # A label given twice holds both variants' evaluations of that step.
+          curve+=("$((10#${step#step_})) steps=$evals/steps-curve/stack1-$variant-$step")
+          names+=(--name "$(basename "$run")_$step=${variant^^}")
+        done
+      done
+      for metric in "Pick 1st" Complete; do
+        "$tdp" eval compare --metric "$metric" "${names[@]}" \
+          --plot "$evals/steps-curve/stack1-${metric// /_}.png" "${curve[@]}" |
+          tee "$evals/steps-curve/stack1-${metric// /_}.md"
+      done
+      ;;
     *)
-      echo "experiments.sh: unknown experiment '$experiment' (dp-vs-tdp, perturbed, noise, variations, recovery, grasp-offset, distractors)" >&2
+      echo "experiments.sh: unknown experiment '$experiment' (dp-vs-tdp, perturbed, noise, variations, recovery, grasp-offset, distractors, steps-curve)" >&2
       exit 2
       ;;
   esac
