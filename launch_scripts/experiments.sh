@@ -25,7 +25,7 @@
 #                 fingers), each training keeping its EMA network SNAPSHOTS (default 4)
 #                 times along its STEPS (train.snapshot_every_steps); every snapshot
 #                 evaluated on the dp-vs-tdp seeds: success against training steps from
-#                 one training per variant, drawn relative to the first snapshot
+#                 one training per variant (absolute rates, TDP beside DP)
 #
 # Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
 # episodes per run, 50), WRIST_MOUNT (between_fingers; behind_finger for the tables from
@@ -201,7 +201,7 @@ for experiment in "${@:-dp-vs-tdp}"; do
         done
       done
       for metric in "Pick 1st" Complete; do
-        "$tdp" eval compare --metric "$metric" "${names[@]}" \
+        "$tdp" eval compare --metric "$metric" --absolute "${names[@]}" \
           --plot "$evals/steps-curve/stack1-${metric// /_}.png" "${curve[@]}" |
           tee "$evals/steps-curve/stack1-${metric// /_}.md"
       done

@@ -26,13 +26,27 @@ pub struct CompareArgs {
     #[arg(long, default_value = "Pick 1st")]
     metric: String,
     /// Show a run under another name: RUN=NAME, RUN as results.md names it (the run
-    /// folder's name), e.g. stack1_tdp=TDP. Repeatable.
+    /// folder's name), e.g. stack1_tdp=TDP. Repeatable; runs of different conditions
+    /// shown under one name are one series (a training's snapshots, one per condition).
     #[arg(long = "name", value_name = "RUN=NAME")]
     names: Vec<String>,
     /// Write the bar chart here (PNG): per condition and run, the rate relative to the
     /// reference, the whisker its Wilson interval scaled likewise, k/N above each bar.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Bars of the rates themselves (0 to 1) instead of relative to the reference: for
+    /// conditions that are not departures from a reference, e.g. training steps.
+    #[arg(long)]
+    absolute: bool,
+}
+
+/// What a bar of the chart shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scale {
+    /// The rate divided by the run's rate under the first condition.
+    RelativeToFirst,
+    /// The rate.
+    Absolute,
 }
 
 /// What compare needs of a results.json (`eval_report::Report`).
@@ -80,8 +94,8 @@ struct Condition {
     results: Results,
 }
 
-/// The comparison: per run (in order of first appearance), per condition, its rate on
-/// the common seeds (None: the run was not evaluated under that condition).
+/// The comparison: per run as shown (in order of first appearance), per condition, its
+/// rate on the common seeds (None: the run was not evaluated under that condition).
 #[derive(Debug)]
 pub struct Comparison {
     pub task: String,
@@ -140,29 +154,38 @@ impl Comparison {
         s
     }
 
-    /// Bars of the relative rate per condition, one colour per run.
-    pub fn plot(&self) -> image::RgbImage {
-        let series: Vec<(String, Vec<Option<Bar>>)> = self
-            .runs
+    /// Per run, per condition: its bar at `scale` (None where it was not evaluated, or
+    /// relative to a reference of 0).
+    pub fn series(&self, scale: Scale) -> Vec<(String, Vec<Option<Bar>>)> {
+        self.runs
             .iter()
             .map(|(name, rates)| {
-                let reference = rates.first().copied().flatten().map(|x| x.rate);
+                let reference = match scale {
+                    Scale::RelativeToFirst => rates.first().copied().flatten().map(|x| x.rate),
+                    Scale::Absolute => Some(1.0),
+                };
                 let bars = rates
                     .iter()
                     .map(|rate| {
                         let rate = (*rate)?;
-                        let scale = reference.filter(|&x| x > 0.0)?;
+                        let divisor = reference.filter(|&x| x > 0.0)?;
                         Some(Bar {
-                            value: rate.rate / scale,
-                            low: rate.low / scale,
-                            high: rate.high / scale,
+                            value: rate.rate / divisor,
+                            low: rate.low / divisor,
+                            high: rate.high / divisor,
                             label: Some(format!("{}/{}", rate.k, rate.n)),
                         })
                     })
                     .collect();
                 (name.clone(), bars)
             })
-            .collect();
+            .collect()
+    }
+
+    /// Bars of the rate per condition (relative to the first, or absolute), one colour
+    /// per run.
+    pub fn plot(&self, scale: Scale) -> image::RgbImage {
+        let series = self.series(scale);
         let y_max = series
             .iter()
             .flat_map(|(_, bars)| bars.iter().flatten().map(|b| b.high))
@@ -170,13 +193,21 @@ impl Comparison {
             .min(2.0);
         // The axis ends at the next quarter above the highest whisker.
         let y_max = (y_max * 4.0).ceil() / 4.0;
-        let title = format!(
-            "{}: {} relative to {} ({} seeds; whiskers: 95% Wilson / reference rate)",
-            self.task,
-            self.metric,
-            self.conditions.first().map_or("", String::as_str),
-            self.seeds.len()
-        );
+        let title = match scale {
+            Scale::RelativeToFirst => format!(
+                "{}: {} relative to {} ({} seeds; whiskers: 95% Wilson / reference rate)",
+                self.task,
+                self.metric,
+                self.conditions.first().map_or("", String::as_str),
+                self.seeds.len()
+            ),
+            Scale::Absolute => format!(
+                "{}: {} success rate ({} seeds; whiskers: 95% Wilson)",
+                self.task,
+                self.metric,
+                self.seeds.len()
+            ),
+        };
         bar_chart(&title, &self.conditions, &series, y_max)
     }
 }
@@ -286,17 +317,38 @@ fn compare(
             "these evaluations share no seed: evaluate them on the same seeds (--seed, --episodes)"
         );
     }
-    let mut run_names: Vec<String> = Vec::new();
+    // A column per shown name: runs shown under one name (--name) are one series across
+    // the conditions, e.g. the snapshots of one training, one per condition.
+    let shown = |run: &str| -> String {
+        names
+            .iter()
+            .find(|(r, _)| r == run)
+            .map_or(run.to_string(), |(_, n)| n.clone())
+    };
+    let mut columns: Vec<String> = Vec::new();
     for c in conditions {
+        let mut runs_here: Vec<&str> = Vec::new();
         for e in &c.results.episodes {
-            if !run_names.contains(&e.run) {
-                run_names.push(e.run.clone());
+            if !runs_here.contains(&e.run.as_str()) {
+                runs_here.push(&e.run);
+            }
+        }
+        for (i, run) in runs_here.iter().enumerate() {
+            let column = shown(run);
+            if let Some(other) = runs_here[..i].iter().find(|o| shown(o) == column) {
+                bail!(
+                    "'{}': runs {other} and {run} are both shown as {column}: one run per name and condition (--name)",
+                    c.label
+                );
+            }
+            if !columns.contains(&column) {
+                columns.push(column);
             }
         }
     }
-    let runs = run_names
-        .iter()
-        .map(|run| {
+    let runs = columns
+        .into_iter()
+        .map(|column| {
             let rates = conditions
                 .iter()
                 .map(|c| {
@@ -304,7 +356,7 @@ fn compare(
                         .results
                         .episodes
                         .iter()
-                        .filter(|e| &e.run == run && common.contains(&e.seed))
+                        .filter(|e| shown(&e.run) == column && common.contains(&e.seed))
                         .collect();
                     (!mine.is_empty()).then(|| {
                         let k = mine
@@ -315,11 +367,7 @@ fn compare(
                     })
                 })
                 .collect();
-            let shown = names
-                .iter()
-                .find(|(r, _)| r == run)
-                .map_or(run.clone(), |(_, n)| n.clone());
-            (shown, rates)
+            (column, rates)
         })
         .collect();
     Ok(Comparison {
@@ -350,18 +398,23 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
     let comparison = compare(&conditions, &a.metric, &names)?;
     print!("{}", comparison.markdown());
     if let Some(path) = &a.plot {
-        write_png(&comparison, path)?;
+        let scale = if a.absolute {
+            Scale::Absolute
+        } else {
+            Scale::RelativeToFirst
+        };
+        write_png(&comparison, scale, path)?;
         println!("\nplot: {}", path.display());
     }
     Ok(())
 }
 
-fn write_png(c: &Comparison, path: &Path) -> anyhow::Result<()> {
+fn write_png(c: &Comparison, scale: Scale, path: &Path) -> anyhow::Result<()> {
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
     }
-    c.plot()
+    c.plot(scale)
         .save(path)
         .with_context(|| format!("writing {}", path.display()))
 }
@@ -442,8 +495,14 @@ mod tests {
         assert!((c.relative(1, 1).unwrap() - 2.0 / 3.0).abs() < 1e-12);
         let md = c.markdown();
         assert!(md.contains("| noise | 1/3 = 0.33"), "{md}");
-        let img = c.plot();
+        let img = c.plot(Scale::RelativeToFirst);
         assert!(img.width() > 200 && img.height() > 300);
+        // TDP under noise (1/3): half its clean rate (2/3) relative, 1/3 absolute.
+        let bar = |scale| c.series(scale)[0].1[1].as_ref().map(|b| (b.value, b.high));
+        let (relative, relative_high) = bar(Scale::RelativeToFirst).unwrap();
+        let (absolute, absolute_high) = bar(Scale::Absolute).unwrap();
+        assert!((relative - 0.5).abs() < 1e-12 && (absolute - 1.0 / 3.0).abs() < 1e-12);
+        assert!((relative_high - 1.5 * absolute_high).abs() < 1e-12);
         let complete = compare(
             &[
                 condition("a", vec![episode("tdp", 0, true, true)]),
@@ -485,6 +544,56 @@ mod tests {
         .map(|_| ())
         .unwrap_err();
         assert!(err.to_string().contains("run tdp seed 0"), "{err}");
+    }
+
+    /// A training's snapshots, each evaluated on its own: one series per shown name.
+    #[test]
+    fn runs_shown_under_one_name_are_one_series() {
+        let steps = |step: &str, tdp_pick: bool, dp_pick: bool| {
+            condition(
+                step,
+                vec![
+                    episode(&format!("tdp_step_{step}"), 0, tdp_pick, false),
+                    episode(&format!("dp_step_{step}"), 0, dp_pick, false),
+                ],
+            )
+        };
+        let names: Vec<(String, String)> = ["2000", "4000"]
+            .iter()
+            .flat_map(|s| {
+                [
+                    (format!("tdp_step_{s}"), "TDP".to_string()),
+                    (format!("dp_step_{s}"), "DP".to_string()),
+                ]
+            })
+            .collect();
+        let c = compare(
+            &[steps("2000", false, true), steps("4000", true, true)],
+            "Pick 1st",
+            &names,
+        )
+        .unwrap();
+        let series: Vec<(&str, Vec<Option<usize>>)> = c
+            .runs
+            .iter()
+            .map(|(n, rates)| (n.as_str(), rates.iter().map(|r| r.map(|x| x.k)).collect()))
+            .collect();
+        assert_eq!(
+            series,
+            [
+                ("TDP", vec![Some(0), Some(1)]),
+                ("DP", vec![Some(1), Some(1)])
+            ]
+        );
+        // Two runs of one condition under one name cannot share a column.
+        let both = vec![
+            ("tdp_step_2000".into(), "X".into()),
+            ("dp_step_2000".into(), "X".into()),
+        ];
+        let e = compare(&[steps("2000", true, true)], "Pick 1st", &both)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("both shown as X"), "{e}");
     }
 
     #[test]
