@@ -373,13 +373,15 @@ impl RunDir {
     pub fn name(&self) -> String {
         let folder = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned());
         let own = folder(&self.root).unwrap_or_else(|| self.root.display().to_string());
-        let parent = self.root.parent();
-        match (
-            parent.and_then(folder),
-            parent.and_then(Path::parent).and_then(folder),
-        ) {
-            (Some(p), Some(training)) if p == SNAPSHOTS => format!("{training}_{own}"),
-            _ => own,
+        let training = self
+            .root
+            .parent()
+            .filter(|p| p.ends_with(SNAPSHOTS))
+            .and_then(Path::parent)
+            .and_then(folder);
+        match training {
+            Some(training) => format!("{training}_{own}"),
+            None => own,
         }
     }
 
