@@ -145,6 +145,9 @@ train:
   trajectory_shift_cells: 0
   # Share of samples shifted.
   trajectory_shift_probability: 0.5
+  # Trajectory dropout (TDP): share of samples trained with an empty voxel grid (no
+  # path), so the images alone must carry the task; validation always sees the path.
+  trajectory_dropout_probability: 0.0
   # Seeds the weights, window order, crops and noise.
   seed: 0
   # libtorch threads.

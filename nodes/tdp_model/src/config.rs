@@ -200,6 +200,11 @@ pub struct TrainConfig {
     /// Share of training samples whose path is shifted (default 0.5).
     #[serde(default = "half")]
     pub trajectory_shift_probability: f64,
+    /// Trajectory dropout: share of training samples whose voxel grid is all zeros (no
+    /// path), so the images alone must carry the task and a path cannot stand in for
+    /// an episode's identity (default 0 = off; TDP only; validation always sees the path).
+    #[serde(default)]
+    pub trajectory_dropout_probability: f64,
     /// Seeds weights, window order, crops, noise (default 0).
     pub seed: u64,
     /// libtorch intra-op threads (default 2).
@@ -390,11 +395,19 @@ impl TdpConfig {
                 format!("{} is not in [0, 1]", t.image_noise_probability),
             ));
         }
-        if !(0.0..=1.0).contains(&t.trajectory_shift_probability) {
-            return Err(invalid(
+        for (key, v) in [
+            (
                 "train.trajectory_shift_probability",
-                format!("{} is not in [0, 1]", t.trajectory_shift_probability),
-            ));
+                t.trajectory_shift_probability,
+            ),
+            (
+                "train.trajectory_dropout_probability",
+                t.trajectory_dropout_probability,
+            ),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(invalid(key, format!("{v} is not in [0, 1]")));
+            }
         }
         if t.trajectory_shift_cells > tdp_geometry::MAX_DIM {
             return Err(invalid(

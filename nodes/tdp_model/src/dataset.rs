@@ -658,7 +658,13 @@ impl<'a> Batcher<'a> {
                 actions.extend(self.normalizer.action.normalize_row(&row));
             }
             let shift = &self.cfg.train;
-            if crop == Crop::Random
+            // No draw at probability 0: runs from before the knob reproduce.
+            let dropped = crop == Crop::Random
+                && shift.trajectory_dropout_probability > 0.0
+                && rng.gen_bool(shift.trajectory_dropout_probability);
+            if dropped {
+                grids.resize(grids.len() + self.grid.cell_count(), 0.0);
+            } else if crop == Crop::Random
                 && shift.trajectory_shift_cells > 0
                 && rng.gen_bool(shift.trajectory_shift_probability)
             {

@@ -524,3 +524,60 @@ fn image_noise_reaches_the_share_of_windows_its_probability_says() {
         "{err}"
     );
 }
+
+#[test]
+fn trajectory_dropout_empties_the_share_of_training_paths_its_probability_says() {
+    let data = tempfile::tempdir().unwrap();
+    write_demo_bag(
+        &data.path().join("episode_0000"),
+        &SyntheticDemo {
+            duration_s: 6.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let config = |probability: &str| {
+        let text = tiny_text().replace(
+            "  color_jitter_contrast: 0.0\n",
+            &format!(
+                "  color_jitter_contrast: 0.0\n  trajectory_dropout_probability: {probability}\n"
+            ),
+        );
+        TdpConfig::parse(&text, "tdp_tiny.yaml (trajectory dropout)").unwrap()
+    };
+    let off = config("0.0");
+    let ds = Dataset::load(data.path(), &off.dataset).unwrap();
+    let normalizer = fit_normalizer(&ds, &[0], &off);
+    let grid = off.dataset.validate().unwrap();
+    let ws = windows(&ds, &[0], &off);
+    assert!(ws.len() >= 30, "{} windows", ws.len());
+    // Share of windows whose voxel grid holds no path at all.
+    let empty_share = |cfg: &TdpConfig, crop| {
+        cfg.validate().unwrap();
+        let mut rng: rand::rngs::StdRng = rand::SeedableRng::seed_from_u64(7);
+        let b = Batcher::new(&ds, cfg, &normalizer, grid.clone()).batch(
+            &ws,
+            crop,
+            &mut rng,
+            Device::Cpu,
+        );
+        let per_window = b.grid.flatten(1, -1).abs().sum_dim_intlist(-1, false, None);
+        let sums = Vec::<f64>::try_from(per_window.to_kind(tch::Kind::Double)).unwrap();
+        sums.iter().filter(|&&s| s == 0.0).count() as f64 / sums.len() as f64
+    };
+    assert_eq!(empty_share(&off, Crop::Random), 0.0, "off: every path kept");
+    let some = empty_share(&config("0.3"), Crop::Random);
+    assert!(
+        (0.1..0.5).contains(&some),
+        "probability 0.3: {some:.2} empty"
+    );
+    assert_eq!(empty_share(&config("1.0"), Crop::Random), 1.0);
+    // Validation batches always carry the path.
+    assert_eq!(empty_share(&config("1.0"), Crop::Centre), 0.0);
+    let err = config("1.5").validate().unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("train.trajectory_dropout_probability"),
+        "{err}"
+    );
+}
