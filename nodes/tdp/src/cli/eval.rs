@@ -38,6 +38,11 @@ pub enum EvalCommand {
     /// intervals and k/N, e.g.
     /// `tdp eval compare clean=runs/eval/a "sigma 0.32"=runs/eval/b --plot noise.png`.
     Compare(super::eval_compare::CompareArgs),
+    /// The run of one evaluation with the most successes (ties: the one listed first):
+    /// a training's snapshots evaluated on validation seeds, the checkpoint then
+    /// reported on other seeds. Prints the ranking on stderr and the chosen run's name
+    /// alone on stdout, e.g. `best=$(tdp eval select runs/eval/validation)`
+    Select(super::eval_compare::SelectArgs),
 }
 
 #[derive(Debug, Args)]
@@ -122,6 +127,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     match a.command {
         Some(EvalCommand::Offline(o)) => offline(o),
         Some(EvalCommand::Compare(c)) => super::eval_compare::run(c).map(|()| ExitCode::SUCCESS),
+        Some(EvalCommand::Select(s)) => super::eval_compare::select(s).map(|()| ExitCode::SUCCESS),
         None => super::eval_twin::run(a.twin),
     }
 }

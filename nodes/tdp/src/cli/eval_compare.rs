@@ -40,6 +40,18 @@ pub struct CompareArgs {
     absolute: bool,
 }
 
+#[derive(Debug, Args)]
+pub struct SelectArgs {
+    /// A `tdp eval --out` folder of several runs evaluated on the same seeds, e.g. a
+    /// training's snapshots on validation seeds (`--seed 200000`): not the seeds the
+    /// chosen run is then reported on, or the choice peeks at its test.
+    #[arg(value_name = "DIR")]
+    dir: PathBuf,
+    /// The outcome chosen by: "Complete" or a sub-task label of results.md ("Pick 1st").
+    #[arg(long, default_value = "Complete")]
+    metric: String,
+}
+
 /// What a bar of the chart shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Scale {
@@ -409,6 +421,58 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+impl Comparison {
+    /// The run with the most successes under the first condition; a tie goes to the run
+    /// listed first (for a training's snapshots evaluated in order: the fewest steps).
+    pub fn best(&self) -> Option<(&str, Rate)> {
+        let mut best: Option<(&str, Rate)> = None;
+        for (run, rates) in &self.runs {
+            let Some(rate) = rates.first().copied().flatten() else {
+                continue;
+            };
+            if best.is_none_or(|(_, b)| rate.k > b.k) {
+                best = Some((run, rate));
+            }
+        }
+        best
+    }
+}
+
+/// `tdp eval select`: the ranking on stderr, the chosen run's name alone on stdout.
+pub fn select(a: SelectArgs) -> anyhow::Result<()> {
+    let condition = load(&format!("selection={}", a.dir.display()))?;
+    let comparison = compare(std::slice::from_ref(&condition), &a.metric, &[])?;
+    let (run, rate) = comparison.best().with_context(|| {
+        format!(
+            "{}: no run evaluated: nothing to choose from",
+            a.dir.display()
+        )
+    })?;
+    eprintln!(
+        "{}: {} on seeds {}..={}\n\n| run | {} |\n|---|---|",
+        comparison.task,
+        comparison.metric,
+        comparison.seeds.first().copied().unwrap_or(0),
+        comparison.seeds.last().copied().unwrap_or(0),
+        comparison.metric
+    );
+    for (name, rates) in &comparison.runs {
+        if let Some(r) = rates.first().copied().flatten() {
+            let mark = if name == run { " (selected)" } else { "" };
+            eprintln!(
+                "| {name}{mark} | {}/{} = {:.2} [{:.2}, {:.2}] |",
+                r.k, r.n, r.rate, r.low, r.high
+            );
+        }
+    }
+    eprintln!(
+        "\nselected by {}: {run} ({}/{})",
+        comparison.metric, rate.k, rate.n
+    );
+    println!("{run}");
+    Ok(())
+}
+
 fn write_png(c: &Comparison, scale: Scale, path: &Path) -> anyhow::Result<()> {
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)
@@ -513,6 +577,29 @@ mod tests {
         )
         .unwrap();
         assert_eq!(complete.relative(0, 1), Some(0.0));
+    }
+
+    #[test]
+    fn the_run_with_most_successes_is_selected_and_a_tie_goes_to_the_first() {
+        let validation = condition(
+            "validation",
+            vec![
+                episode("step_2000", 0, true, false),
+                episode("step_2000", 1, true, true),
+                episode("step_4000", 0, true, true),
+                episode("step_4000", 1, true, true),
+                episode("step_6000", 0, true, true),
+                episode("step_6000", 1, true, true),
+                episode("step_8000", 0, true, true),
+                episode("step_8000", 1, false, false),
+            ],
+        );
+        let c = compare(std::slice::from_ref(&validation), "Complete", &[]).unwrap();
+        let (run, rate) = c.best().unwrap();
+        assert_eq!((run, rate.k, rate.n), ("step_4000", 2, 2));
+        // By Pick, 2000, 4000 and 6000 tie: the first listed wins.
+        let by_pick = compare(&[validation], "Pick 1st", &[]).unwrap();
+        assert_eq!(by_pick.best().map(|(r, _)| r), Some("step_2000"));
     }
 
     #[test]
