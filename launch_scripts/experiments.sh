@@ -25,7 +25,10 @@
 #                 fingers), each training keeping its EMA network SNAPSHOTS (default 4)
 #                 times along its STEPS (train.snapshot_every_steps); every snapshot
 #                 evaluated on the dp-vs-tdp seeds: success against training steps from
-#                 one training per variant (absolute rates, TDP beside DP)
+#                 one training per variant (absolute rates, TDP beside DP); and per
+#                 variant the snapshot `tdp eval select` takes on VAL_EPISODES (20)
+#                 validation seeds from VAL_SEED (200000), with its test result
+#                 (stack1-selected.md)
 #
 # Environment: TASKS, DEMOS (40), STEPS (training steps, 4000), EPISODES (evaluation
 # episodes per run, 50), WRIST_MOUNT (between_fingers; behind_finger for the tables from
@@ -190,6 +193,9 @@ for experiment in "${@:-dp-vs-tdp}"; do
       sed "s/^  snapshot_every_steps: .*/  snapshot_every_steps: $every/" "$config" >"$snap_config"
       between=(_go_between --grasp-offset-m "${GRASP_OFFSET_M:-0.015}" --wrist-mount between_fingers)
       curve=() names=()
+      selected="$evals/steps-curve/stack1-selected.md"
+      mkdir -p "$(dirname "$selected")"
+      : >"$selected"
       for variant in tdp dp; do
         run="$(RUN_CONFIG="$snap_config" RUN_TAG=_snapshots run_of stack1 "$variant" "${between[@]}")"
         for snap in "$run"/snapshots/step_*; do
@@ -199,7 +205,19 @@ for experiment in "${@:-dp-vs-tdp}"; do
           curve+=("$((10#${step#step_})) steps=$evals/steps-curve/stack1-$variant-$step")
           names+=(--name "$(basename "$run")_$step=${variant^^}")
         done
+        # The checkpoint a user would deploy without peeking at the test seeds: the
+        # snapshot that completes most often on validation seeds, and its test result.
+        validation="$evals/steps-curve/stack1-$variant-validation"
+        if [[ ! -f "$validation/results.json" ]]; then
+          "$netns" "$tdp" eval --task stack1 --run "$run"/snapshots/step_* --seed "${VAL_SEED:-200000}" \
+            --episodes "${VAL_EPISODES:-20}" --resume --out "$validation"
+        fi
+        best="$("$tdp" eval select "$validation" 2>>"$selected")"
+        step="${best##*_step_}"
+        printf '\n%s selected on validation seeds: %s; on the test seeds: %s\n\n' "${variant^^}" "$best" \
+          "$(grep -m1 "^| $best |" "$evals/steps-curve/stack1-$variant-step_$step/results.md")" >>"$selected"
       done
+      cat "$selected"
       for metric in "Pick 1st" Complete; do
         "$tdp" eval compare --metric "$metric" --absolute "${names[@]}" \
           --plot "$evals/steps-curve/stack1-${metric// /_}.png" "${curve[@]}" |
