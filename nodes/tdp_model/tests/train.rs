@@ -451,8 +451,8 @@ fn image_augmentation_reaches_training_batches_only_with_one_lighting_per_window
     );
 }
 
-#[test]
-fn image_noise_reaches_the_share_of_windows_its_probability_says() {
+/// One synthetic 6 s demonstration (a grasp and a release), in a folder of its own.
+fn six_second_demo() -> tempfile::TempDir {
     let data = tempfile::tempdir().unwrap();
     write_demo_bag(
         &data.path().join("episode_0000"),
@@ -462,6 +462,12 @@ fn image_noise_reaches_the_share_of_windows_its_probability_says() {
         },
     )
     .unwrap();
+    data
+}
+
+#[test]
+fn image_noise_reaches_the_share_of_windows_its_probability_says() {
+    let data = six_second_demo();
     let config = |max_sigma: &str, probability: &str| {
         let text = tiny_text()
             .replace(
@@ -527,15 +533,7 @@ fn image_noise_reaches_the_share_of_windows_its_probability_says() {
 
 #[test]
 fn trajectory_dropout_empties_the_share_of_training_paths_its_probability_says() {
-    let data = tempfile::tempdir().unwrap();
-    write_demo_bag(
-        &data.path().join("episode_0000"),
-        &SyntheticDemo {
-            duration_s: 6.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let data = six_second_demo();
     let config = |probability: &str| {
         let text = tiny_text().replace(
             "  color_jitter_contrast: 0.0\n",
