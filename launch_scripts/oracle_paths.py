@@ -26,13 +26,28 @@ from mcap_ros2.reader import read_ros2_messages
 LO, HI, DIMS = (0.2, -0.3, 0.0), (0.8, 0.3, 0.5), (6, 6, 6)
 
 
-def cell(p):
+# A path enters the next cell only this share of an edge past the face (the FR3's start
+# pose rests on the face y = 0): tdp_geometry::ENTRY_MARGIN_OF_EDGE.
+MARGIN = 0.1
+
+
+def position_in_cells(p):
+    """The point along (row, column, level) in cell edges, clamped onto the box."""
     f = [
         (p[0] - LO[0]) / (HI[0] - LO[0]),
         (HI[1] - p[1]) / (HI[1] - LO[1]),
         (p[2] - LO[2]) / (HI[2] - LO[2]),
     ]
-    i, j, k = (min(int(min(max(x, 0.0), 1.0) * n), n - 1) for x, n in zip(f, DIMS))
+    return [min(max(x, 0.0), 1.0) * n for x, n in zip(f, DIMS)]
+
+
+def cell(p):
+    i, j, k = (min(int(x), n - 1) for x, n in zip(position_in_cells(p), DIMS))
+    return (i, j, k)
+
+
+def cell_name(c):
+    i, j, k = c
     return f"{chr(ord('a') + j)}{i + 1}/{k}"
 
 
@@ -48,9 +63,12 @@ def polyline_cells(waypoints):
     cells = []
     for p in points:
         c = cell(p)
-        if not cells or cells[-1] != c:
+        near_last = cells and all(
+            -MARGIN <= x - at <= 1 + MARGIN for x, at in zip(position_in_cells(p), cells[-1])
+        )
+        if not cells or (cells[-1] != c and not near_last):
             cells.append(c)
-    return cells
+    return [cell_name(c) for c in cells]
 
 
 def training_paths(tdp, data):

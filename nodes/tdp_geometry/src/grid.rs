@@ -50,6 +50,12 @@ pub struct Cell {
 /// The most cells along any axis (columns are also limited to the 26 letters).
 pub const MAX_DIM: u32 = 64;
 
+/// How far past a face a path must go, as a share of the cell edge across it, before it
+/// counts as entering the next cell. The FR3's start pose rests on a column face (y = 0
+/// to a tenth of a millimetre), and without a margin its recorded paths entered the cell
+/// beside it and came back, a start no planner draws (1 cm on the 10 cm cells).
+pub const ENTRY_MARGIN_OF_EDGE: f64 = 0.1;
+
 /// The grid over the workspace box.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VoxelGrid {
@@ -129,13 +135,17 @@ impl VoxelGrid {
 
     /// The cell nearest `p` (points outside the box are clamped onto it).
     pub fn nearest_cell(&self, p: &Point3<f64>) -> Cell {
-        let clamped = Point3::from(p.coords.zip_zip_map(
+        self.cell_of(&self.clamped(p))
+            .expect("a clamped point lies in the box")
+    }
+
+    /// `p` moved onto the box along each axis it leaves it.
+    fn clamped(&self, p: &Point3<f64>) -> Point3<f64> {
+        Point3::from(p.coords.zip_zip_map(
             &self.min_in_base.coords,
             &self.max_in_base.coords,
             |v, lo, hi| v.clamp(lo, hi),
-        ));
-        self.cell_of(&clamped)
-            .expect("a clamped point lies in the box")
+        ))
     }
 
     /// The centre of a cell in the base frame.
@@ -224,17 +234,35 @@ impl VoxelGrid {
     }
 
     /// A path as the cells it enters, in order, each newly entered cell once (points
-    /// outside the box count as the nearest cell). This is how demonstrations are
-    /// voxelised.
+    /// outside the box count as the nearest cell). A cell counts as entered once the
+    /// path is [`ENTRY_MARGIN_OF_EDGE`] of an edge past the face it crossed, so a TCP
+    /// resting on a face enters one cell, not both by noise. This is how demonstrations
+    /// are voxelised.
     pub fn voxelise_path(&self, points: &[Point3<f64>]) -> Vec<Cell> {
         let mut cells: Vec<Cell> = Vec::new();
         for p in points {
             let c = self.nearest_cell(p);
-            if cells.last() != Some(&c) {
+            let stays = cells
+                .last()
+                .is_some_and(|&last| last == c || self.within_margin_of(last, p));
+            if !stays {
                 cells.push(c);
             }
         }
         cells
+    }
+
+    /// Whether `p` (clamped onto the box) lies in cell `c` grown by the entry margin.
+    fn within_margin_of(&self, c: Cell, p: &Point3<f64>) -> bool {
+        let f = self.fractions(&self.clamped(p));
+        [c.i, c.j, c.k]
+            .iter()
+            .zip(self.dims)
+            .zip(f)
+            .all(|((&at, n), f)| {
+                let in_cells = f * f64::from(n) - f64::from(at);
+                (-ENTRY_MARGIN_OF_EDGE..=1.0 + ENTRY_MARGIN_OF_EDGE).contains(&in_cells)
+            })
     }
 
     /// Waypoints joined by straight lines, as the cells the lines enter: each segment is
@@ -379,6 +407,34 @@ mod tests {
         assert_eq!((back, back_cells), (g, cells));
         assert!(VoxelGrid::new(Point3::origin(), Point3::new(1.0, 1.0, 0.0), [6, 6, 6]).is_err());
         assert!(VoxelGrid::new(Point3::origin(), Point3::new(1.0, 1.0, 1.0), [6, 27, 6]).is_err());
+    }
+
+    #[test]
+    fn a_path_resting_on_a_face_enters_one_cell() {
+        let g = grid();
+        // The FR3's start pose: y = 0 is a column face; the recorded TCP dithers by a
+        // tenth of a millimetre across it, then the arm heads down in one column.
+        let mut path: Vec<Point3<f64>> = [-1e-4, 2e-4, -3e-4, 1e-4]
+            .iter()
+            .map(|&y| Point3::new(0.31, y, 0.49))
+            .collect();
+        path.extend((1..=10).map(|s| Point3::new(0.31, -0.03, 0.49 - 0.04 * f64::from(s))));
+        let cells = g.voxelise_path(&path);
+        assert_eq!(cells[0], g.nearest_cell(&path[0]));
+        assert!(
+            cells.iter().all(|c| c.j == cells[0].j),
+            "one column, no flicker: {cells:?}"
+        );
+        // A path that truly crosses a face enters the cell beyond, once it is a margin past.
+        let edge = 0.6 / 6.0;
+        let cross = |past: f64| {
+            g.voxelise_path(&[
+                Point3::new(0.31, 0.05, 0.45),
+                Point3::new(0.31, -past, 0.45),
+            ])
+        };
+        assert_eq!(cross(0.5 * ENTRY_MARGIN_OF_EDGE * edge).len(), 1);
+        assert_eq!(cross(1.5 * ENTRY_MARGIN_OF_EDGE * edge).len(), 2);
     }
 
     #[test]

@@ -18,6 +18,6 @@ pub mod tf;
 /// The robot base frame (franka_ros2's `fr3_link0`): the root of every pose we compute.
 pub const BASE_FRAME: &str = "fr3_link0";
 
-pub use grid::{Cell, GridError, VoxelGrid, WorkspaceConfig, MAX_DIM};
+pub use grid::{Cell, GridError, VoxelGrid, WorkspaceConfig, ENTRY_MARGIN_OF_EDGE, MAX_DIM};
 pub use joints::{JointMap, JointMapError};
 pub use pose::PoseConfig;

@@ -30,6 +30,10 @@ pub struct SubTaskData {
     pub voxels: Vec<Cell>,
 }
 
+/// Bumped when decoding a bag changes what its cached episode holds (2: voxel paths with
+/// an entry margin, `tdp_geometry::ENTRY_MARGIN_OF_EDGE`).
+const CACHE_VERSION: u32 = 2;
+
 /// One episode as training uses it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeData {
@@ -153,8 +157,9 @@ impl Dataset {
         let cache = Self::cache_dir(dir);
         std::fs::create_dir_all(&cache).map_err(ioerr)?;
         let index_path = cache.join("index.json");
-        // The config's every field, as text: any change rebuilds the cache.
-        let config_key = format!("{cfg:?}");
+        // The config's every field, as text, and the decoding's version: any change
+        // rebuilds the cache.
+        let config_key = format!("v{CACHE_VERSION} {cfg:?}");
         let mut index: CacheIndex = load_json(&index_path).unwrap_or_default();
         if index.config != config_key {
             index = CacheIndex {
