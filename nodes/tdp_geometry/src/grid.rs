@@ -52,8 +52,8 @@ pub const MAX_DIM: u32 = 64;
 
 /// How far past a face a path must go, as a share of the cell edge across it, before it
 /// counts as entering the next cell. The FR3's start pose rests on a column face (y = 0
-/// to a tenth of a millimetre), and without a margin its recorded paths entered the cell
-/// beside it and came back, a start no planner draws (1 cm on the 10 cm cells).
+/// within 0.3 mm), and without a margin its recorded paths entered the cell beside it and
+/// came back, a start no planner draws (1 cm on the 10 cm cells).
 pub const ENTRY_MARGIN_OF_EDGE: f64 = 0.1;
 
 /// The grid over the workspace box.
