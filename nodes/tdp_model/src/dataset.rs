@@ -662,18 +662,18 @@ impl<'a> Batcher<'a> {
             for row in window_actions(ep, win, self.cfg) {
                 actions.extend(self.normalizer.action.normalize_row(&row));
             }
-            let shift = &self.cfg.train;
+            let train = &self.cfg.train;
             // No draw at probability 0: runs from before the knob reproduce.
             let dropped = crop == Crop::Random
-                && shift.trajectory_dropout_probability > 0.0
-                && rng.gen_bool(shift.trajectory_dropout_probability);
+                && train.trajectory_dropout_probability > 0.0
+                && rng.gen_bool(train.trajectory_dropout_probability);
             if dropped {
                 grids.resize(grids.len() + self.grid.cell_count(), 0.0);
             } else if crop == Crop::Random
-                && shift.trajectory_shift_cells > 0
-                && rng.gen_bool(shift.trajectory_shift_probability)
+                && train.trajectory_shift_cells > 0
+                && rng.gen_bool(train.trajectory_shift_probability)
             {
-                let moved = shift_path(&self.grid, &st.voxels, shift.trajectory_shift_cells, rng);
+                let moved = shift_path(&self.grid, &st.voxels, train.trajectory_shift_cells, rng);
                 grids.extend(trajectory_grid(&self.grid, &moved));
             } else {
                 grids.extend_from_slice(self.grid_of(win.episode, win.subtask));

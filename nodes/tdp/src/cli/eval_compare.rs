@@ -127,6 +127,21 @@ impl Comparison {
         (reference.rate > 0.0).then(|| rate.rate / reference.rate)
     }
 
+    /// The run with the most successes under the first condition; a tie goes to the run
+    /// listed first (for a training's snapshots evaluated in order: the fewest steps).
+    pub fn best(&self) -> Option<(&str, Rate)> {
+        let mut best: Option<(&str, Rate)> = None;
+        for (run, rates) in &self.runs {
+            let Some(rate) = rates.first().copied().flatten() else {
+                continue;
+            };
+            if best.is_none_or(|(_, b)| rate.k > b.k) {
+                best = Some((run, rate));
+            }
+        }
+        best
+    }
+
     pub fn markdown(&self) -> String {
         let mut s = format!(
             "{}: {} on the {} seeds every evaluation has ({}..={}); relative to {}\n\n",
@@ -419,23 +434,6 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         println!("\nplot: {}", path.display());
     }
     Ok(())
-}
-
-impl Comparison {
-    /// The run with the most successes under the first condition; a tie goes to the run
-    /// listed first (for a training's snapshots evaluated in order: the fewest steps).
-    pub fn best(&self) -> Option<(&str, Rate)> {
-        let mut best: Option<(&str, Rate)> = None;
-        for (run, rates) in &self.runs {
-            let Some(rate) = rates.first().copied().flatten() else {
-                continue;
-            };
-            if best.is_none_or(|(_, b)| rate.k > b.k) {
-                best = Some((run, rate));
-            }
-        }
-        best
-    }
 }
 
 /// `tdp eval select`: the ranking on stderr, the chosen run's name alone on stdout.
