@@ -87,6 +87,10 @@ pub struct RunInfo {
     pub train_content: Vec<String>,
     #[serde(default)]
     pub val_content: Vec<String>,
+    /// The [`crate::dataset::DECODING_VERSION`] its episodes were decoded with; None in
+    /// runs from before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub decoding_version: Option<u32>,
 }
 
 /// What `tdp sim record`'s `summary.yaml` says about a twin dataset.
@@ -495,6 +499,7 @@ pub fn write_hold_run(
             val_episodes: Vec::new(),
             train_content: Vec::new(),
             val_content: Vec::new(),
+            decoding_version: Some(crate::dataset::DECODING_VERSION),
         },
     )
 }

@@ -30,9 +30,10 @@ pub struct SubTaskData {
     pub voxels: Vec<Cell>,
 }
 
-/// Bumped when decoding a bag changes what its cached episode holds (2: voxel paths with
-/// an entry margin, `tdp_geometry::ENTRY_MARGIN_OF_EDGE`).
-const CACHE_VERSION: u32 = 2;
+/// Bumped when decoding a bag changes what an episode holds (2: voxel paths with an entry
+/// margin, `tdp_geometry::ENTRY_MARGIN_OF_EDGE`). It keys the cache, and a run records it:
+/// a resume on episodes decoded otherwise is refused.
+pub const DECODING_VERSION: u32 = 2;
 
 /// One episode as training uses it.
 #[derive(Debug, Clone, PartialEq)]
@@ -159,7 +160,7 @@ impl Dataset {
         let index_path = cache.join("index.json");
         // The config's every field, as text, and the decoding's version: any change
         // rebuilds the cache.
-        let config_key = format!("v{CACHE_VERSION} {cfg:?}");
+        let config_key = format!("v{DECODING_VERSION} {cfg:?}");
         let mut index: CacheIndex = load_json(&index_path).unwrap_or_default();
         if index.config != config_key {
             index = CacheIndex {

@@ -19,7 +19,9 @@ use crate::checkpoint::{
     save_weights, CheckpointError, History, RunDir, RunInfo, WeightPrecision,
 };
 use crate::config::TdpConfig;
-use crate::dataset::{fit_normalizer, windows, Batch, Batcher, Crop, Dataset, Window};
+use crate::dataset::{
+    fit_normalizer, windows, Batch, Batcher, Crop, Dataset, Window, DECODING_VERSION,
+};
 use crate::net::TdpNet;
 use crate::normalizer::Normalizer;
 use crate::plot;
@@ -47,6 +49,12 @@ pub enum TrainError {
         run: std::path::PathBuf,
         data: std::path::PathBuf,
         detail: String,
+    },
+    #[error("{}: this run trained on voxel paths decoded by {}, this build decodes version {ours}: resuming would change its paths under it; train into a new run directory, or resume with the build that started it", run.display(), theirs.map_or("a build from before the version was recorded".to_string(), |v| format!("version {v}")))]
+    OtherDecoding {
+        run: std::path::PathBuf,
+        theirs: Option<u32>,
+        ours: u32,
     },
 }
 
@@ -383,6 +391,13 @@ pub fn train(
         let info: RunInfo = load_json(&run.info())?;
         check_architecture(&run.root, &info, cfg)?;
         check_same_demos(run, ds, &info, &names, &contents, (&train_eps, &val_eps))?;
+        if info.decoding_version != Some(DECODING_VERSION) {
+            return Err(TrainError::OtherDecoding {
+                run: run.root.clone(),
+                theirs: info.decoding_version,
+                ours: DECODING_VERSION,
+            });
+        }
         load_weights(&mut vs, &run.model())?;
         load_weights(&mut ema_vs, &run.ema())?;
         opt.load(&run.optimizer())?;
@@ -408,6 +423,7 @@ pub fn train(
             demo_wrist_mount: recorded.wrist_mount,
             train_content: contents(&train_eps),
             val_content: contents(&val_eps),
+            decoding_version: Some(DECODING_VERSION),
         };
         (normalizer, info)
     };

@@ -167,6 +167,54 @@ fn train_resume_deploy_and_refuse_mismatches() {
         serde_json::from_slice(&std::fs::read(run.info()).unwrap()).unwrap();
     assert_eq!(info.step, 33, "the refused resume trained nothing");
 
+    // Resuming a run whose paths an older decoding made is refused, as is one from before
+    // the decoding was recorded: the same bags would give it other voxel paths.
+    let recorded: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.info()).unwrap()).unwrap();
+    assert_eq!(
+        recorded["decoding_version"],
+        tdp_model::dataset::DECODING_VERSION
+    );
+    let older_version = tdp_model::dataset::DECODING_VERSION - 1;
+    for (older, names) in [
+        (
+            serde_json::json!(older_version),
+            format!("decoded by version {older_version}"),
+        ),
+        (
+            serde_json::Value::Null,
+            "from before the version was recorded".into(),
+        ),
+    ] {
+        let mut edited = recorded.clone();
+        match older {
+            serde_json::Value::Null => edited.as_object_mut().unwrap().remove("decoding_version"),
+            v => edited
+                .as_object_mut()
+                .unwrap()
+                .insert("decoding_version".into(), v),
+        };
+        std::fs::write(run.info(), serde_json::to_vec(&edited).unwrap()).unwrap();
+        let err = train(
+            &cfg,
+            &text,
+            &ds,
+            &run,
+            Length::Steps(40),
+            Device::Cpu,
+            &mut |_| {},
+        )
+        .unwrap_err();
+        assert!(matches!(err, TrainError::OtherDecoding { .. }), "{err}");
+        let message = err.to_string();
+        assert!(message.contains(&names), "{message}");
+        assert!(
+            message.contains("train into a new run directory"),
+            "{message}"
+        );
+    }
+    std::fs::write(run.info(), serde_json::to_vec(&recorded).unwrap()).unwrap();
+
     // The EMA checkpoint in the policy's code path.
     let mut policy = Policy::load(&run.root, Device::Cpu).unwrap();
     assert!(policy.needs_trajectory());
