@@ -147,6 +147,10 @@ train:
   # Trajectory dropout (TDP): share of samples trained with an empty voxel grid (no
   # path), so the images alone must carry the task; validation always sees the path.
   trajectory_dropout_probability: 0.0
+  # Trajectory jitter (TDP): each sample's path voxelised from its TCP path moved by up
+  # to this per axis [m], so a block near a cell face gets either neighbouring cell and
+  # the last centimetres come from the cameras. 0 = off.
+  trajectory_jitter_m: 0.0
   # Seeds the weights, window order, crops and noise.
   seed: 0
   # libtorch threads.

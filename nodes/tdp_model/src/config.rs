@@ -205,6 +205,12 @@ pub struct TrainConfig {
     /// an episode's identity (default 0 = off; TDP only; validation always sees the path).
     #[serde(default)]
     pub trajectory_dropout_probability: f64,
+    /// Trajectory jitter: a training sample's path is voxelised from its TCP path moved by
+    /// a random offset of up to this per axis [m], so a block near a cell face gets either
+    /// neighbouring cell and the network takes the last centimetres from the cameras
+    /// (default 0 = off; TDP only; before any shift; validation sees the recorded path).
+    #[serde(default)]
+    pub trajectory_jitter_m: f64,
     /// Seeds weights, window order, crops, noise (default 0).
     pub seed: u64,
     /// libtorch intra-op threads (default 2).
@@ -270,7 +276,8 @@ impl TdpConfig {
 
     /// Checks what the network and samplers rely on.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        self.dataset
+        let grid = self
+            .dataset
             .validate()
             .map_err(|e| invalid(&format!("dataset.{}", e.key), e.message))?;
         let m = &self.model;
@@ -416,6 +423,21 @@ impl TdpConfig {
                     "{} is more than a grid can have (at most {})",
                     t.trajectory_shift_cells,
                     tdp_geometry::MAX_DIM
+                ),
+            ));
+        }
+        // Up to half the shortest cell edge: a jitter that large already moves a block
+        // at a cell's centre into the next cell.
+        let size = grid.max_in_base() - grid.min_in_base();
+        let half_edge = (0..3)
+            .map(|a| size[a] / f64::from(grid.dims()[a]) / 2.0)
+            .fold(f64::INFINITY, f64::min);
+        if !(0.0..=half_edge).contains(&t.trajectory_jitter_m) {
+            return Err(invalid(
+                "train.trajectory_jitter_m",
+                format!(
+                    "{} m is not in [0, {half_edge:.3}] (half the grid's shortest cell edge)",
+                    t.trajectory_jitter_m
                 ),
             ));
         }

@@ -2,13 +2,14 @@
 //! cut into windows that never cross a sub-task, and batched into tensors.
 //!
 //! Cache: `DIR/.tdp_cache/` holds one safetensors file per usable episode (states,
-//! images, sub-tasks, voxel paths) and `index.json` with each bag's size and mtime, the
+//! TCP positions, images, sub-tasks, voxel paths) and `index.json` with each bag's size and mtime, the
 //! dataset config it was built with and the reason for every skipped bag. A bag that is
 //! unchanged under the same config is not decoded again.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use nalgebra::Point3;
 use rand::rngs::StdRng;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -45,6 +46,9 @@ pub struct EpisodeData {
     /// Per sample, H x W x 3 rgb8 at the policy image size.
     pub front: Vec<Vec<u8>>,
     pub wrist: Vec<Vec<u8>>,
+    /// The TCP position per sample by forward kinematics [m, base frame]: a sub-task's
+    /// voxel path is these points `start..end` voxelised.
+    pub tcp_in_base_m: Vec<[f64; 3]>,
     pub subtasks: Vec<SubTaskData>,
 }
 
@@ -250,6 +254,11 @@ fn build(
                     .collect(),
                 front: images.front.iter().map(|i| i.as_raw().clone()).collect(),
                 wrist: images.wrist.iter().map(|i| i.as_raw().clone()).collect(),
+                tcp_in_base_m: ep
+                    .samples
+                    .iter()
+                    .map(|s| [s.tcp_in_base.x, s.tcp_in_base.y, s.tcp_in_base.z])
+                    .collect(),
                 subtasks: ep
                     .subtasks
                     .iter()
@@ -289,6 +298,7 @@ fn write_episode(file: &Path, ep: &EpisodeData, cfg: &DemoConfig) -> Result<(), 
         i64::from(cfg.policy_image.width_px),
     );
     let states: Vec<f64> = ep.states.iter().flatten().copied().collect();
+    let tcp: Vec<f64> = ep.tcp_in_base_m.iter().flatten().copied().collect();
     let img = |v: &[Vec<u8>]| Tensor::from_slice(&v.concat()).reshape([n, h, w, 3]);
     let subtasks: Vec<i64> = ep
         .subtasks
@@ -315,6 +325,10 @@ fn write_episode(file: &Path, ep: &EpisodeData, cfg: &DemoConfig) -> Result<(), 
         (
             "state".to_string(),
             Tensor::from_slice(&states).reshape([n, a]),
+        ),
+        (
+            "tcp_in_base".to_string(),
+            Tensor::from_slice(&tcp).reshape([-1, 3]),
         ),
         ("front".to_string(), img(&ep.front)),
         ("wrist".to_string(), img(&ep.wrist)),
@@ -350,6 +364,12 @@ fn read_episode(file: &Path, name: &str) -> Result<EpisodeData, CheckpointError>
         let flat: Vec<u8> = Vec::try_from(x.flatten(0, -1)).map_err(|_| bad(k))?;
         Ok(flat.chunks(per.max(1)).map(<[u8]>::to_vec).collect())
     };
+    // Missing in caches from before it was kept: an error, so the bag is decoded again.
+    let tcp: Vec<f64> =
+        Vec::try_from(get("tcp_in_base")?.flatten(0, -1)).map_err(|_| bad("tcp_in_base"))?;
+    if tcp.len() != 3 * n as usize {
+        return Err(bad("tcp_in_base does not hold one position per state"));
+    }
     let st: Vec<i64> =
         Vec::try_from(get("subtasks")?.flatten(0, -1)).map_err(|_| bad("subtasks"))?;
     let vx: Vec<i64> = Vec::try_from(get("voxels")?.flatten(0, -1)).map_err(|_| bad("voxels"))?;
@@ -381,6 +401,7 @@ fn read_episode(file: &Path, name: &str) -> Result<EpisodeData, CheckpointError>
         states,
         front: frames("front")?,
         wrist: frames("wrist")?,
+        tcp_in_base_m: tcp.chunks(3).map(|p| [p[0], p[1], p[2]]).collect(),
         subtasks,
     })
 }
@@ -428,6 +449,27 @@ pub fn trajectory_grid(grid: &VoxelGrid, cells: &[Cell]) -> Vec<f32> {
         .collect();
     out.resize(grid.cell_count(), 0.0);
     out
+}
+
+/// The voxel path of a TCP path moved by one random offset, uniform in
+/// `±max_offset_m` per axis: how the path would have come out had the grid sat that much
+/// elsewhere. A block near a cell face gets the neighbouring cell as often as scenes
+/// near that face do, so the last centimetres of an approach must come from the cameras.
+pub fn jittered_path(
+    grid: &VoxelGrid,
+    tcp_in_base_m: &[[f64; 3]],
+    max_offset_m: f64,
+    rng: &mut StdRng,
+) -> Vec<Cell> {
+    let mut offset = [0.0; 3];
+    for o in &mut offset {
+        *o = rng.gen_range(-max_offset_m..=max_offset_m);
+    }
+    let moved: Vec<Point3<f64>> = tcp_in_base_m
+        .iter()
+        .map(|p| Point3::new(p[0] + offset[0], p[1] + offset[1], p[2] + offset[2]))
+        .collect();
+    grid.voxelise_path(&moved)
 }
 
 /// `cells` moved by one random offset of up to `max_cells` per axis, chosen so that the
@@ -664,18 +706,27 @@ impl<'a> Batcher<'a> {
                 actions.extend(self.normalizer.action.normalize_row(&row));
             }
             let train = &self.cfg.train;
-            // No draw at probability 0: runs from before the knob reproduce.
+            // No draw at probability 0 (or jitter 0): runs from before a knob reproduce.
             let dropped = crop == Crop::Random
                 && train.trajectory_dropout_probability > 0.0
                 && rng.gen_bool(train.trajectory_dropout_probability);
             if dropped {
                 grids.resize(grids.len() + self.grid.cell_count(), 0.0);
-            } else if crop == Crop::Random
+                continue;
+            }
+            let shifted = crop == Crop::Random
                 && train.trajectory_shift_cells > 0
-                && rng.gen_bool(train.trajectory_shift_probability)
-            {
-                let moved = shift_path(&self.grid, &st.voxels, train.trajectory_shift_cells, rng);
+                && rng.gen_bool(train.trajectory_shift_probability);
+            let jittered = (crop == Crop::Random && train.trajectory_jitter_m > 0.0).then(|| {
+                let tcp = &ep.tcp_in_base_m[st.start..st.end];
+                jittered_path(&self.grid, tcp, train.trajectory_jitter_m, rng)
+            });
+            let path = jittered.as_deref().unwrap_or(&st.voxels);
+            if shifted {
+                let moved = shift_path(&self.grid, path, train.trajectory_shift_cells, rng);
                 grids.extend(trajectory_grid(&self.grid, &moved));
+            } else if jittered.is_some() {
+                grids.extend(trajectory_grid(&self.grid, path));
             } else {
                 grids.extend_from_slice(self.grid_of(win.episode, win.subtask));
             }

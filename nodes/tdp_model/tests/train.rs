@@ -627,3 +627,80 @@ fn trajectory_dropout_empties_the_share_of_training_paths_its_probability_says()
         "{err}"
     );
 }
+
+#[test]
+fn trajectory_jitter_moves_paths_by_no_more_than_its_offset_and_only_in_training() {
+    let data = six_second_demo();
+    let config = |jitter_m: &str| {
+        let text = tiny_text().replace(
+            "  color_jitter_contrast: 0.0\n",
+            &format!("  color_jitter_contrast: 0.0\n  trajectory_jitter_m: {jitter_m}\n"),
+        );
+        TdpConfig::parse(&text, "tdp_tiny.yaml (trajectory jitter)").unwrap()
+    };
+    let off = config("0.0");
+    let ds = Dataset::load(data.path(), &off.dataset).unwrap();
+    let ep = &ds.episodes[0];
+    assert_eq!(ep.tcp_in_base_m.len(), ep.states.len());
+    let normalizer = fit_normalizer(&ds, &[0], &off);
+    let grid = off.dataset.validate().unwrap();
+    let ws = windows(&ds, &[0], &off);
+    let grids = |cfg: &TdpConfig, crop| {
+        cfg.validate().unwrap();
+        let mut rng: rand::rngs::StdRng = rand::SeedableRng::seed_from_u64(3);
+        let b = Batcher::new(&ds, cfg, &normalizer, grid.clone()).batch(
+            &ws,
+            crop,
+            &mut rng,
+            Device::Cpu,
+        );
+        let flat = b.grid.flatten(1, -1).to_kind(tch::Kind::Double);
+        let n = ws.len() as i64;
+        (0..n)
+            .map(|w| Vec::<f64>::try_from(flat.get(w)).unwrap())
+            .collect::<Vec<_>>()
+    };
+    let recorded = grids(&off, Crop::Random);
+    assert_eq!(
+        grids(&config("0.03"), Crop::Centre),
+        recorded,
+        "validation sees the recorded paths"
+    );
+    let jittered = grids(&config("0.03"), Crop::Random);
+    let moved = (0..ws.len())
+        .filter(|&w| jittered[w] != recorded[w])
+        .count();
+    assert!(moved > 0, "a 3 cm jitter moved none of {} paths", ws.len());
+    // Every cell of a jittered path lies within the jitter (and the 1 cm entry margin)
+    // of a point the TCP passed: the cell boxes from the fixture's workspace
+    // (x 0.2..0.8, y 0.3..-0.3 by columns, z 0..0.5; 6 x 6 x 6), not from VoxelGrid.
+    let edge = [0.1, 0.1, 0.5 / 6.0];
+    let reach_m = 0.03 + 0.1 * 0.1 + 1e-9;
+    for (w, win) in ws.iter().enumerate() {
+        let st = &ep.subtasks[win.subtask];
+        let tcp = &ep.tcp_in_base_m[st.start..st.end];
+        for (flat, v) in jittered[w].iter().enumerate() {
+            if *v == 0.0 {
+                continue;
+            }
+            let (i, j, k) = (flat / 36, (flat / 6) % 6, flat % 6);
+            let lo = [
+                0.2 + edge[0] * i as f64,
+                0.3 - edge[1] * (j + 1) as f64,
+                edge[2] * k as f64,
+            ];
+            let near = tcp.iter().any(|p| {
+                (0..3).all(|a| p[a] >= lo[a] - reach_m && p[a] <= lo[a] + edge[a] + reach_m)
+            });
+            assert!(
+                near,
+                "window {w}: cell ({i}, {j}, {k}) is beyond the jitter of the TCP path"
+            );
+        }
+    }
+    let err = config("0.06").validate().unwrap_err();
+    assert!(
+        err.to_string().contains("train.trajectory_jitter_m"),
+        "{err}"
+    );
+}
