@@ -1,15 +1,22 @@
 #!/usr/bin/env python3
 """Success by where the first block lies. Per run of one or more `tdp eval` folders, the
-episodes split by the first pick's x (base frame, along the table away from the robot)
-against the first place's: the block nearer the robot than where it goes, or beyond it.
+episodes split two ways:
+
+- side: the first pick's x (base frame, along the table away from the robot) against the
+  first place's: the block nearer the robot than where it goes, or beyond it;
+- face: the first pick's distance to the nearest face of its voxel cell across the table
+  (x or y; the grid of config/tdp_cpu.yaml's dataset.workspace, read here by a regex):
+  within FACE_CM (default 2) of a face, where a path's last cell is a near thing, or
+  further inside its cell.
+
 The scenes come from a `tdp sim record` of the same seeds (its ground truth: the first
 two /sim/expert/path messages of each episode_NNNN.sim.mcap end at the pick and the
 place), so nothing here shares code with the evaluation.
 
     tdp sim record --task stack1 --episodes 50 --seed 100000 --out /tmp/scenes
-    .venv/bin/python launch_scripts/scene_breakdown.py /tmp/scenes runs/eval/A [runs/eval/B ...]
+    .venv/bin/python launch_scripts/scene_breakdown.py [--face-cm 2] /tmp/scenes runs/eval/A [runs/eval/B ...]
 
-Per run and side: complete k/n with its 95 % Wilson interval, and how many timed out in
+Per run and split: complete k/n with its 95 % Wilson interval, and how many timed out in
 the first sub-task (a hand that never closed on the block).
 """
 
@@ -31,8 +38,31 @@ def wilson(k, n, z=1.959963984540054):
     return centre - half, centre + half
 
 
+def workspace(config_path):
+    """(min_m, max_m, dims) of a tdp config's dataset.workspace."""
+    text = open(config_path).read()
+    block = text[text.index("  workspace:"):]
+
+    def numbers(key):
+        line = re.search(rf"^\s+{key}: \[([^\]]*)\]", block, re.M).group(1)
+        return [float(v) for v in line.split(",")]
+
+    return numbers("min_m"), numbers("max_m"), numbers("dims")
+
+
+def face_distance_m(p, grid):
+    """The distance of p to the nearest cell face across the table (x or y)."""
+    lo, hi, dims = grid
+    out = []
+    for axis, v in ((0, p.x), (1, p.y)):
+        edge = (hi[axis] - lo[axis]) / dims[axis]
+        f = ((v - lo[axis]) / edge) % 1.0
+        out.append(min(f, 1.0 - f) * edge)
+    return min(out)
+
+
 def scenes(folder):
-    """seed -> (pick x, place x) from the recording's expert paths."""
+    """seed -> (pick, place) positions from the recording's expert paths."""
     summary = open(os.path.join(folder, "summary.yaml")).read()
     out = {}
     episodes = summary.split("results:", 1)[1]
@@ -44,38 +74,57 @@ def scenes(folder):
             if len(paths) == 2:
                 break
         if len(paths) == 2:
-            out[int(seed)] = (paths[0].x, paths[1].x)
+            out[int(seed)] = (paths[0], paths[1])
     return out
 
 
 def main(argv):
-    if len(argv) < 3:
+    args = argv[1:]
+    face_cm = 2.0
+    if args[:1] == ["--face-cm"]:
+        face_cm, args = float(args[1]), args[2:]
+    if len(args) < 2:
         sys.exit(__doc__)
-    where = scenes(argv[1])
-    print("| run | side | scenes | complete | timed out in the first sub-task |")
-    print("|---|---|---|---|---|")
-    for folder in argv[2:]:
+    here = os.path.dirname(os.path.abspath(__file__))
+    grid = workspace(os.path.join(here, "..", "config", "tdp_cpu.yaml"))
+    where = scenes(args[0])
+    near_face = f"within {face_cm:g} cm of a cell face"
+    inside = f"{face_cm:g} cm or more inside its cell"
+    splits = {
+        "side": (
+            lambda pick, place: "nearer the robot" if pick.x < place.x else "beyond the place",
+            ("nearer the robot", "beyond the place"),
+        ),
+        "face": (
+            lambda pick, place: near_face if face_distance_m(pick, grid) < face_cm / 100 else inside,
+            (near_face, inside),
+        ),
+    }
+    print("| run | split | pick | scenes | complete | timed out in the first sub-task |")
+    print("|---|---|---|---|---|---|")
+    for folder in args[1:]:
         results = json.load(open(os.path.join(folder, "results.json")))
         by_run = {}
         for e in results["episodes"]:
             if e["seed"] not in where:
-                sys.exit(f"{folder}: seed {e['seed']} is not in {argv[1]}: record its seeds")
-            pick_x, place_x = where[e["seed"]]
-            side = "nearer the robot" if pick_x < place_x else "beyond the place"
+                sys.exit(f"{folder}: seed {e['seed']} is not in {args[0]}: record its seeds")
+            pick, place = where[e["seed"]]
             first = e["subtasks"][0]["label"] if e["subtasks"] else ""
             cause = e.get("cause") or ""
             timeout = not e["success"] and "timed out" in cause and f"in {first}" in cause
-            cell = by_run.setdefault(e["run"], {}).setdefault(side, [0, 0, 0])
-            cell[0] += 1
-            cell[1] += e["success"]
-            cell[2] += timeout
-        for run, sides in by_run.items():
-            for side in ("nearer the robot", "beyond the place"):
-                n, k, t = sides.get(side, [0, 0, 0])
-                lo, hi = wilson(k, n)
-                rate = k / n if n else 0.0
-                interval = f"{k}/{n} = {rate:.2f} [{lo:.2f}, {hi:.2f}]"
-                print(f"| {run} | {side} | {n} | {interval} | {t} |")
+            for split, (of, _) in splits.items():
+                cell = by_run.setdefault(e["run"], {}).setdefault(of(pick, place), [0, 0, 0])
+                cell[0] += 1
+                cell[1] += e["success"]
+                cell[2] += timeout
+        for run, groups in by_run.items():
+            for split, (_, names) in splits.items():
+                for name in names:
+                    n, k, t = groups.get(name, [0, 0, 0])
+                    lo, hi = wilson(k, n)
+                    rate = k / n if n else 0.0
+                    interval = f"{k}/{n} = {rate:.2f} [{lo:.2f}, {hi:.2f}]"
+                    print(f"| {run} | {split} | {name} | {n} | {interval} | {t} |")
 
 
 if __name__ == "__main__":
