@@ -1,10 +1,10 @@
 //! The training dataset: episodes from `tdp_demo` (with policy images), cached on disk,
 //! cut into windows that never cross a sub-task, and batched into tensors.
 //!
-//! Cache: `DIR/.tdp_cache/` holds one safetensors file per usable episode (states,
-//! TCP positions, images, sub-tasks, voxel paths) and `index.json` with each bag's size and mtime, the
-//! dataset config it was built with and the reason for every skipped bag. A bag that is
-//! unchanged under the same config is not decoded again.
+//! Cache: `DIR/.tdp_cache/` holds one safetensors file per usable episode (states, TCP
+//! positions, images, sub-tasks, voxel paths) and `index.json` with each bag's size and
+//! mtime, the dataset config it was built with and the reason for every skipped bag. A
+//! bag that is unchanged under the same config is not decoded again.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -453,8 +453,8 @@ pub fn trajectory_grid(grid: &VoxelGrid, cells: &[Cell]) -> Vec<f32> {
 
 /// The voxel path of a TCP path moved by one random offset, uniform in
 /// `±max_offset_m` per axis: how the path would have come out had the grid sat that much
-/// elsewhere. A block near a cell face gets the neighbouring cell as often as scenes
-/// near that face do, so the last centimetres of an approach must come from the cameras.
+/// elsewhere. A path that ends near a cell face then ends in either neighbouring cell, so
+/// the last centimetres of an approach must come from the cameras.
 pub fn jittered_path(
     grid: &VoxelGrid,
     tcp_in_base_m: &[[f64; 3]],
