@@ -149,8 +149,9 @@ train:
   trajectory_dropout_probability: 0.0
   # Trajectory jitter (TDP): each sample's path voxelised from its TCP path moved by up
   # to this per axis [m], so a block near a cell face gets either neighbouring cell and
-  # the last centimetres come from the cameras. 0 = off.
-  trajectory_jitter_m: 0.0
+  # the last centimetres come from the cameras. 0 = off. Session 29: TDP completes
+  # stack1 0.69 with it, 0.58 without, over four snapshots (README "Results").
+  trajectory_jitter_m: 0.03 # (config/tdp.yaml: 0.0)
   # Seeds the weights, window order, crops and noise.
   seed: 0
   # libtorch threads.
