@@ -109,6 +109,14 @@ impl VoxelGrid {
         self.max_in_base
     }
 
+    /// The shortest of the three cell edges [m].
+    pub fn smallest_cell_edge_m(&self) -> f64 {
+        let extent = self.max_in_base - self.min_in_base;
+        (0..3)
+            .map(|a| extent[a] / f64::from(self.dims[a]))
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Fractions (0..1) of the box along (row, column, level) for a point.
     fn fractions(&self, p: &Point3<f64>) -> [f64; 3] {
         let (lo, hi) = (self.min_in_base, self.max_in_base);
@@ -270,11 +278,7 @@ impl VoxelGrid {
     /// neighbours, as in a voxelised demonstration (where a sparse list of waypoints
     /// would give cells far apart that no training path ever had).
     pub fn voxelise_polyline(&self, waypoints: &[Point3<f64>]) -> Vec<Cell> {
-        let extent = self.max_in_base - self.min_in_base;
-        let step = (0..3)
-            .map(|a| extent[a] / f64::from(self.dims[a]))
-            .fold(f64::INFINITY, f64::min)
-            / 4.0;
+        let step = self.smallest_cell_edge_m() / 4.0;
         let mut points = Vec::new();
         for w in waypoints.windows(2) {
             let d = w[1] - w[0];

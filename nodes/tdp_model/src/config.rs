@@ -428,10 +428,7 @@ impl TdpConfig {
         }
         // Up to half the shortest cell edge: a jitter that large already moves a block
         // at a cell's centre into the next cell.
-        let size = grid.max_in_base() - grid.min_in_base();
-        let half_edge = (0..3)
-            .map(|a| size[a] / f64::from(grid.dims()[a]) / 2.0)
-            .fold(f64::INFINITY, f64::min);
+        let half_edge = grid.smallest_cell_edge_m() / 2.0;
         if !(0.0..=half_edge).contains(&t.trajectory_jitter_m) {
             return Err(invalid(
                 "train.trajectory_jitter_m",
