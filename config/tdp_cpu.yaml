@@ -162,3 +162,7 @@ inference:
   # libtorch threads for the policy. 1 by default: on a 2-core PC shared with the other
   # nodes, two OpenMP threads wait on each other and p99 latency explodes.
   threads: 1
+  # Inpaint the first executed row: while denoising, its arm joints are held at the
+  # measured state, so a chunk starts where the arm is and the rest agrees with it
+  # (instead of a jump the safety check refuses, again and again while the scene is still).
+  inpaint_current_state: false

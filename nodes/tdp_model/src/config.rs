@@ -222,6 +222,11 @@ pub struct TrainConfig {
 pub struct InferenceConfig {
     /// libtorch intra-op threads for the policy (default 1).
     pub threads: usize,
+    /// Inpaint the chunk's first executed row: while denoising, its arm joints are held
+    /// at the measured state (noised to each step's level), so the chunk starts where
+    /// the arm is and the rest is drawn to agree with it (default false).
+    #[serde(default)]
+    pub inpaint_current_state: bool,
 }
 
 /// The whole file.

@@ -89,6 +89,13 @@ pub enum Denoiser {
     Cpu,
 }
 
+/// Values a denoising holds fixed: the first `values.len()` entries of action row `row`
+/// (normalised).
+struct Held {
+    row: usize,
+    values: Vec<f32>,
+}
+
 /// The CPU denoiser with the step parts of FiLM for every timestep and its buffers.
 struct CpuDenoiser {
     unet: CpuUnet,
@@ -323,21 +330,68 @@ impl Policy {
     /// Denoises `noise` (1, T, A) under `cond`; returns the normalised x0. DDPM draws
     /// its per-step noise from libtorch's generator.
     pub fn denoise(&mut self, cond: &Tensor, noise: &Tensor) -> Tensor {
+        self.denoise_held(cond, noise, None)
+    }
+
+    /// [`Self::denoise`] with `hold`'s values fixed: before the first step and after each
+    /// one they are set to the forward process at that step's noise level, made of the
+    /// known values and their entries of `noise` (inpainting by replacement), so x0
+    /// holds them exactly and the network denoises the rest to agree with them.
+    fn denoise_held(&mut self, cond: &Tensor, noise: &Tensor, hold: Option<&Held>) -> Tensor {
         let ratio = (self.schedule.train_steps() / self.cfg.diffusion.inference_steps) as i64;
+        let prev_of = |t: i64| match self.cfg.diffusion.sampler {
+            Sampler::Ddim => t - ratio,
+            Sampler::Ddpm => t - 1,
+        };
+        let first = self.timesteps[0];
         if let (Denoiser::Cpu, Some(cpu)) = (self.denoiser, &mut self.cpu) {
             let obs = cpu.unet.films_obs(&crate::net::floats(cond));
-            cpu.x = crate::net::floats(noise);
+            let start = crate::net::floats(noise);
+            let width = noise.size()[2] as usize;
+            let set = |x: &mut [f32], ab: f64| {
+                if let Some(h) = hold {
+                    for (j, &v) in h.values.iter().enumerate() {
+                        let i = h.row * width + j;
+                        let noised =
+                            ab.sqrt() * f64::from(v) + (1.0 - ab).sqrt() * f64::from(start[i]);
+                        x[i] = noised as f32;
+                    }
+                }
+            };
+            cpu.x = start.clone();
+            set(&mut cpu.x, self.schedule.alpha_bar(first));
             for (i, t) in self.timesteps.iter().enumerate() {
                 cpu.unet
                     .forward(&cpu.x, &obs, &cpu.step_films[i], &mut cpu.eps);
                 self.schedule
-                    .ddim_step_values(&mut cpu.x, &cpu.eps, *t, t - ratio);
+                    .ddim_step_values(&mut cpu.x, &cpu.eps, *t, prev_of(*t));
+                set(&mut cpu.x, self.schedule.alpha_bar(prev_of(*t)));
             }
             return Tensor::from_slice(&cpu.x).reshape(noise.size());
         }
         tch::no_grad(|| {
             let obs = self.net.unet.prepare_obs(cond);
-            let mut x = noise.to_device(self.device).copy();
+            let start = noise.to_device(self.device);
+            let mut x = start.copy();
+            let held = hold.map(|h| {
+                let n = h.values.len() as i64;
+                let known = Tensor::from_slice(&h.values)
+                    .reshape([1, 1, n])
+                    .to_device(self.device);
+                (
+                    h.row as i64,
+                    n,
+                    known,
+                    start.narrow(1, h.row as i64, 1).narrow(2, 0, n),
+                )
+            });
+            let set = |x: &mut Tensor, ab: f64| {
+                if let Some((row, n, known, noise)) = &held {
+                    let noised = known * ab.sqrt() + noise * (1.0 - ab).sqrt();
+                    x.narrow(1, *row, 1).narrow(2, 0, *n).copy_(&noised);
+                }
+            };
+            set(&mut x, self.schedule.alpha_bar(first));
             for (i, t) in self.timesteps.iter().enumerate() {
                 let eps = self.net.unet.forward_prepared(
                     &x,
@@ -346,12 +400,13 @@ impl Policy {
                     &mut self.scratch,
                 );
                 match self.cfg.diffusion.sampler {
-                    Sampler::Ddim => self.schedule.ddim_step(&mut x, &eps, *t, t - ratio),
+                    Sampler::Ddim => self.schedule.ddim_step(&mut x, &eps, *t, prev_of(*t)),
                     Sampler::Ddpm => {
                         let z = x.randn_like();
                         self.schedule.ddpm_step(&mut x, &eps, *t, &z)
                     }
                 }
+                set(&mut x, self.schedule.alpha_bar(prev_of(*t)));
             }
             x
         })
@@ -366,7 +421,23 @@ impl Policy {
         noise: &Tensor,
     ) -> Result<Chunk, PolicyError> {
         let cond = self.condition(obs, states)?;
-        let x0 = self.denoise(&cond, noise);
+        // `condition` has checked that there are n_obs_steps states.
+        let current = states[states.len() - 1];
+        let frame = self.cfg.model.actions;
+        let first_executed = self.cfg.model.n_obs_steps - 1;
+        let held = self.cfg.inference.inpaint_current_state.then(|| {
+            // The arm joints only: the gripper's command is its target, not its width.
+            let mut values = self
+                .normalizer
+                .action
+                .normalize_row(&frame.encode(current, current));
+            values.truncate(self.cfg.dataset.arm_joints.len());
+            Held {
+                row: first_executed,
+                values,
+            }
+        });
+        let x0 = self.denoise_held(&cond, noise, held.as_ref());
         let actions = self
             .normalizer
             .action
@@ -375,15 +446,12 @@ impl Policy {
         let a = self.cfg.action_dim() as usize;
         let flat: Vec<f64> = Vec::try_from(actions.flatten(0, -1).to_device(Device::Cpu))
             .map_err(|e: tch::TchError| PolicyError::Config(e.to_string()))?;
-        // `condition` has checked that there are n_obs_steps states.
-        let current = states[states.len() - 1];
-        let frame = self.cfg.model.actions;
         Ok(Chunk {
             actions: flat
                 .chunks(a)
                 .map(|row| frame.decode(row, current))
                 .collect(),
-            first_executed: self.cfg.model.n_obs_steps - 1,
+            first_executed,
             n_executed: self.cfg.model.n_action_steps,
         })
     }

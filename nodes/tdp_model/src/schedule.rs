@@ -65,7 +65,8 @@ impl NoiseSchedule {
         (0..n).rev().map(|i| (i * ratio) as i64).collect()
     }
 
-    fn ab(&self, t: i64) -> f64 {
+    /// The cumulative alpha at `t`; 1 before the first step (t < 0).
+    pub fn alpha_bar(&self, t: i64) -> f64 {
         if t < 0 {
             1.0
         } else {
@@ -76,7 +77,7 @@ impl NoiseSchedule {
     /// DDIM (eta 0) from `t` to `prev`: x0 = (x - sqrt(1 - ab_t) eps) / sqrt(ab_t), clipped
     /// to [-1, 1]; x = sqrt(ab_p) x0 + sqrt(1 - ab_p) eps. Returns the four square roots.
     fn ddim_coefficients(&self, t: i64, prev: i64) -> Ddim {
-        let (ab_t, ab_p) = (self.ab(t), self.ab(prev));
+        let (ab_t, ab_p) = (self.alpha_bar(t), self.alpha_bar(prev));
         Ddim {
             eps_in_x: (1.0 - ab_t).sqrt(),
             x0_of_x: 1.0 / ab_t.sqrt(),
@@ -108,7 +109,7 @@ impl NoiseSchedule {
 
     /// One DDPM step at `t` in place on `x`; `z` is standard noise (unused at t = 0).
     pub fn ddpm_step(&self, x: &mut Tensor, eps: &Tensor, t: i64, z: &Tensor) {
-        let (ab_t, ab_p) = (self.ab(t), self.ab(t - 1));
+        let (ab_t, ab_p) = (self.alpha_bar(t), self.alpha_bar(t - 1));
         let a_t = ab_t / ab_p;
         let b_t = 1.0 - a_t;
         let x0 = ((&*x - eps * (1.0 - ab_t).sqrt()) / ab_t.sqrt()).clamp(-1.0, 1.0);

@@ -8,7 +8,7 @@ use tch::Device;
 use tdp_demo::synthetic::{write_demo_bag, SyntheticDemo};
 use tdp_model::checkpoint::{load_weights, CheckpointError, RunDir};
 use tdp_model::dataset::{fit_normalizer, windows, Batcher, Crop, Dataset};
-use tdp_model::policy::{Camera, ObsFeatures, Policy};
+use tdp_model::policy::{Camera, Chunk, Denoiser, ObsFeatures, Policy};
 use tdp_model::train::{train, Event, Length, TrainError};
 use tdp_model::{TdpConfig, Variant};
 
@@ -237,6 +237,34 @@ fn train_resume_deploy_and_refuse_mismatches() {
     ddpm.set_trajectory(&ep.subtasks[0].voxels).unwrap();
     let chunk = ddpm.sample(&obs, &states, &noise).unwrap();
     assert!(chunk.actions.iter().flatten().all(|v| v.is_finite()));
+
+    // Inpainting the current state: with the arm 0.3 rad from where the demo had it, the
+    // chunk's first executed row holds the measured arm joints (not the gripper), with
+    // either denoiser and with DDPM; without it, the network's row is elsewhere.
+    let mut moved = ep.states[1].clone();
+    moved[1] += 0.3;
+    let moved_states = [ep.states[0].as_slice(), moved.as_slice()];
+    let arm = moved.len() - 1;
+    let gap = |chunk: &Chunk| {
+        let row = &chunk.actions[chunk.first_executed];
+        (0..arm)
+            .map(|j| (row[j] - moved[j]).abs())
+            .fold(0.0, f64::max)
+    };
+    let free = policy.sample(&obs, &moved_states, &noise).unwrap();
+    assert!(gap(&free) > 0.05, "{}", gap(&free));
+    policy.cfg.inference.inpaint_current_state = true;
+    ddpm.cfg.inference.inpaint_current_state = true;
+    for denoiser in [Denoiser::Cpu, Denoiser::Libtorch] {
+        policy.set_denoiser(denoiser).unwrap();
+        let held = policy.sample(&obs, &moved_states, &noise).unwrap();
+        assert!(gap(&held) < 1e-4, "{denoiser:?}: {}", gap(&held));
+        assert_ne!(held.actions[0], free.actions[0], "{denoiser:?}");
+    }
+    let held = ddpm.sample(&obs, &moved_states, &noise).unwrap();
+    assert!(gap(&held) < 1e-4, "ddpm: {}", gap(&held));
+    policy.cfg.inference.inpaint_current_state = false;
+    policy.set_denoiser(Denoiser::Cpu).unwrap();
     // The snapshot is a run of its own, at its step, with other weights than the end's.
     let snap = run.snapshot(20);
     let snap_info: tdp_model::checkpoint::RunInfo =
