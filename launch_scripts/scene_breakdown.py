@@ -1,20 +1,22 @@
 #!/usr/bin/env python3
 """Success by where the first block lies. Per run of one or more `tdp eval` folders, the
-episodes split two ways:
+episodes split three ways:
 
 - side: the first pick's x (base frame, along the table away from the robot) against the
   first place's: the block nearer the robot than where it goes, or beyond it;
 - face: the first pick's distance to the nearest face of its voxel cell across the table
   (x or y; the grid of config/tdp_cpu.yaml's dataset.workspace, read here by a regex):
   within FACE_CM (default 2) of a face, where a path's last cell is a near thing, or
-  further inside its cell.
+  further inside its cell;
+- reach: the first pick's x in bands (REACH_M, default 0.46,0.54,0.62 m: about the
+  quarters of the test scenes), the far band being where the arm reaches furthest.
 
 The scenes come from a `tdp sim record` of the same seeds (its ground truth: the first
 two /sim/expert/path messages of each episode_NNNN.sim.mcap end at the pick and the
 place), so nothing here shares code with the evaluation.
 
     tdp sim record --task stack1 --episodes 50 --seed 100000 --out /tmp/scenes
-    .venv/bin/python launch_scripts/scene_breakdown.py [--face-cm 2] /tmp/scenes runs/eval/A [runs/eval/B ...]
+    .venv/bin/python launch_scripts/scene_breakdown.py [--face-cm 2] [--reach-m 0.46,0.54,0.62] /tmp/scenes runs/eval/A [runs/eval/B ...]
 
 Per run and split: complete k/n with its 95 % Wilson interval, and how many timed out in
 the first sub-task (a hand that never closed on the block).
@@ -81,8 +83,13 @@ def scenes(folder):
 def main(argv):
     args = argv[1:]
     face_cm = 2.0
-    if args[:1] == ["--face-cm"]:
-        face_cm, args = float(args[1]), args[2:]
+    reach_m = [0.46, 0.54, 0.62]
+    while args[:1] in (["--face-cm"], ["--reach-m"]):
+        if args[0] == "--face-cm":
+            face_cm = float(args[1])
+        else:
+            reach_m = sorted(float(v) for v in args[1].split(","))
+        args = args[2:]
     if len(args) < 2:
         sys.exit(__doc__)
     here = os.path.dirname(os.path.abspath(__file__))
@@ -90,6 +97,14 @@ def main(argv):
     where = scenes(args[0])
     near_face = f"within {face_cm:g} cm of a cell face"
     inside = f"{face_cm:g} cm or more inside its cell"
+    edges = [f"{v:.2f}" for v in reach_m]
+    bands = [f"x < {edges[0]} m"]
+    bands += [f"x {a}-{b} m" for a, b in zip(edges, edges[1:])]
+    bands += [f"x >= {edges[-1]} m"]
+
+    def band(pick, place):
+        return bands[sum(pick.x >= v for v in reach_m)]
+
     splits = {
         "side": (
             lambda pick, place: "nearer the robot" if pick.x < place.x else "beyond the place",
@@ -99,6 +114,7 @@ def main(argv):
             lambda pick, place: near_face if face_distance_m(pick, grid) < face_cm / 100 else inside,
             (near_face, inside),
         ),
+        "reach": (band, tuple(bands)),
     }
     print("| run | split | pick | scenes | complete | timed out in the first sub-task |")
     print("|---|---|---|---|---|---|")
