@@ -346,19 +346,20 @@ impl Policy {
         let first = self.timesteps[0];
         if let (Denoiser::Cpu, Some(cpu)) = (self.denoiser, &mut self.cpu) {
             let obs = cpu.unet.films_obs(&crate::net::floats(cond));
-            let start = crate::net::floats(noise);
-            let width = noise.size()[2] as usize;
+            cpu.x = crate::net::floats(noise);
+            // The held entries' offset in x and their starting noise (nothing when off).
+            let held = hold.map(|h| {
+                let at = h.row * noise.size()[2] as usize;
+                (at, cpu.x[at..at + h.values.len()].to_vec(), &h.values)
+            });
             let set = |x: &mut [f32], ab: f64| {
-                if let Some(h) = hold {
-                    for (j, &v) in h.values.iter().enumerate() {
-                        let i = h.row * width + j;
-                        let noised =
-                            ab.sqrt() * f64::from(v) + (1.0 - ab).sqrt() * f64::from(start[i]);
-                        x[i] = noised as f32;
+                if let Some((at, start, values)) = &held {
+                    for (j, (&v, &z)) in values.iter().zip(start).enumerate() {
+                        let noised = ab.sqrt() * f64::from(v) + (1.0 - ab).sqrt() * f64::from(z);
+                        x[at + j] = noised as f32;
                     }
                 }
             };
-            cpu.x = start.clone();
             set(&mut cpu.x, self.schedule.alpha_bar(first));
             for (i, t) in self.timesteps.iter().enumerate() {
                 cpu.unet
